@@ -1,0 +1,102 @@
+# SPDX-License-Identifier: MIT
+cmake_minimum_required(VERSION 3.18)
+project(panoptic3d VERSION 0.1.0 LANGUAGES CXX)
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+if(NOT CMAKE_BUILD_TYPE)
+  set(CMAKE_BUILD_TYPE Release)
+endif()
+
+option(P3D_BUILD_TESTS "Build the GoogleTest suite" ON)
+option(P3D_BUILD_BENCH "Build the Google Benchmark programs" ON)
+option(P3D_FUZZ "Build only the libFuzzer targets of the file readers (needs clang)" OFF)
+
+find_package(ZLIB REQUIRED)
+find_package(PNG REQUIRED)
+find_package(JPEG REQUIRED)
+find_package(PkgConfig REQUIRED)
+# pkg-config rather than OpenEXRConfig.cmake: Debian's Imath CMake files reference a Python
+# module that is not installed and warn on every configure.
+pkg_check_modules(OPENEXR REQUIRED IMPORTED_TARGET OpenEXR)
+
+# Sources that do not need LibTorch: the fuzz build compiles only these.
+file(GLOB P3D_BASE_SOURCES CONFIGURE_DEPENDS
+  ${CMAKE_SOURCE_DIR}/src/core/*.cpp
+  ${CMAKE_SOURCE_DIR}/src/io/*.cpp
+  ${CMAKE_SOURCE_DIR}/src/geometry/*.cpp)
+# Translation units that include LibTorch are kept few and named *_torch.cpp.
+list(FILTER P3D_BASE_SOURCES EXCLUDE REGEX ".*_torch\\.cpp$")
+
+function(p3d_base_link target)
+  target_include_directories(${target} PUBLIC ${CMAKE_SOURCE_DIR}/src)
+  target_link_libraries(${target} PUBLIC ZLIB::ZLIB PNG::PNG JPEG::JPEG PkgConfig::OPENEXR)
+  target_compile_definitions(${target} PUBLIC P3D_VERSION="${PROJECT_VERSION}")
+endfunction()
+
+if(P3D_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "P3D_FUZZ needs clang: configure with -DCMAKE_CXX_COMPILER=clang++")
+  endif()
+  set(P3D_SAN -fsanitize=fuzzer-no-link,address,undefined -fno-sanitize-recover=undefined -g -O1)
+  add_library(p3d_fuzzbase STATIC ${P3D_BASE_SOURCES})
+  p3d_base_link(p3d_fuzzbase)
+  target_compile_options(p3d_fuzzbase PRIVATE ${P3D_SAN})
+  file(GLOB P3D_FUZZERS CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/fuzz/fuzz_*.cpp)
+  foreach(src ${P3D_FUZZERS})
+    get_filename_component(name ${src} NAME_WE)
+    add_executable(${name} ${src})
+    target_compile_options(${name} PRIVATE -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=undefined -g -O1)
+    target_link_options(${name} PRIVATE -fsanitize=fuzzer,address,undefined)
+    target_link_libraries(${name} PRIVATE p3d_fuzzbase)
+  endforeach()
+  return()
+endif()
+
+find_package(Torch REQUIRED)
+find_package(nlohmann_json 3.9 REQUIRED)
+find_package(CLI11 REQUIRED)
+
+file(GLOB_RECURSE P3D_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/*.cpp)
+list(FILTER P3D_SOURCES EXCLUDE REGEX ".*/src/cli/main\\.cpp$")
+
+add_library(panoptic3d_lib STATIC ${P3D_SOURCES})
+p3d_base_link(panoptic3d_lib)
+target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS})
+target_compile_options(panoptic3d_lib PRIVATE -Wall -Wextra)
+target_compile_definitions(panoptic3d_lib PUBLIC P3D_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+
+add_executable(panoptic3d src/cli/main.cpp)
+target_link_libraries(panoptic3d PRIVATE panoptic3d_lib)
+
+# The generic reference BLAS makes every GEMM ~30x slower: say so at configure time.
+get_filename_component(P3D_BLAS_REAL /usr/lib/x86_64-linux-gnu/libblas.so.3 REALPATH)
+if(NOT P3D_BLAS_REAL MATCHES "openblas")
+  message(WARNING "libblas.so.3 resolves to ${P3D_BLAS_REAL}, not OpenBLAS: LibTorch GEMMs will be ~30x slower. Run scripts/setup.sh (installs libopenblas0-pthread).")
+endif()
+
+if(P3D_BUILD_TESTS)
+  enable_testing()
+  find_package(GTest REQUIRED)
+  file(GLOB P3D_TEST_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/tests/*.cpp)
+  add_executable(panoptic3d_tests ${P3D_TEST_SOURCES})
+  target_link_libraries(panoptic3d_tests PRIVATE panoptic3d_lib GTest::gtest GTest::gtest_main)
+  target_compile_definitions(panoptic3d_tests PRIVATE
+    P3D_TEST_DATA_DIR="${CMAKE_SOURCE_DIR}/tests/data"
+    P3D_SAMPLES_DIR="${CMAKE_SOURCE_DIR}/data/samples"
+    P3D_CLI_PATH="$<TARGET_FILE:panoptic3d>")
+  add_dependencies(panoptic3d_tests panoptic3d)
+  include(GoogleTest)
+  gtest_discover_tests(panoptic3d_tests DISCOVERY_TIMEOUT 120)
+endif()
+
+if(P3D_BUILD_BENCH)
+  find_package(benchmark REQUIRED)
+  file(GLOB P3D_BENCH_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/bench/*.cpp)
+  foreach(src ${P3D_BENCH_SOURCES})
+    get_filename_component(name ${src} NAME_WE)
+    add_executable(${name} ${src})
+    target_link_libraries(${name} PRIVATE panoptic3d_lib benchmark::benchmark)
+  endforeach()
+endif()
