@@ -1,0 +1,29 @@
+// SPDX-License-Identifier: MIT
+#include <iostream>
+
+#include "cli/commands.h"
+#include "core/log.h"
+#include "synth/box_scene.h"
+
+namespace p3d::cli {
+
+Command add_make_sample(CLI::App& app) {
+  auto* cmd = app.add_subcommand(
+      "make-sample", "Write a small dataset of analytic box rooms in the preprocessed 3D-Front format");
+  struct Args {
+    std::string out;
+    uint32_t seed = 1;
+    int views = 1;
+  };
+  auto args = std::make_shared<Args>();
+  cmd->add_option("--out", args->out, "Dataset root to write")->required();
+  cmd->add_option("--seed", args->seed, "Scene seed (the scene folder is boxroom-<seed>)")->capture_default_str();
+  cmd->add_option("--views", args->views, "Number of views")->capture_default_str();
+  return {cmd, [args]() {
+    const auto names = synth::write_box_sample(args->out, args->seed, args->views);
+    for (const auto& n : names) std::cout << args->out << "/" << n << "\n";
+    return 0;
+  }};
+}
+
+}  // namespace p3d::cli

@@ -1,0 +1,411 @@
+// SPDX-License-Identifier: MIT
+#include "data/dataset.h"
+
+#include <torch/nn/functional/pooling.h>
+#include <torch/nn/functional/upsampling.h>
+
+#include <algorithm>
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <numeric>
+
+#include "core/error.h"
+#include "core/labels.h"
+#include "core/log.h"
+#include "data/tensor_convert.h"
+#include "io/exr.h"
+#include "io/image.h"
+#include "io/npy.h"
+#include "io/npz.h"
+
+namespace p3d::data {
+namespace fs = std::filesystem;
+namespace F = torch::nn::functional;
+
+DatasetKind parse_dataset_kind(const std::string& name) {
+  if (name == "front3d") return DatasetKind::kFront3d;
+  if (name == "matterport") return DatasetKind::kMatterport;
+  throw InputError(str_cat("unknown dataset kind '", name, "' (expected front3d or matterport)"));
+}
+
+const char* dataset_kind_name(DatasetKind kind) {
+  return kind == DatasetKind::kFront3d ? "front3d" : "matterport";
+}
+
+DatasetOptions DatasetOptions::from_config(const Config& config, DatasetKind kind) {
+  DatasetOptions o;
+  o.kind = kind;
+  const auto image = config.get_int_list("data.image_size", 2);
+  const auto depth = config.get_int_list("data.depth_size", 2);
+  o.image_width = static_cast<int>(image[0]);
+  o.image_height = static_cast<int>(image[1]);
+  o.depth_width = static_cast<int>(depth[0]);
+  o.depth_height = static_cast<int>(depth[1]);
+  o.depth_png_scale = config.get_double("data.depth_png_scale");
+  o.min_instance_pixels = static_cast<int>(config.get_int("data.min_instance_pixels"));
+  o.max_instances = static_cast<int>(config.get_int("data.max_instances"));
+  const auto dims = config.get_int_list("grid.dims", 3);
+  const auto offset = config.get_int_list("grid.index_offset", 3);
+  for (int a = 0; a < 3; ++a) {
+    o.grid.grid_dims[a] = dims[a];
+    o.grid.index_offset[a] = offset[a];
+  }
+  o.grid.voxel_size = config.get_double("grid.voxel_size");
+  o.grid.depth_min = config.get_double("grid.depth_min");
+  o.grid.depth_max = config.get_double("grid.depth_max");
+  o.grid.intrinsics = geometry::Intrinsics::front3d().rescaled(o.depth_width, o.depth_height);
+  o.stored_truncation = config.get_double("grid.stored_truncation");
+  o.truncation = config.get_double("grid.truncation");
+  const auto thr = config.get_double_list("grid.occupancy_thresholds", 3);
+  o.occupancy_thresholds = {thr[0], thr[1], thr[2]};
+  P3D_CHECK_INPUT(o.image_width > 1 && o.image_height > 1 && o.depth_width > 1 && o.depth_height > 1,
+                  config.source(), ": image and depth sizes must be > 1");
+  P3D_CHECK_INPUT(o.max_instances >= 1 && o.max_instances <= 255, config.source(),
+                  ": data.max_instances must be in 1..255, got ", o.max_instances);
+  return o;
+}
+
+std::vector<std::string> read_file_list(const std::string& path) {
+  std::ifstream in(path);
+  P3D_CHECK_INPUT(in.good(), path, ": cannot open file list");
+  std::vector<std::string> names;
+  std::string line;
+  int line_no = 0;
+  while (std::getline(in, line)) {
+    ++line_no;
+    while (!line.empty() && (line.back() == '\r' || line.back() == ' ' || line.back() == '\t')) line.pop_back();
+    const size_t start = line.find_first_not_of(" \t");
+    if (start == std::string::npos || line[start] == '#') continue;
+    line = line.substr(start);
+    const size_t slash = line.find('/');
+    P3D_CHECK_INPUT(slash != std::string::npos && slash > 0 && slash + 1 < line.size() &&
+                        line.find('/', slash + 1) == std::string::npos,
+                    path, ":", line_no, ": expected 'scene_id/image_id', got '", line, "'");
+    names.push_back(line);
+  }
+  return names;
+}
+
+SamplePaths sample_paths(DatasetKind kind, const std::string& root, const std::string& scene,
+                         const std::string& image) {
+  const std::string dir = root + "/" + scene + "/";
+  SamplePaths p;
+  if (kind == DatasetKind::kFront3d) {
+    p.color = dir + "rgb_" + image + ".png";
+    p.depth = dir + "depth_" + image + ".exr";
+    p.segmap = dir + "segmap_" + image + ".mapped.npz";
+    p.geometry = dir + "geometry_" + image + ".npz";
+    p.segmentation = dir + "segmentation_" + image + ".mapped.npz";
+    p.weighting = dir + "weighting_" + image + ".npz";
+    p.campose = dir + "campose_" + image + ".npz";
+    return p;
+  }
+  // Matterport image ids are "<uuid>_<angle>_<rotation>": files are named
+  // <uuid>_i<a>_<r>.jpg, <uuid>_segmap<a>_<r>.mapped.npz, ..., <uuid>_intrinsics_<a>.npy.
+  const size_t last = image.rfind('_');
+  const size_t mid = last == std::string::npos || last == 0 ? std::string::npos : image.rfind('_', last - 1);
+  P3D_CHECK_INPUT(mid != std::string::npos && mid > 0, scene, "/", image,
+                  ": Matterport image id must look like <uuid>_<angle>_<rotation>");
+  const std::string uuid = image.substr(0, mid);
+  const std::string angle = image.substr(mid + 1, last - mid - 1);
+  const std::string rot = image.substr(last + 1);
+  const std::string suffix = angle + "_" + rot;
+  p.color = dir + uuid + "_i" + suffix + ".jpg";
+  if (!fs::exists(p.color) && fs::exists(dir + uuid + "_i" + suffix + ".png")) p.color = dir + uuid + "_i" + suffix + ".png";
+  // Depth: next to the sample, or in the sibling folder matterport_depth_gen/<scene>/.
+  p.depth = dir + uuid + "_d" + suffix + ".png";
+  if (!fs::exists(p.depth)) {
+    const std::string sibling = (fs::path(root).parent_path() / "matterport_depth_gen" / scene).string() + "/" +
+                                uuid + "_d" + suffix + ".png";
+    if (fs::exists(sibling)) p.depth = sibling;
+  }
+  p.room_mask = dir + uuid + "_rm" + suffix + ".png";
+  if (!fs::exists(p.room_mask))
+    p.room_mask = (fs::path(root).parent_path() / "matterport_room_mask" / scene).string() + "/" + uuid + "_rm" +
+                  suffix + ".png";
+  p.segmap = dir + uuid + "_segmap" + suffix + ".mapped.npz";
+  p.geometry = dir + uuid + "_geometry" + suffix + ".npz";
+  p.segmentation = dir + uuid + "_segmentation" + suffix + ".mapped.npz";
+  p.weighting = dir + uuid + "_weighting" + suffix + ".npz";
+  p.campose = dir + uuid + "_campose" + suffix + ".npz";
+  p.intrinsics = dir + uuid + "_intrinsics_" + angle + ".npy";
+  return p;
+}
+
+std::vector<Instance2d> instances_from_segmap(const uint32_t* segmap, int width, int height, int min_pixels,
+                                              int max_instances, std::mt19937* rng) {
+  // Per stored instance id: pixel count per class, and bounding box.
+  struct Acc {
+    std::map<uint32_t, int64_t> class_pixels;
+    int64_t pixels = 0;
+    int x0 = 1 << 30, y0 = 1 << 30, x1 = -1, y1 = -1;
+  };
+  std::map<uint32_t, Acc> acc;
+  for (int y = 0; y < height; ++y) {
+    for (int x = 0; x < width; ++x) {
+      const size_t i = (static_cast<size_t>(y) * width + x) * 2;
+      const uint32_t id = segmap[i + 1];
+      if (id == 0) continue;
+      Acc& a = acc[id];
+      a.class_pixels[segmap[i]]++;
+      a.pixels++;
+      a.x0 = std::min(a.x0, x);
+      a.y0 = std::min(a.y0, y);
+      a.x1 = std::max(a.x1, x);
+      a.y1 = std::max(a.y1, y);
+    }
+  }
+  std::vector<Instance2d> out;
+  for (const auto& [id, a] : acc) {  // std::map: ascending stored id
+    if (static_cast<int>(out.size()) >= max_instances) break;
+    uint32_t label = 0;
+    int64_t best = -1;
+    for (const auto& [c, n] : a.class_pixels) {  // ascending class: ties keep the smaller id
+      if (n > best) {
+        best = n;
+        label = c;
+      }
+    }
+    if (!is_thing_class(static_cast<int32_t>(label)) || a.pixels < min_pixels) continue;
+    Instance2d inst;
+    inst.stored_id = static_cast<int32_t>(id);
+    inst.semantic = static_cast<int32_t>(label);
+    inst.pixels = a.pixels;
+    inst.box = {static_cast<float>(a.x0), static_cast<float>(a.y0), static_cast<float>(a.x1),
+                static_cast<float>(a.y1)};
+    out.push_back(inst);
+  }
+  std::vector<int32_t> ids(static_cast<size_t>(max_instances));
+  std::iota(ids.begin(), ids.end(), 1);
+  if (rng) std::shuffle(ids.begin(), ids.end(), *rng);
+  for (size_t k = 0; k < out.size(); ++k) out[k].id = ids[k];
+  return out;
+}
+
+std::vector<float> resize_nearest(const float* src, int width, int height, int new_width, int new_height) {
+  std::vector<float> out(static_cast<size_t>(new_width) * new_height);
+  for (int y = 0; y < new_height; ++y) {
+    const int sy = std::min(height - 1, static_cast<int>(std::floor((y + 0.5) * height / new_height)));
+    for (int x = 0; x < new_width; ++x) {
+      const int sx = std::min(width - 1, static_cast<int>(std::floor((x + 0.5) * width / new_width)));
+      out[static_cast<size_t>(y) * new_width + x] = src[static_cast<size_t>(sy) * width + sx];
+    }
+  }
+  return out;
+}
+
+Dataset::Dataset(std::string root, const std::string& list_file, DatasetOptions options)
+    : root_(std::move(root)), options_(std::move(options)) {
+  P3D_CHECK_INPUT(fs::is_directory(root_), root_, ": data root is not a directory");
+  std::string list = list_file;
+  if (!fs::exists(list) && fs::exists(root_ + "/" + list_file)) list = root_ + "/" + list_file;
+  names_ = read_file_list(list);
+}
+
+Dataset::Dataset(std::string root, std::vector<std::string> names, DatasetOptions options)
+    : root_(std::move(root)), names_(std::move(names)), options_(std::move(options)) {
+  P3D_CHECK_INPUT(fs::is_directory(root_), root_, ": data root is not a directory");
+}
+
+torch::Tensor Dataset::frustum_mask(const geometry::FrustumGrid& grid) const {
+  if (frustum_mask_cache_.defined()) return frustum_mask_cache_;
+  const auto& d = grid.grid_dims();
+  const std::string path = root_ + "/frustum_mask.npz";
+  if (fs::exists(path)) {
+    io::NdArray mask = io::read_npz_array(path, "mask");
+    io::check_shape(mask, {d[0], d[1], d[2]}, path + ": key 'mask'");
+    // Stored in the grid convention already (the reference does not flip it).
+    frustum_mask_cache_ = ndarray_to_tensor(std::move(mask)).to(torch::kBool);
+  } else {
+    std::vector<uint8_t> m = grid.compute_frustum_mask();
+    frustum_mask_cache_ = torch::from_blob(m.data(), {d[0], d[1], d[2]}, torch::kUInt8).to(torch::kBool);
+  }
+  return frustum_mask_cache_;
+}
+
+namespace {
+
+torch::Tensor read_volume(const std::string& path, const std::vector<int64_t>& shape, torch::ScalarType type,
+                          const char* key = "data") {
+  io::NdArray a = io::read_npz_array(path, key);
+  io::check_shape(a, shape, str_cat(path, ": key '", key, "'"));
+  return ndarray_to_tensor(std::move(a)).to(type);
+}
+
+torch::Tensor trilinear_resize(const torch::Tensor& volume, int64_t factor) {
+  const auto s = volume.sizes();
+  // The reference resizes with align_corners = true at a fixed scale factor.
+  return F::interpolate(volume.unsqueeze(0).unsqueeze(0),
+                        F::InterpolateFuncOptions()
+                            .size(std::vector<int64_t>{s[0] / factor, s[1] / factor, s[2] / factor})
+                            .mode(torch::kTrilinear)
+                            .align_corners(true))
+      .squeeze(0)
+      .squeeze(0);
+}
+
+torch::Tensor max_pool_labels(const torch::Tensor& labels, int64_t kernel, int64_t stride, int64_t pad) {
+  return F::max_pool3d(labels.to(torch::kFloat32).unsqueeze(0).unsqueeze(0),
+                       F::MaxPool3dFuncOptions(kernel).stride(stride).padding(pad))
+      .squeeze(0)
+      .squeeze(0)
+      .to(torch::kUInt8);
+}
+
+}  // namespace
+
+Sample Dataset::load(size_t i, std::mt19937* rng) const {
+  const std::string& name = names_.at(i);
+  const size_t slash = name.find('/');
+  P3D_CHECK_INPUT(slash != std::string::npos, name, ": sample name must be 'scene_id/image_id'");
+  const std::string scene = name.substr(0, slash);
+  const std::string image = name.substr(slash + 1);
+  const SamplePaths paths = sample_paths(options_.kind, root_, scene, image);
+  const uint32_t fields = options_.fields;
+  const int w = options_.image_width, h = options_.image_height;
+
+  Sample s;
+  s.name = name;
+  if (options_.kind == DatasetKind::kMatterport) {
+    io::NdArray k = io::read_npy(paths.intrinsics).cast(io::DType::kFloat64);
+    io::check_shape(k, {4, 4}, paths.intrinsics);
+    geometry::Mat4 m;
+    std::copy(k.ptr<double>(), k.ptr<double>() + 16, m.begin());
+    // Matterport intrinsics are stored for 320x240.
+    s.intrinsics = geometry::Intrinsics::from_matrix(m, 320, 240, paths.intrinsics);
+  } else {
+    s.intrinsics = geometry::Intrinsics::front3d();
+  }
+  if (s.intrinsics.width != w || s.intrinsics.height != h) s.intrinsics = s.intrinsics.rescaled(w, h);
+  s.depth_intrinsics = s.intrinsics.rescaled(options_.depth_width, options_.depth_height);
+
+  if (fields & kColor) {
+    io::Image8 rgb = io::read_image_rgb8(paths.color);
+    P3D_CHECK_INPUT(rgb.width == w && rgb.height == h, paths.color, ": expected a ", w, "x", h, " image, got ",
+                    rgb.width, "x", rgb.height);
+    s.color_u8 = torch::from_blob(rgb.data.data(), {h, w, 3}, torch::kUInt8).clone();
+    const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({3, 1, 1});
+    const auto std = torch::tensor({0.229f, 0.224f, 0.225f}).view({3, 1, 1});
+    s.color = (s.color_u8.permute({2, 0, 1}).to(torch::kFloat32) / 255.0f - mean) / std;
+  }
+
+  if (fields & kDepth) {
+    std::vector<float> depth;
+    int dw = 0, dh = 0;
+    if (options_.kind == DatasetKind::kFront3d) {
+      io::ImageF d = io::read_exr_depth(paths.depth);
+      dw = d.width;
+      dh = d.height;
+      depth = std::move(d.data);
+    } else {
+      io::Image16 d = io::read_png_u16(paths.depth);
+      dw = d.width;
+      dh = d.height;
+      depth.resize(d.data.size());
+      for (size_t p = 0; p < depth.size(); ++p) depth[p] = static_cast<float>(d.data[p] / options_.depth_png_scale);
+    }
+    P3D_CHECK_INPUT(dw == w && dh == h, paths.depth, ": expected a ", w, "x", h, " depth map, got ", dw, "x", dh);
+    for (size_t p = 0; p < depth.size(); ++p) {
+      const float v = depth[p];
+      P3D_CHECK_INPUT(!std::isnan(v), paths.depth, ": NaN depth at pixel (x=", p % w, ", y=", p / w, ")");
+      P3D_CHECK_INPUT(v >= 0, paths.depth, ": negative depth ", v, " at pixel (x=", p % w, ", y=", p / w, ")");
+      if (std::isinf(v)) depth[p] = 0;  // no surface hit: invalid, like 0
+    }
+    if (options_.kind == DatasetKind::kMatterport && fs::exists(paths.room_mask)) {
+      // Depth of other regions than the camera's is absent from the 3D targets (paper, "Data").
+      io::Image16 room = io::read_png_u16(paths.room_mask);
+      P3D_CHECK_INPUT(room.width == w && room.height == h, paths.room_mask, ": expected ", w, "x", h, ", got ",
+                      room.width, "x", room.height);
+      for (size_t p = 0; p < depth.size(); ++p)
+        if (room.data[p] == 0) depth[p] = 0;
+    }
+    s.depth_full = torch::from_blob(depth.data(), {h, w}, torch::kFloat32).clone();
+    std::vector<float> small = resize_nearest(depth.data(), w, h, options_.depth_width, options_.depth_height);
+    s.depth = torch::from_blob(small.data(), {options_.depth_height, options_.depth_width}, torch::kFloat32).clone();
+  }
+
+  const bool need_segmap = (fields & kInstances2d) || (fields & kSegmentation3d);
+  if (need_segmap) {
+    io::NdArray seg = io::read_npz_array(paths.segmap, "data");
+    io::check_shape(seg, {h, w, 2}, paths.segmap + ": key 'data'");
+    seg = seg.cast(io::DType::kUInt32);
+    s.instances2d = instances_from_segmap(seg.ptr<uint32_t>(), w, h, options_.min_instance_pixels,
+                                          options_.max_instances, options_.shuffle_instance_ids ? rng : nullptr);
+    const auto ids = torch::from_blob(seg.ptr<uint32_t>(), {h, w, 2}, torch::kInt32).select(2, 1).to(torch::kInt64);
+    s.instance_masks2d = torch::zeros({static_cast<int64_t>(s.instances2d.size()), h, w}, torch::kBool);
+    for (size_t k = 0; k < s.instances2d.size(); ++k)
+      s.instance_masks2d[static_cast<int64_t>(k)] = ids.eq(static_cast<int64_t>(s.instances2d[k].stored_id));
+  }
+
+  const auto& gd = options_.grid.grid_dims;
+  const std::vector<int64_t> vol{gd[0], gd[1], gd[2]};
+  geometry::FrustumGridOptions grid_options = options_.grid;
+  grid_options.intrinsics = s.depth_intrinsics;
+  const geometry::FrustumGrid grid(grid_options);
+
+  if (fields & kGeometry) {
+    // Stored volumes are flipped along their first two spatial axes relative to the grid.
+    torch::Tensor stored = read_volume(paths.geometry, vol, torch::kFloat32).flip({0, 1});
+    P3D_CHECK_INPUT(!stored.isnan().any().item<bool>(), paths.geometry, ": key 'data' contains NaN");
+    const double t = options_.stored_truncation;
+    s.distance = stored.clamp(-t, t).contiguous();
+    const torch::Tensor tdf = s.distance.abs();
+    s.occupancy_256 = tdf.lt(options_.occupancy_thresholds[0]);
+    if (fields & kHierarchy) {
+      s.occupancy_128 = trilinear_resize(tdf, 2).lt(options_.occupancy_thresholds[1]);
+      s.occupancy_64 = trilinear_resize(tdf, 4).lt(options_.occupancy_thresholds[2]);
+    }
+    s.geometry = tdf.clamp_max(options_.truncation).contiguous();
+    if (options_.kind == DatasetKind::kMatterport) {
+      // Matterport volumes carry their own validity mask (true = outside the frustum / unknown).
+      io::NdArray m = io::read_npz_array(paths.geometry, "mask");
+      io::check_shape(m, vol, paths.geometry + ": key 'mask'");
+      s.frustum_mask = ndarray_to_tensor(std::move(m)).to(torch::kBool).flip({0, 1}).logical_not().contiguous();
+    }
+  }
+  if (!s.frustum_mask.defined() && (fields & (kGeometry | kSegmentation3d | kWeighting)))
+    s.frustum_mask = frustum_mask(grid);
+
+  if (fields & kSegmentation3d) {
+    torch::Tensor seg = read_volume(paths.segmentation, {2, gd[0], gd[1], gd[2]}, torch::kInt64).flip({1, 2});
+    s.semantic3d = seg[0].clamp(0, 255).to(torch::kUInt8).contiguous();
+    const torch::Tensor stored_ids = seg[1];
+    s.instance3d = torch::zeros(vol, torch::kUInt8);
+    for (const Instance2d& inst : s.instances2d)
+      s.instance3d.masked_fill_(stored_ids.eq(static_cast<int64_t>(inst.stored_id)), inst.id);
+    if (fields & kHierarchy) {
+      s.semantic3d_128 = max_pool_labels(s.semantic3d, 4, 2, 1);
+      s.semantic3d_64 = max_pool_labels(s.semantic3d, 8, 4, 2);
+      s.instance3d_128 = max_pool_labels(s.instance3d, 4, 2, 1);
+      s.instance3d_64 = max_pool_labels(s.instance3d, 8, 4, 2);
+    }
+  }
+
+  if (fields & kWeighting) {
+    s.weighting3d = read_volume(paths.weighting, vol, torch::kFloat32).flip({0, 1}).contiguous();
+    if (fields & kHierarchy) {
+      s.weighting3d_128 = trilinear_resize(s.weighting3d, 2);
+      s.weighting3d_64 = trilinear_resize(s.weighting3d, 4);
+    }
+  }
+
+  if ((fields & kCameraPose) && fs::exists(paths.campose)) {
+    io::NdArray pose = io::read_npz_array(paths.campose, "camera2world").cast(io::DType::kFloat64);
+    io::check_shape(pose, {4, 4}, paths.campose + ": key 'camera2world'");
+    s.camera_to_world = ndarray_to_tensor(std::move(pose));
+  }
+  return s;
+}
+
+std::optional<Sample> Dataset::try_load(size_t i, std::mt19937* rng) const {
+  try {
+    return load(i, rng);
+  } catch (const InputError& e) {
+    log_warning(str_cat("skipping sample ", names_.at(i), ": ", e.what()));
+    return std::nullopt;
+  }
+}
+
+}  // namespace p3d::data

@@ -1,0 +1,55 @@
+// SPDX-License-Identifier: MIT
+#include "data/tensor_convert.h"
+
+#include <memory>
+
+#include "core/error.h"
+
+namespace p3d::data {
+
+torch::Tensor ndarray_to_tensor(io::NdArray&& array) {
+  torch::ScalarType type;
+  switch (array.dtype) {
+    case io::DType::kBool: type = torch::kBool; break;
+    case io::DType::kUInt8: type = torch::kUInt8; break;
+    case io::DType::kInt16: type = torch::kInt16; break;
+    case io::DType::kInt32: type = torch::kInt32; break;
+    case io::DType::kUInt32: {
+      // LibTorch 1.13 has no uint32: widen to int64 so that no value changes.
+      array = array.cast(io::DType::kInt64);
+      type = torch::kInt64;
+      break;
+    }
+    case io::DType::kInt64: type = torch::kInt64; break;
+    case io::DType::kFloat16: type = torch::kHalf; break;
+    case io::DType::kFloat32: type = torch::kFloat32; break;
+    case io::DType::kFloat64: type = torch::kFloat64; break;
+    default: throw InputError("unsupported dtype");
+  }
+  auto holder = std::make_shared<io::NdArray>(std::move(array));
+  std::vector<int64_t> shape = holder->shape;
+  void* ptr = holder->data.data();
+  return torch::from_blob(ptr, shape, [holder](void*) mutable { holder.reset(); },
+                          torch::TensorOptions().dtype(type));
+}
+
+io::NdArray tensor_to_ndarray(const torch::Tensor& tensor) {
+  const torch::Tensor t = tensor.contiguous().cpu();
+  io::DType dtype;
+  switch (t.scalar_type()) {
+    case torch::kBool: dtype = io::DType::kBool; break;
+    case torch::kUInt8: dtype = io::DType::kUInt8; break;
+    case torch::kInt16: dtype = io::DType::kInt16; break;
+    case torch::kInt32: dtype = io::DType::kInt32; break;
+    case torch::kInt64: dtype = io::DType::kInt64; break;
+    case torch::kHalf: dtype = io::DType::kFloat16; break;
+    case torch::kFloat32: dtype = io::DType::kFloat32; break;
+    case torch::kFloat64: dtype = io::DType::kFloat64; break;
+    default: throw InputError(str_cat("tensor dtype ", t.scalar_type(), " has no npy equivalent"));
+  }
+  io::NdArray out(dtype, t.sizes().vec());
+  if (!out.data.empty()) std::memcpy(out.data.data(), t.data_ptr(), out.data.size());
+  return out;
+}
+
+}  // namespace p3d::data
