@@ -1,0 +1,62 @@
+# SPDX-License-Identifier: MIT
+# The two commands of the README: `make demo` and `make test`. Each installs what is missing
+# (scripts/setup.sh) and builds what is out of date first.
+BUILD ?= build
+JOBS ?= 2
+SAMPLE_ROOT := data/samples/front3d-boxroom
+SAMPLE := boxroom-1/0001
+DEMO_OUT := out/demo
+FUZZ_BUILD ?= build-fuzz
+FUZZ_SECONDS ?= 60
+SHELL := /bin/bash
+
+.PHONY: all setup configure build demo test bench fuzz sample clean
+
+all: build
+
+setup:
+	@bash scripts/setup.sh
+
+$(BUILD)/CMakeCache.txt:
+	@bash scripts/setup.sh
+	cmake -S . -B $(BUILD) -DCMAKE_BUILD_TYPE=Release > $(BUILD).configure.log 2>&1 || (cat $(BUILD).configure.log; exit 1)
+
+configure: $(BUILD)/CMakeCache.txt
+
+build: setup configure
+	cmake --build $(BUILD) -j$(JOBS)
+
+demo: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	@mkdir -p $(DEMO_OUT)
+	$(BUILD)/panoptic3d inspect --data-root $(SAMPLE_ROOT) --sample $(SAMPLE) --json $(DEMO_OUT)/inspect.json --out $(DEMO_OUT)
+	@echo "demo: summary in $(DEMO_OUT)/inspect.json, point clouds in $(DEMO_OUT)/*.ply"
+
+test: build
+	cd $(BUILD) && ctest --output-on-failure -j$(JOBS)
+
+bench: build
+	@for b in $(BUILD)/bench_*; do [ -x "$$b" ] && "$$b"; done
+
+# Regenerates the shipped sample (deterministic for the seed).
+sample: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	rm -rf $(SAMPLE_ROOT)
+	$(BUILD)/panoptic3d make-sample --out $(SAMPLE_ROOT) --seed 1 --views 1
+
+# libFuzzer targets of every file reader: FUZZ_SECONDS each, seeds from tests/fuzz/<target>/,
+# new interesting inputs collected in $(FUZZ_BUILD)/corpus/<target>/.
+fuzz: setup
+	cmake -S . -B $(FUZZ_BUILD) -DP3D_FUZZ=ON -DCMAKE_CXX_COMPILER=clang++ -DCMAKE_BUILD_TYPE=RelWithDebInfo > $(FUZZ_BUILD).configure.log 2>&1 || (cat $(FUZZ_BUILD).configure.log; exit 1)
+	cmake --build $(FUZZ_BUILD) -j$(JOBS)
+	@for f in $(FUZZ_BUILD)/fuzz_*; do \
+	  [[ -x $$f && $$f != *.* ]] || continue; name=$$(basename $$f); seeds=tests/fuzz/$${name#fuzz_}; corpus=$(FUZZ_BUILD)/corpus/$${name#fuzz_}; \
+	  mkdir -p $$corpus; echo "== $$name ($(FUZZ_SECONDS) s, seeds $$seeds)"; \
+	  if ! $$f -max_total_time=$(FUZZ_SECONDS) -timeout=10 -rss_limit_mb=2048 -print_final_stats=1 \
+	      -artifact_prefix=$(FUZZ_BUILD)/ $$corpus $$seeds > $(FUZZ_BUILD)/$$name.log 2>&1; then \
+	    tail -40 $(FUZZ_BUILD)/$$name.log; echo "fuzz: $$name FAILED (log: $(FUZZ_BUILD)/$$name.log)"; exit 1; fi; \
+	  grep -E "^stat::(number_of_executed_units|new_units_added)" $(FUZZ_BUILD)/$$name.log; \
+	done; echo "fuzz: all targets ran $(FUZZ_SECONDS) s without a crash"
+
+clean:
+	rm -rf $(BUILD) $(FUZZ_BUILD) out
