@@ -11,6 +11,7 @@
 #include "core/atomic_file.h"
 #include "core/error.h"
 #include "core/labels.h"
+#include "core/log.h"
 #include "io/exr.h"
 #include "io/npz.h"
 
@@ -464,6 +465,7 @@ std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed
   std::mt19937 rng(seed * 7919u + 17u);
   std::uniform_real_distribution<double> u(0.0, 1.0);
   std::vector<std::string> names;
+  Progress progress("make-sample views", num_views);
   for (int attempt = 0; static_cast<int>(names.size()) < num_views && attempt < 200; ++attempt) {
     // Camera 0.75 m above the floor, away from walls and furniture, looking into the room.
     const Vec3 pos{0.5 + u(rng) * (scene.room_size[0] - 1.0), 0.75, 0.5 + u(rng) * (scene.room_size[2] - 1.0)};
@@ -520,7 +522,9 @@ std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed
       io::write_npz(root + "/frustum_mask.npz", {{"mask", m}}, true);
     }
     names.push_back(scene_id + "/" + image_id);
+    progress.advance();
   }
+  progress.finish();
   P3D_CHECK_INPUT(!names.empty(), "make-sample: seed ", seed, " gave no usable view; try another seed");
   std::string list;
   for (const auto& n : names) list += n + "\n";

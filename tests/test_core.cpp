@@ -1,0 +1,122 @@
+// SPDX-License-Identifier: MIT
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/atomic_file.h"
+#include "core/config.h"
+#include "core/error.h"
+#include "core/labels.h"
+#include "core/log.h"
+
+using namespace p3d;
+namespace fs = std::filesystem;
+
+namespace {
+std::string temp_path(const std::string& name) {
+  return ::testing::TempDir() + "/p3d_core_" + std::to_string(::getpid()) + "_" + name;
+}
+std::string slurp(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+}
+std::string message_of(const std::function<void()>& f) {
+  try {
+    f();
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  return "<no InputError>";
+}
+}  // namespace
+
+TEST(AtomicFile, ReplacesOnlyOnSuccessAndLeavesNoTemporary) {
+  const std::string path = temp_path("atomic.txt");
+  write_file_atomic(path, std::string("first"));
+  EXPECT_EQ(slurp(path), "first");
+  EXPECT_THROW(write_file_atomic(path,
+                                 [](std::ostream& out) {
+                                   out << "partial";
+                                   throw InputError("disk on fire");
+                                 }),
+               InputError);
+  EXPECT_EQ(slurp(path), "first");
+  for (const auto& e : fs::directory_iterator(fs::path(path).parent_path()))
+    EXPECT_EQ(e.path().string().find(path + ".tmp"), std::string::npos) << e.path();
+  write_file_atomic(path, std::vector<uint8_t>{'o', 'k'});
+  EXPECT_EQ(slurp(path), "ok");
+  fs::remove(path);
+  EXPECT_NE(message_of([&] { read_file_bytes(path); }).find(path + ": file not found"), std::string::npos);
+  EXPECT_NE(message_of([&] { write_file_atomic("/nonexistent-dir/x.txt", std::string("x")); }).find("/nonexistent-dir/x.txt"),
+            std::string::npos);
+}
+
+TEST(Config, ShippedConfigsLoadAndAgreeWithDesign) {
+  for (const char* name : {"paper", "cpu"}) {
+    const Config c = Config::load(name);
+    EXPECT_EQ(c.get_string("name"), name);
+    EXPECT_EQ(c.get_int_list("grid.dims", 3), (std::vector<int64_t>{256, 256, 256}));
+    EXPECT_DOUBLE_EQ(c.get_double("grid.voxel_size"), 0.03);
+    EXPECT_EQ(c.get_int_list("grid.index_offset", 3), (std::vector<int64_t>{0, 1, 1}));
+    EXPECT_EQ(c.get_int("data.max_instances"), 15);
+  }
+}
+
+TEST(Config, ErrorsNameTheFileAndKey) {
+  const std::string path = temp_path("config.json");
+  {
+    std::ofstream f(path);
+    f << "// comment\n{\"grid\": {\"voxel_size\": \"big\", \"dims\": [1, 2]}}\n";
+  }
+  const Config c = Config::load(path);
+  EXPECT_NE(message_of([&] { c.get_double("grid.voxel_size"); }).find(path + ": 'grid.voxel_size' must be a number"),
+            std::string::npos);
+  EXPECT_NE(message_of([&] { c.get_int("grid.nope"); }).find("missing key 'grid.nope'"), std::string::npos);
+  EXPECT_NE(message_of([&] { c.get_int_list("grid.dims", 3); }).find("must have 3 entries, got 2"), std::string::npos);
+  {
+    std::ofstream f(path);
+    f << "{\"grid\": ";
+  }
+  EXPECT_NE(message_of([&] { Config::load(path); }).find("invalid JSON"), std::string::npos);
+  EXPECT_NE(message_of([&] { Config::load("no-such-config"); }).find("no-such-config: config not found"),
+            std::string::npos);
+  fs::remove(path);
+}
+
+TEST(Labels, ThingsStuffNamesAndPalette) {
+  EXPECT_TRUE(is_thing_class(kCabinet));
+  EXPECT_TRUE(is_thing_class(kOtherFurniture));
+  EXPECT_FALSE(is_thing_class(kWall));
+  EXPECT_FALSE(is_thing_class(kFreeSpace));
+  EXPECT_TRUE(is_stuff_class(kCeiling));
+  EXPECT_STREQ(class_name(kLamp), "lamp");
+  EXPECT_STREQ(class_name(42), "unknown");
+  EXPECT_EQ(class_color(kChair), (std::array<uint8_t, 3>{44, 160, 44}));
+  EXPECT_EQ(class_color(-1), (std::array<uint8_t, 3>{255, 0, 255}));
+  // Consecutive instance ids get clearly different colours.
+  for (int id = 1; id < 30; ++id) {
+    const auto a = instance_color(id), b = instance_color(id + 1);
+    const int diff = std::abs(a[0] - b[0]) + std::abs(a[1] - b[1]) + std::abs(a[2] - b[2]);
+    EXPECT_GT(diff, 60) << id;
+  }
+}
+
+TEST(Log, DurationsAreHumanReadable) {
+  EXPECT_EQ(format_duration(12.34), "12.3s");
+  EXPECT_EQ(format_duration(185), "3m05s");
+  EXPECT_EQ(format_duration(3720), "1h02m");
+}
+
+TEST(Progress, PlainLinesWhenNotATerminal) {
+  // Captured stderr is a file, not a TTY: progress is a plain log line, printed once at the end.
+  testing::internal::CaptureStderr();
+  {
+    Progress p("unit", 4, 1e9);
+    for (int i = 0; i < 4; ++i) p.advance();
+  }
+  const std::string err = testing::internal::GetCapturedStderr();
+  EXPECT_NE(err.find("unit: 4/4 (100%)"), std::string::npos) << err;
+  EXPECT_EQ(std::count(err.begin(), err.end(), '\n'), 1) << err;
+}
