@@ -10,6 +10,7 @@
 #include <fstream>
 #include <numeric>
 #include <set>
+#include <tuple>
 
 #include "core/error.h"
 #include "data/dataset.h"
@@ -186,6 +187,21 @@ TEST(ResizeNearest, PicksPixelsAsPilNearestDoes) {
   const auto out = resize_nearest(src.data(), 320, 240, 160, 120);
   for (int y : {0, 1, 59, 119})
     for (int x : {0, 7, 159}) EXPECT_EQ(out[static_cast<size_t>(y) * 160 + x], src[(2 * y + 1) * 320 + 2 * x + 1]);
+}
+
+TEST(MaxPoolLabels, EqualsDenseMaxPool3d) {
+  torch::manual_seed(0);
+  for (const auto& [k, st, pad] : std::vector<std::tuple<int64_t, int64_t, int64_t>>{{4, 2, 1}, {8, 4, 2}, {3, 1, 1}}) {
+    const torch::Tensor labels = torch::randint(0, 13, {32, 24, 40}, torch::kUInt8);
+    const torch::Tensor expected =
+        torch::max_pool3d(labels.to(torch::kFloat32).unsqueeze(0), {k, k, k}, {st, st, st}, {pad, pad, pad})
+            .squeeze(0)
+            .to(torch::kUInt8);
+    const torch::Tensor got = max_pool_labels(labels, k, st, pad);
+    ASSERT_EQ(got.sizes(), expected.sizes()) << k;
+    EXPECT_TRUE(torch::equal(got, expected)) << "kernel " << k;
+  }
+  EXPECT_THROW(max_pool_labels(torch::zeros({4, 4}, torch::kUInt8), 2, 2, 0), c10::Error);
 }
 
 TEST(FileList, ParsesAndReportsBadLines) {

@@ -3,6 +3,10 @@
 
 #include <torch/nn/functional/pooling.h>
 #include <torch/nn/functional/upsampling.h>
+#include <ATen/Parallel.h>
+
+#include <atomic>
+#include <cstring>
 
 #include <algorithm>
 #include <cmath>
@@ -227,11 +231,46 @@ torch::Tensor Dataset::frustum_mask(const geometry::FrustumGrid& grid) const {
 
 namespace {
 
-torch::Tensor read_volume(const std::string& path, const std::vector<int64_t>& shape, torch::ScalarType type,
-                          const char* key = "data") {
+io::NdArray read_volume(const std::string& path, const std::vector<int64_t>& shape, const char* key = "data") {
   io::NdArray a = io::read_npz_array(path, key);
   io::check_shape(a, shape, str_cat(path, ": key '", key, "'"));
-  return ndarray_to_tensor(std::move(a)).to(type);
+  return a;
+}
+
+// Calls f(grid_index, stored_index) for every voxel of a [D0, D1, D2] volume stored flipped along
+// its first two axes: grid voxel (x, y, z) is stored at (D0-1-x, D1-1-y, z). One parallel pass
+// replaces flip + convert + clamp passes over 16.7M voxels (and their 64-256 MB temporaries).
+template <class Fn>
+void for_each_flipped(const std::array<int64_t, 3>& d, const Fn& f) {
+  at::parallel_for(0, d[0], 1, [&](int64_t x0, int64_t x1) {
+    for (int64_t x = x0; x < x1; ++x)
+      for (int64_t y = 0; y < d[1]; ++y) {
+        const int64_t grid_row = (x * d[1] + y) * d[2];
+        const int64_t stored_row = ((d[0] - 1 - x) * d[1] + (d[1] - 1 - y)) * d[2];
+        for (int64_t z = 0; z < d[2]; ++z) f(grid_row + z, stored_row + z);
+      }
+  });
+}
+
+// Calls fn(const T* data) with the array's element type (float16 converted to float32 first).
+template <class Fn>
+void dispatch_dtype(const io::NdArray& a, const std::string& what, const Fn& fn) {
+  switch (a.dtype) {
+    case io::DType::kFloat32: fn(a.ptr<float>()); break;
+    case io::DType::kFloat64: fn(a.ptr<double>()); break;
+    case io::DType::kInt16: fn(a.ptr<int16_t>()); break;
+    case io::DType::kInt32: fn(a.ptr<int32_t>()); break;
+    case io::DType::kUInt32: fn(a.ptr<uint32_t>()); break;
+    case io::DType::kInt64: fn(a.ptr<int64_t>()); break;
+    case io::DType::kUInt8: fn(a.ptr<uint8_t>()); break;
+    case io::DType::kBool: fn(reinterpret_cast<const uint8_t*>(a.data.data())); break;
+    case io::DType::kFloat16: {
+      const io::NdArray f = a.cast(io::DType::kFloat32);
+      fn(f.ptr<float>());
+      break;
+    }
+    default: throw InputError(str_cat(what, ": unsupported dtype ", io::dtype_name(a.dtype)));
+  }
 }
 
 torch::Tensor trilinear_resize(const torch::Tensor& volume, int64_t factor) {
@@ -246,15 +285,46 @@ torch::Tensor trilinear_resize(const torch::Tensor& volume, int64_t factor) {
       .squeeze(0);
 }
 
-torch::Tensor max_pool_labels(const torch::Tensor& labels, int64_t kernel, int64_t stride, int64_t pad) {
-  return F::max_pool3d(labels.to(torch::kFloat32).unsqueeze(0).unsqueeze(0),
-                       F::MaxPool3dFuncOptions(kernel).stride(stride).padding(pad))
-      .squeeze(0)
-      .squeeze(0)
-      .to(torch::kUInt8);
-}
 
 }  // namespace
+
+// 3D max-pool of a uint8 label volume, as torch's max_pool3d(kernel, stride, pad) with padding
+// that never wins. Max is separable, so three 1D passes (z, y, x) cost O(N k) instead of O(N k^3):
+// ~20x faster than max_pool3d on float for the 256^3 label volumes.
+torch::Tensor max_pool_labels(const torch::Tensor& labels, int64_t kernel, int64_t stride, int64_t pad) {
+  TORCH_CHECK(labels.dim() == 3 && labels.scalar_type() == torch::kUInt8, "max_pool_labels: expected a 3D uint8 volume, got ",
+              labels.sizes(), " ", labels.scalar_type());
+  auto pool_axis = [&](const torch::Tensor& in, int axis) {
+    const auto sizes = in.sizes().vec();
+    const int64_t n_in = sizes[axis];
+    const int64_t n_out = (n_in + 2 * pad - kernel) / stride + 1;
+    std::vector<int64_t> out_sizes = sizes;
+    out_sizes[axis] = n_out;
+    torch::Tensor out = empty_volume(out_sizes, torch::kUInt8);
+    const torch::Tensor src = in.contiguous();
+    const uint8_t* ip = src.data_ptr<uint8_t>();
+    uint8_t* op = out.data_ptr<uint8_t>();
+    // Treat the volume as [outer, n, inner] along `axis`.
+    int64_t outer = 1, inner = 1;
+    for (int a = 0; a < axis; ++a) outer *= sizes[a];
+    for (int a = axis + 1; a < 3; ++a) inner *= sizes[a];
+    at::parallel_for(0, outer, 1, [&](int64_t o0, int64_t o1) {
+      for (int64_t o = o0; o < o1; ++o)
+        for (int64_t j = 0; j < n_out; ++j) {
+          const int64_t lo = std::max<int64_t>(0, j * stride - pad);
+          const int64_t hi = std::min<int64_t>(n_in, j * stride - pad + kernel);
+          uint8_t* dst = op + (o * n_out + j) * inner;
+          std::memset(dst, 0, static_cast<size_t>(inner));
+          for (int64_t i = lo; i < hi; ++i) {
+            const uint8_t* row = ip + (o * n_in + i) * inner;
+            for (int64_t k = 0; k < inner; ++k) dst[k] = std::max(dst[k], row[k]);
+          }
+        }
+    });
+    return out;
+  };
+  return pool_axis(pool_axis(pool_axis(labels, 2), 1), 0);
+}
 
 Sample Dataset::load(size_t i, std::mt19937* rng) const {
   const std::string& name = names_.at(i);
@@ -345,36 +415,76 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
   grid_options.intrinsics = s.depth_intrinsics;
   const geometry::FrustumGrid grid(grid_options);
 
+  const std::array<int64_t, 3> dims{gd[0], gd[1], gd[2]};
   if (fields & kGeometry) {
     // Stored volumes are flipped along their first two spatial axes relative to the grid.
-    torch::Tensor stored = read_volume(paths.geometry, vol, torch::kFloat32).flip({0, 1});
-    P3D_CHECK_INPUT(!stored.isnan().any().item<bool>(), paths.geometry, ": key 'data' contains NaN");
-    const double t = options_.stored_truncation;
-    s.distance = stored.clamp(-t, t).contiguous();
-    const torch::Tensor tdf = s.distance.abs();
-    s.occupancy_256 = tdf.lt(options_.occupancy_thresholds[0]);
+    const io::NdArray stored = read_volume(paths.geometry, vol);
+    const float t = static_cast<float>(options_.stored_truncation);
+    const float trunc = static_cast<float>(options_.truncation);
+    const float occ = static_cast<float>(options_.occupancy_thresholds[0]);
+    s.distance = empty_volume(vol, torch::kFloat32);
+    s.geometry = empty_volume(vol, torch::kFloat32);
+    s.occupancy_256 = empty_volume(vol, torch::kBool);
+    float* dist = s.distance.data_ptr<float>();
+    float* geo = s.geometry.data_ptr<float>();
+    bool* occ256 = s.occupancy_256.data_ptr<bool>();
+    std::atomic<int64_t> nan_at{-1};
+    dispatch_dtype(stored, paths.geometry, [&](const auto* src) {
+      for_each_flipped(dims, [&](int64_t g, int64_t st) {
+        const float v = static_cast<float>(src[st]);
+        if (std::isnan(v)) nan_at = g;
+        const float c = std::min(t, std::max(-t, v));
+        const float a = std::abs(c);
+        dist[g] = c;
+        geo[g] = std::min(a, trunc);
+        occ256[g] = a < occ;
+      });
+    });
+    P3D_CHECK_INPUT(nan_at < 0, paths.geometry, ": key 'data' contains NaN");
     if (fields & kHierarchy) {
+      const torch::Tensor tdf = s.distance.abs();
       s.occupancy_128 = trilinear_resize(tdf, 2).lt(options_.occupancy_thresholds[1]);
       s.occupancy_64 = trilinear_resize(tdf, 4).lt(options_.occupancy_thresholds[2]);
     }
-    s.geometry = tdf.clamp_max(options_.truncation).contiguous();
     if (options_.kind == DatasetKind::kMatterport) {
       // Matterport volumes carry their own validity mask (true = outside the frustum / unknown).
-      io::NdArray m = io::read_npz_array(paths.geometry, "mask");
-      io::check_shape(m, vol, paths.geometry + ": key 'mask'");
-      s.frustum_mask = ndarray_to_tensor(std::move(m)).to(torch::kBool).flip({0, 1}).logical_not().contiguous();
+      const io::NdArray m = read_volume(paths.geometry, vol, "mask");
+      s.frustum_mask = empty_volume(vol, torch::kBool);
+      bool* fm = s.frustum_mask.data_ptr<bool>();
+      dispatch_dtype(m, paths.geometry, [&](const auto* src) {
+        for_each_flipped(dims, [&](int64_t g, int64_t st) { fm[g] = src[st] == 0; });
+      });
     }
   }
   if (!s.frustum_mask.defined() && (fields & (kGeometry | kSegmentation3d | kWeighting)))
     s.frustum_mask = frustum_mask(grid);
 
   if (fields & kSegmentation3d) {
-    torch::Tensor seg = read_volume(paths.segmentation, {2, gd[0], gd[1], gd[2]}, torch::kInt64).flip({1, 2});
-    s.semantic3d = seg[0].clamp(0, 255).to(torch::kUInt8).contiguous();
-    const torch::Tensor stored_ids = seg[1];
-    s.instance3d = torch::zeros(vol, torch::kUInt8);
+    const io::NdArray seg = read_volume(paths.segmentation, {2, gd[0], gd[1], gd[2]});
+    // Stored instance id -> target id (0 for instances that are not 2D targets).
+    std::vector<std::pair<int64_t, uint8_t>> id_map;
     for (const Instance2d& inst : s.instances2d)
-      s.instance3d.masked_fill_(stored_ids.eq(static_cast<int64_t>(inst.stored_id)), inst.id);
+      id_map.emplace_back(static_cast<int64_t>(static_cast<uint32_t>(inst.stored_id)), static_cast<uint8_t>(inst.id));
+    s.semantic3d = empty_volume(vol, torch::kUInt8);
+    s.instance3d = empty_volume(vol, torch::kUInt8);
+    uint8_t* sem = s.semantic3d.data_ptr<uint8_t>();
+    uint8_t* ins = s.instance3d.data_ptr<uint8_t>();
+    const int64_t n = gd[0] * gd[1] * gd[2];
+    std::atomic<int64_t> bad_label{-1};
+    dispatch_dtype(seg, paths.segmentation, [&](const auto* src) {
+      for_each_flipped(dims, [&](int64_t g, int64_t st) {
+        const int64_t label = static_cast<int64_t>(src[st]);
+        if (label < 0 || label > 255) bad_label = g;
+        sem[g] = static_cast<uint8_t>(label);
+        const int64_t id = static_cast<int64_t>(src[n + st]);
+        uint8_t target = 0;
+        if (id != 0)
+          for (const auto& [stored_id, mapped] : id_map)
+            if (stored_id == id) target = mapped;
+        ins[g] = target;
+      });
+    });
+    P3D_CHECK_INPUT(bad_label < 0, paths.segmentation, ": semantic label outside 0..255 at voxel ", bad_label.load());
     if (fields & kHierarchy) {
       s.semantic3d_128 = max_pool_labels(s.semantic3d, 4, 2, 1);
       s.semantic3d_64 = max_pool_labels(s.semantic3d, 8, 4, 2);
@@ -384,7 +494,12 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
   }
 
   if (fields & kWeighting) {
-    s.weighting3d = read_volume(paths.weighting, vol, torch::kFloat32).flip({0, 1}).contiguous();
+    const io::NdArray w = read_volume(paths.weighting, vol);
+    s.weighting3d = empty_volume(vol, torch::kFloat32);
+    float* dst = s.weighting3d.data_ptr<float>();
+    dispatch_dtype(w, paths.weighting, [&](const auto* src) {
+      for_each_flipped(dims, [&](int64_t g, int64_t st) { dst[g] = static_cast<float>(src[st]); });
+    });
     if (fields & kHierarchy) {
       s.weighting3d_128 = trilinear_resize(s.weighting3d, 2);
       s.weighting3d_64 = trilinear_resize(s.weighting3d, 4);

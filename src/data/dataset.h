@@ -137,6 +137,10 @@ std::vector<Instance2d> instances_from_segmap(const uint32_t* segmap, int width,
 /// pipeline's choice): output pixel (x, y) takes input (floor((x + 0.5) * W / w), ...).
 std::vector<float> resize_nearest(const float* src, int width, int height, int new_width, int new_height);
 
+/// 3D max-pool of a [D0, D1, D2] uint8 label volume, equal to max_pool3d(kernel, stride, pad)
+/// (padding never wins); how the 128^3 / 64^3 label targets are made ((4, 2, 1) and (8, 4, 2)).
+torch::Tensor max_pool_labels(const torch::Tensor& labels, int64_t kernel, int64_t stride, int64_t pad);
+
 /// Reads the list file: one "scene/image" per line; blank lines and '#' comments skipped.
 std::vector<std::string> read_file_list(const std::string& path);
 

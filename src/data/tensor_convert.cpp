@@ -1,6 +1,9 @@
 // SPDX-License-Identifier: MIT
 #include "data/tensor_convert.h"
 
+#include <sys/mman.h>
+
+#include <cstdlib>
 #include <memory>
 
 #include "core/error.h"
@@ -31,6 +34,19 @@ torch::Tensor ndarray_to_tensor(io::NdArray&& array) {
   void* ptr = holder->data.data();
   return torch::from_blob(ptr, shape, [holder](void*) mutable { holder.reset(); },
                           torch::TensorOptions().dtype(type));
+}
+
+torch::Tensor empty_volume(const std::vector<int64_t>& shape, torch::ScalarType dtype) {
+  constexpr size_t kHuge = size_t{2} << 20;
+  int64_t numel = 1;
+  for (int64_t s : shape) numel *= s;
+  const size_t bytes = static_cast<size_t>(numel) * c10::elementSize(dtype);
+  if (bytes < kHuge) return torch::empty(shape, dtype);
+  const size_t rounded = (bytes + kHuge - 1) / kHuge * kHuge;
+  void* ptr = nullptr;
+  TORCH_CHECK(::posix_memalign(&ptr, kHuge, rounded) == 0, "cannot allocate ", rounded, " bytes");
+  (void)::madvise(ptr, rounded, MADV_HUGEPAGE);  // advisory: without THP, ordinary pages
+  return torch::from_blob(ptr, shape, [](void* p) { std::free(p); }, torch::TensorOptions().dtype(dtype));
 }
 
 io::NdArray tensor_to_ndarray(const torch::Tensor& tensor) {

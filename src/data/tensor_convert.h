@@ -12,6 +12,11 @@ namespace p3d::data {
 /// otherwise kInt64; bool becomes kBool.
 torch::Tensor ndarray_to_tensor(io::NdArray&& array);
 
+/// An uninitialised CPU tensor whose buffer is 2 MiB aligned and advised for transparent huge
+/// pages. First-touch page faults of fresh 64 MiB volumes cost ~0.4 s per volume on this kind of
+/// machine with 4 KiB pages, far more than the work done on them; huge pages remove most of it.
+torch::Tensor empty_volume(const std::vector<int64_t>& shape, torch::ScalarType dtype);
+
 /// Copies a CPU tensor (any supported dtype, made contiguous) into an NdArray.
 io::NdArray tensor_to_ndarray(const torch::Tensor& tensor);
 
