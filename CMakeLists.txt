@@ -21,13 +21,10 @@ find_package(PkgConfig REQUIRED)
 # module that is not installed and warn on every configure.
 pkg_check_modules(OPENEXR REQUIRED IMPORTED_TARGET OpenEXR)
 
-# Sources that do not need LibTorch: the fuzz build compiles only these.
+# The file readers and what they need: the fuzz build compiles only these (no LibTorch).
 file(GLOB P3D_BASE_SOURCES CONFIGURE_DEPENDS
-  ${CMAKE_SOURCE_DIR}/src/core/*.cpp
-  ${CMAKE_SOURCE_DIR}/src/io/*.cpp
-  ${CMAKE_SOURCE_DIR}/src/geometry/*.cpp)
-# Translation units that include LibTorch are kept few and named *_torch.cpp.
-list(FILTER P3D_BASE_SOURCES EXCLUDE REGEX ".*_torch\\.cpp$")
+  ${CMAKE_SOURCE_DIR}/src/core/atomic_file.cpp
+  ${CMAKE_SOURCE_DIR}/src/io/*.cpp)
 
 function(p3d_base_link target)
   target_include_directories(${target} PUBLIC ${CMAKE_SOURCE_DIR}/src)
