@@ -1,5 +1,7 @@
 // SPDX-License-Identifier: MIT
 #include <gtest/gtest.h>
+
+#include "test_util.h"
 #include <unistd.h>
 
 #include <filesystem>
@@ -22,14 +24,6 @@ std::string slurp(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
   return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
 }
-std::string message_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  return "<no InputError>";
-}
 }  // namespace
 
 TEST(AtomicFile, ReplacesOnlyOnSuccessAndLeavesNoTemporary) {
@@ -48,8 +42,8 @@ TEST(AtomicFile, ReplacesOnlyOnSuccessAndLeavesNoTemporary) {
   write_file_atomic(path, std::vector<uint8_t>{'o', 'k'});
   EXPECT_EQ(slurp(path), "ok");
   fs::remove(path);
-  EXPECT_NE(message_of([&] { read_file_bytes(path); }).find(path + ": file not found"), std::string::npos);
-  EXPECT_NE(message_of([&] { write_file_atomic("/nonexistent-dir/x.txt", std::string("x")); }).find("/nonexistent-dir/x.txt"),
+  EXPECT_NE(p3d::test::input_error_of([&] { read_file_bytes(path); }).find(path + ": file not found"), std::string::npos);
+  EXPECT_NE(p3d::test::input_error_of([&] { write_file_atomic("/nonexistent-dir/x.txt", std::string("x")); }).find("/nonexistent-dir/x.txt"),
             std::string::npos);
 }
 
@@ -71,16 +65,16 @@ TEST(Config, ErrorsNameTheFileAndKey) {
     f << "// comment\n{\"grid\": {\"voxel_size\": \"big\", \"dims\": [1, 2]}}\n";
   }
   const Config c = Config::load(path);
-  EXPECT_NE(message_of([&] { c.get_double("grid.voxel_size"); }).find(path + ": 'grid.voxel_size' must be a number"),
+  EXPECT_NE(p3d::test::input_error_of([&] { c.get_double("grid.voxel_size"); }).find(path + ": 'grid.voxel_size' must be a number"),
             std::string::npos);
-  EXPECT_NE(message_of([&] { c.get_int("grid.nope"); }).find("missing key 'grid.nope'"), std::string::npos);
-  EXPECT_NE(message_of([&] { c.get_int_list("grid.dims", 3); }).find("must have 3 entries, got 2"), std::string::npos);
+  EXPECT_NE(p3d::test::input_error_of([&] { c.get_int("grid.nope"); }).find("missing key 'grid.nope'"), std::string::npos);
+  EXPECT_NE(p3d::test::input_error_of([&] { c.get_int_list("grid.dims", 3); }).find("must have 3 entries, got 2"), std::string::npos);
   {
     std::ofstream f(path);
     f << "{\"grid\": ";
   }
-  EXPECT_NE(message_of([&] { Config::load(path); }).find("invalid JSON"), std::string::npos);
-  EXPECT_NE(message_of([&] { Config::load("no-such-config"); }).find("no-such-config: config not found"),
+  EXPECT_NE(p3d::test::input_error_of([&] { Config::load(path); }).find("invalid JSON"), std::string::npos);
+  EXPECT_NE(p3d::test::input_error_of([&] { Config::load("no-such-config"); }).find("no-such-config: config not found"),
             std::string::npos);
   fs::remove(path);
 }

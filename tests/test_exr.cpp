@@ -7,6 +7,8 @@
 #include <ImfOutputFile.h>
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include "test_util.h"
 #include <half.h>
 
 #include <cmath>
@@ -35,16 +37,7 @@ std::string temp_path(const std::string& name) {
   return dir + "/" + name;
 }
 
-template <class F>
-std::string input_error_of(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected InputError";
-  return "";
-}
+using p3d::test::input_error_of;
 
 uint32_t float_bits(float f) {
   uint32_t u = 0;

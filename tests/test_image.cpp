@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: MIT
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include "test_util.h"
 #include <png.h>
 #include <zlib.h>
 
@@ -29,17 +31,7 @@ std::string temp_path(const std::string& name) {
   return dir + "/" + name;
 }
 
-// Returns the InputError message of f(), or fails the test when f() does not throw one.
-template <class F>
-std::string input_error_of(F&& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  ADD_FAILURE() << "expected InputError";
-  return "";
-}
+using p3d::test::input_error_of;
 
 void put_be32(uint8_t* p, uint32_t v) {
   p[0] = static_cast<uint8_t>(v >> 24);

@@ -4,6 +4,8 @@
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
 
+#include "test_util.h"
+
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -51,14 +53,7 @@ NdArray fixture_array(DType dtype) {
   return a;
 }
 
-// Random contents for every dtype (bool as 0/1), bit patterns of floats included.
-NdArray random_array(DType dtype, std::vector<int64_t> shape, std::mt19937& rng) {
-  NdArray a(dtype, std::move(shape));
-  for (uint8_t& b : a.data) b = static_cast<uint8_t>(rng());
-  if (dtype == DType::kBool)
-    for (uint8_t& b : a.data) b &= 1;
-  return a;
-}
+using p3d::test::random_array;
 
 std::vector<uint8_t> file_bytes(const std::string& name) { return read_file_bytes(kDir + name); }
 

@@ -3,6 +3,8 @@
 
 #include <gmock/gmock.h>
 #include <gtest/gtest.h>
+
+#include "test_util.h"
 #include <unistd.h>
 
 #include <cstring>
@@ -34,13 +36,7 @@ std::string temp_path(const std::string& name) {
   return ::testing::TempDir() + "/p3d_npz_" + std::to_string(::getpid()) + "_" + name;
 }
 
-NdArray random_array(DType dtype, std::vector<int64_t> shape, std::mt19937& rng) {
-  NdArray a(dtype, std::move(shape));
-  for (uint8_t& b : a.data) b = static_cast<uint8_t>(rng());
-  if (dtype == DType::kBool)
-    for (uint8_t& b : a.data) b &= 1;
-  return a;
-}
+using p3d::test::random_array;
 
 uint32_t rd32(const std::vector<uint8_t>& b, size_t off) {
   return static_cast<uint32_t>(b[off]) | (static_cast<uint32_t>(b[off + 1]) << 8) |
@@ -57,17 +53,9 @@ void wr32(std::vector<uint8_t>& b, size_t off, uint32_t v) {
 size_t eocd_of(const std::vector<uint8_t>& z) { return z.size() - 22; }
 size_t central_of(const std::vector<uint8_t>& z) { return rd32(z, eocd_of(z) + 16); }
 
-std::string error_of(const std::function<void()>& f) {
-  try {
-    f();
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  return "no error";
-}
 
 std::string npz_error(const std::vector<uint8_t>& z, const std::string& name = "t.npz") {
-  return error_of([&] { decode_npz(z.data(), z.size(), name); });
+  return p3d::test::input_error_of([&] { decode_npz(z.data(), z.size(), name); });
 }
 
 std::vector<uint8_t> zip_of(const std::string& member, const std::vector<uint8_t>& content,
@@ -119,7 +107,7 @@ TEST(Npz, ReadsOneArrayByKey) {
     const NdArray b = read_npz_array(kDir + file, "b");
     EXPECT_EQ(b.ptr<int64_t>()[3], 1);
     EXPECT_EQ(read_npz_array(kDir + file, "b.npy").data, b.data);
-    const std::string err = error_of([&] { read_npz_array(kDir + file, "c"); });
+    const std::string err = p3d::test::input_error_of([&] { read_npz_array(kDir + file, "c"); });
     EXPECT_EQ(err, kDir + file + ": no array 'c' (available keys: a, b)");
   }
 }
@@ -218,7 +206,7 @@ TEST(Zip, WriterWithoutFinishWritesNothing) {
   {
     ZipWriter zip(path);
     zip.add("a", std::vector<uint8_t>{1, 2, 3}, ZipMethod::kStored);
-    EXPECT_THAT(error_of([&] { zip.add("a", std::vector<uint8_t>{}, ZipMethod::kStored); }),
+    EXPECT_THAT(p3d::test::input_error_of([&] { zip.add("a", std::vector<uint8_t>{}, ZipMethod::kStored); }),
                 HasSubstr("duplicate member name 'a'"));
   }
   EXPECT_FALSE(std::filesystem::exists(path));
@@ -307,7 +295,7 @@ TEST(Zip, CorruptDeflateData) {
   const size_t cd = central_of(z);
   const size_t data_start = 30 + 5;
   auto read_err = [](const std::vector<uint8_t>& bytes) {
-    return error_of([&] { ZipReader(bytes.data(), bytes.size(), "d.zip").read("t.txt"); });
+    return p3d::test::input_error_of([&] { ZipReader(bytes.data(), bytes.size(), "d.zip").read("t.txt"); });
   };
   // Declared size larger / smaller than the stream's real content.
   std::vector<uint8_t> bad = z;
@@ -377,16 +365,16 @@ TEST(Npz, MemberErrorsNameArchiveAndMember) {
 
 TEST(Npz, MissingFilesNameThePath) {
   const std::string missing = kDir + "no_such.npz";
-  EXPECT_EQ(error_of([&] { read_npz(missing); }), missing + ": file not found");
-  EXPECT_EQ(error_of([&] { read_npz_array(missing, "a"); }), missing + ": file not found");
-  EXPECT_THAT(error_of([&] { read_npz(kDir); }), HasSubstr("is a directory"));
+  EXPECT_EQ(p3d::test::input_error_of([&] { read_npz(missing); }), missing + ": file not found");
+  EXPECT_EQ(p3d::test::input_error_of([&] { read_npz_array(missing, "a"); }), missing + ": file not found");
+  EXPECT_THAT(p3d::test::input_error_of([&] { read_npz(kDir); }), HasSubstr("is a directory"));
 }
 
 TEST(Npz, EmptyArchive) {
   const std::string path = temp_path("empty.npz");
   write_npz(path, std::vector<NpzMember>{}, true);
   EXPECT_TRUE(read_npz(path).empty());
-  EXPECT_EQ(error_of([&] { read_npz_array(path, "a"); }),
+  EXPECT_EQ(p3d::test::input_error_of([&] { read_npz_array(path, "a"); }),
             path + ": no array 'a' (available keys: none)");
   std::filesystem::remove(path);
 }
@@ -398,9 +386,9 @@ TEST(Npz, FailedWriteKeepsTheOldFile) {
   const std::vector<uint8_t> before = read_file_bytes(path);
   NdArray bad(DType::kFloat32, {4});
   bad.data.resize(3);
-  EXPECT_THAT(error_of([&] { write_npz(path, {{"g", &good, false}, {"bad", &bad, false}}, true); }),
+  EXPECT_THAT(p3d::test::input_error_of([&] { write_npz(path, {{"g", &good, false}, {"bad", &bad, false}}, true); }),
               HasSubstr(path + ": key 'bad': npy header: array data has 3 bytes"));
-  EXPECT_THAT(error_of([&] { write_npz(path, {{"g", &good, false}, {"g", &good, false}}, true); }),
+  EXPECT_THAT(p3d::test::input_error_of([&] { write_npz(path, {{"g", &good, false}, {"g", &good, false}}, true); }),
               HasSubstr(path + ": duplicate key 'g'"));
   EXPECT_EQ(read_file_bytes(path), before);
   for (const auto& entry : std::filesystem::directory_iterator(::testing::TempDir()))

@@ -100,7 +100,9 @@ int64_t NdArray::numel() const {
   return n;
 }
 
-std::string NdArray::shape_string() const {
+std::string NdArray::shape_string() const { return io::shape_string(shape); }
+
+std::string shape_string(const std::vector<int64_t>& shape) {
   std::string s = "(";
   for (size_t i = 0; i < shape.size(); ++i) {
     if (i) s += ", ";
@@ -161,11 +163,8 @@ NdArray NdArray::cast(DType to) const {
 }
 
 void check_shape(const NdArray& a, const std::vector<int64_t>& expected, const std::string& what) {
-  if (a.shape != expected) {
-    NdArray e;
-    e.shape = expected;
-    throw InputError(str_cat(what, ": expected shape ", e.shape_string(), ", got ", a.shape_string()));
-  }
+  if (a.shape != expected)
+    throw InputError(str_cat(what, ": expected shape ", shape_string(expected), ", got ", a.shape_string()));
 }
 
 }  // namespace p3d::io

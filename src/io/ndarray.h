@@ -90,6 +90,9 @@ void NdArray::check_type() const {
                              dtype_name(dtype_of<T>())));
 }
 
+/// numpy's repr of a shape: "(240, 320, 2)", "(5,)", "()".
+std::string shape_string(const std::vector<int64_t>& shape);
+
 /// Throws InputError("<what>: expected shape (a, b), got (c, d)") unless shapes match.
 void check_shape(const NdArray& a, const std::vector<int64_t>& expected, const std::string& what);
 

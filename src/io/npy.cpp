@@ -229,15 +229,6 @@ DescrInfo parse_descr(const std::string& descr, const std::string& name) {
   return {dtype, order == '>' && size > 1};
 }
 
-std::string shape_repr(const std::vector<int64_t>& shape) {
-  std::string s = "(";
-  for (size_t i = 0; i < shape.size(); ++i) {
-    if (i) s += ", ";
-    s += std::to_string(shape[i]);
-  }
-  if (shape.size() == 1) s += ",";
-  return s + ")";
-}
 
 // Product of the non-zero dimensions (so that NdArray::numel() can never overflow, whatever
 // the order of the factors), or -1 when it exceeds int64.
@@ -426,11 +417,11 @@ NdArray decode_npy_stream(const std::function<void(uint8_t* dst, size_t n)>& rea
 
   const uint64_t available = total_size - prelude - header_len;
   const int64_t nonzero = checked_nonzero_product(shape);
-  P3D_CHECK_INPUT(nonzero >= 0, name, ": shape ", shape_repr(shape), " is too large");
+  P3D_CHECK_INPUT(nonzero >= 0, name, ": shape ", shape_string(shape), " is too large");
   const bool empty = std::find(shape.begin(), shape.end(), 0) != shape.end();
   const uint64_t numel = empty ? 0 : static_cast<uint64_t>(nonzero);
   P3D_CHECK_INPUT(numel <= available / elem && numel * elem == available, name,
-                  ": data size mismatch: shape ", shape_repr(shape), " of '", descr, "' needs ",
+                  ": data size mismatch: shape ", shape_string(shape), " of '", descr, "' needs ",
                   numel <= std::numeric_limits<uint64_t>::max() / elem
                       ? str_cat(numel * elem, " bytes")
                       : std::string("more than 2^64 bytes"),
@@ -500,16 +491,16 @@ NdArray read_npy(const std::string& path) {
 namespace {
 void check_array(const NdArray& arr, const char* what) {
   for (int64_t d : arr.shape)
-    P3D_CHECK_INPUT(d >= 0, what, ": negative dimension in shape ", shape_repr(arr.shape));
+    P3D_CHECK_INPUT(d >= 0, what, ": negative dimension in shape ", shape_string(arr.shape));
   const int64_t nonzero = checked_nonzero_product(arr.shape);
-  P3D_CHECK_INPUT(nonzero >= 0, what, ": shape ", shape_repr(arr.shape), " is too large");
+  P3D_CHECK_INPUT(nonzero >= 0, what, ": shape ", shape_string(arr.shape), " is too large");
   const bool empty = std::find(arr.shape.begin(), arr.shape.end(), 0) != arr.shape.end();
   const uint64_t numel = empty ? 0 : static_cast<uint64_t>(nonzero);
   const size_t elem = dtype_size(arr.dtype);
   P3D_CHECK_INPUT(numel <= std::numeric_limits<uint64_t>::max() / elem &&
                       numel * elem == arr.data.size(),
                   what, ": array data has ", arr.data.size(), " bytes, shape ",
-                  shape_repr(arr.shape), " of ", dtype_name(arr.dtype), " needs ", numel,
+                  shape_string(arr.shape), " of ", dtype_name(arr.dtype), " needs ", numel,
                   " elements");
 }
 }  // namespace
@@ -518,7 +509,7 @@ std::vector<uint8_t> npy_header_bytes(const NdArray& arr, bool fortran_order) {
   check_array(arr, "npy header");
   std::string dict = str_cat("{'descr': '", npy_descr(arr.dtype),
                              "', 'fortran_order': ", fortran_order ? "True" : "False",
-                             ", 'shape': ", shape_repr(arr.shape), ", }");
+                             ", 'shape': ", shape_string(arr.shape), ", }");
   // numpy leaves room to grow the (first, or last for Fortran) axis in place.
   if (!arr.shape.empty()) {
     const size_t digits =
