@@ -56,7 +56,9 @@ find_package(nlohmann_json 3.9 REQUIRED)
 find_package(CLI11 REQUIRED)
 
 file(GLOB_RECURSE P3D_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/*.cpp)
-list(FILTER P3D_SOURCES EXCLUDE REGEX ".*/src/cli/main\\.cpp$")
+list(FILTER P3D_SOURCES EXCLUDE REGEX ".*/src/cli/.*")
+# Subcommands register themselves statically: they are compiled into the executable.
+file(GLOB P3D_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/cli/*.cpp)
 
 add_library(panoptic3d_lib STATIC ${P3D_SOURCES})
 p3d_base_link(panoptic3d_lib)
@@ -64,7 +66,7 @@ target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nl
 target_compile_options(panoptic3d_lib PRIVATE -Wall -Wextra)
 target_compile_definitions(panoptic3d_lib PUBLIC P3D_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 
-add_executable(panoptic3d src/cli/main.cpp)
+add_executable(panoptic3d ${P3D_CLI_SOURCES})
 target_link_libraries(panoptic3d PRIVATE panoptic3d_lib)
 
 # The generic reference BLAS makes every GEMM ~30x slower: say so at configure time.

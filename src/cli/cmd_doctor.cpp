@@ -7,6 +7,8 @@
 
 namespace p3d::cli {
 
+namespace {
+
 Command add_doctor(CLI::App& app) {
   auto* cmd = app.add_subcommand("doctor", "Check the installation: BLAS behind LibTorch and its GEMM throughput");
   return {cmd, []() {
@@ -20,5 +22,9 @@ Command add_doctor(CLI::App& app) {
     return ok ? 0 : 1;
   }};
 }
+
+}  // namespace
+
+P3D_REGISTER_COMMAND("doctor", add_doctor);
 
 }  // namespace p3d::cli

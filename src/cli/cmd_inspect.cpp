@@ -10,6 +10,8 @@
 
 namespace p3d::cli {
 
+namespace {
+
 Command add_inspect(CLI::App& app) {
   auto* cmd = app.add_subcommand("inspect", "Summarise one sample of a dataset in the preprocessed format (JSON + PLY files)");
   struct Args {
@@ -38,5 +40,9 @@ Command add_inspect(CLI::App& app) {
     return 0;
   }};
 }
+
+}  // namespace
+
+P3D_REGISTER_COMMAND("inspect", add_inspect);
 
 }  // namespace p3d::cli

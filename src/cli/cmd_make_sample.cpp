@@ -7,6 +7,8 @@
 
 namespace p3d::cli {
 
+namespace {
+
 Command add_make_sample(CLI::App& app) {
   auto* cmd = app.add_subcommand(
       "make-sample", "Write a small dataset of analytic box rooms in the preprocessed 3D-Front format");
@@ -25,5 +27,9 @@ Command add_make_sample(CLI::App& app) {
     return 0;
   }};
 }
+
+}  // namespace
+
+P3D_REGISTER_COMMAND("make-sample", add_make_sample);
 
 }  // namespace p3d::cli

@@ -3,6 +3,9 @@
 
 #include <CLI/CLI.hpp>
 #include <functional>
+#include <string>
+#include <utility>
+#include <vector>
 
 namespace p3d::cli {
 
@@ -13,8 +16,19 @@ struct Command {
   std::function<int()> run;
 };
 
-Command add_inspect(CLI::App& app);
-Command add_make_sample(CLI::App& app);
-Command add_doctor(CLI::App& app);
+using CommandFactory = Command (*)(CLI::App& app);
+
+/// All registered subcommands, sorted by name (so --help lists them alphabetically).
+std::vector<std::pair<std::string, CommandFactory>>& command_registry();
+
+/// Registers a subcommand from its own translation unit (src/cli/cmd_<name>.cpp), so adding a
+/// command touches no shared file. The CLI sources are compiled into the executable itself,
+/// not the library, so the static registrations are never dropped by the linker.
+struct RegisterCommand {
+  RegisterCommand(const char* name, CommandFactory factory);
+};
+
+#define P3D_REGISTER_COMMAND(name, factory) \
+  static const ::p3d::cli::RegisterCommand p3d_register_command_##factory(name, factory)
 
 }  // namespace p3d::cli

@@ -3,6 +3,7 @@
 // failure into one line on stderr: exit 2 for bad usage or input, 1 for internal errors.
 #include <c10/util/Exception.h>
 
+#include <algorithm>
 #include <iostream>
 #include <vector>
 
@@ -13,12 +14,27 @@ namespace {
 std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
 }  // namespace
 
+namespace p3d::cli {
+
+std::vector<std::pair<std::string, CommandFactory>>& command_registry() {
+  static std::vector<std::pair<std::string, CommandFactory>> registry;
+  return registry;
+}
+
+RegisterCommand::RegisterCommand(const char* name, CommandFactory factory) {
+  auto& r = command_registry();
+  r.emplace_back(name, factory);
+  std::sort(r.begin(), r.end(), [](const auto& a, const auto& b) { return a.first < b.first; });
+}
+
+}  // namespace p3d::cli
+
 int main(int argc, char** argv) {
   CLI::App app{"panoptic3d: panoptic 3D scene reconstruction from a single RGB image", "panoptic3d"};
   app.set_version_flag("--version", std::string("panoptic3d ") + P3D_VERSION);
   app.require_subcommand(1);
-  const std::vector<p3d::cli::Command> commands{p3d::cli::add_inspect(app), p3d::cli::add_make_sample(app),
-                                                p3d::cli::add_doctor(app)};
+  std::vector<p3d::cli::Command> commands;
+  for (const auto& [name, factory] : p3d::cli::command_registry()) commands.push_back(factory(app));
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
