@@ -60,7 +60,24 @@ list(FILTER P3D_SOURCES EXCLUDE REGEX ".*/src/cli/.*")
 # Subcommands register themselves statically: they are compiled into the executable.
 file(GLOB P3D_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/cli/*.cpp)
 
-add_library(panoptic3d_lib STATIC ${P3D_SOURCES})
+# The browser viewer's assets (three.js from viewer/node_modules, installed by scripts/setup.sh
+# with npm ci) are embedded into the library as strings.
+set(P3D_THREE_JS ${CMAKE_SOURCE_DIR}/viewer/node_modules/three/build/three.module.min.js)
+set(P3D_VIEWER_ASSETS ${CMAKE_BINARY_DIR}/generated/viewer_assets.cpp)
+set(P3D_VIEWER_INPUTS ${CMAKE_SOURCE_DIR}/viewer/viewer.html ${CMAKE_SOURCE_DIR}/viewer/viewer.js
+    ${CMAKE_SOURCE_DIR}/cmake/embed_viewer.cmake)
+if(EXISTS ${P3D_THREE_JS})
+  list(APPEND P3D_VIEWER_INPUTS ${P3D_THREE_JS})
+else()
+  message(WARNING "viewer/node_modules/three is missing: `panoptic3d view` will say it is unavailable. Run scripts/setup.sh (npm ci in viewer/).")
+endif()
+add_custom_command(OUTPUT ${P3D_VIEWER_ASSETS}
+  COMMAND ${CMAKE_COMMAND} -DOUT=${P3D_VIEWER_ASSETS} -DTEMPLATE=${CMAKE_SOURCE_DIR}/viewer/viewer.html
+          -DAPP=${CMAKE_SOURCE_DIR}/viewer/viewer.js -DTHREE=${P3D_THREE_JS} -P ${CMAKE_SOURCE_DIR}/cmake/embed_viewer.cmake
+  DEPENDS ${P3D_VIEWER_INPUTS}
+  COMMENT "Embedding the viewer assets")
+
+add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS})
 p3d_base_link(panoptic3d_lib)
 target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS})
 target_compile_options(panoptic3d_lib PRIVATE -Wall -Wextra)
@@ -88,6 +105,12 @@ if(P3D_BUILD_TESTS)
   add_dependencies(panoptic3d_tests panoptic3d)
   include(GoogleTest)
   gtest_discover_tests(panoptic3d_tests DISCOVERY_TIMEOUT 120)
+  # The viewer in a real browser: Debian's chromium driven by playwright-core (scripts/setup.sh
+  # installs both). No silent skip: the test fails when either is missing.
+  add_test(NAME viewer.browser
+           COMMAND bash ${CMAKE_SOURCE_DIR}/tests/viewer/run.sh $<TARGET_FILE:panoptic3d>
+           WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
+  set_tests_properties(viewer.browser PROPERTIES TIMEOUT 300)
 endif()
 
 if(P3D_BUILD_BENCH)

@@ -30,7 +30,9 @@ demo: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	@mkdir -p $(DEMO_OUT)
 	$(BUILD)/panoptic3d inspect --data-root $(SAMPLE_ROOT) --sample $(SAMPLE) --json $(DEMO_OUT)/inspect.json --out $(DEMO_OUT)
+	$(BUILD)/panoptic3d view $(DEMO_OUT) --out $(DEMO_OUT)/viewer.html
 	@echo "demo: summary in $(DEMO_OUT)/inspect.json, point clouds in $(DEMO_OUT)/*.ply"
+	@echo "demo: open $(CURDIR)/$(DEMO_OUT)/viewer.html in a browser"
 
 test: build
 	cd $(BUILD) && ctest --output-on-failure -j$(JOBS)

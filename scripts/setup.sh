@@ -14,18 +14,37 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   # libFuzzer targets (make fuzz)
   clang libclang-rt-14-dev
+  # the viewer's browser test (headless, driven by playwright-core)
+  chromium
 )
+# The viewer embeds three.js from npm: Node.js and npm from Debian unless a node is already there.
+command -v node >/dev/null 2>&1 || packages+=(nodejs npm)
+
+here=$(cd "$(dirname "$0")/.." && pwd)
+
+# npm packages of the viewer (three.js, playwright-core), pinned by viewer/package-lock.json.
+install_npm_packages() {
+  local dir="$here/viewer"
+  if [[ ! -f "$dir/node_modules/.package-lock.json" || "$dir/package-lock.json" -nt "$dir/node_modules/.package-lock.json" ]]; then
+    echo "setup: npm ci in viewer/"
+    (cd "$dir" && npm ci --no-audit --no-fund --loglevel=error >/dev/null)
+  fi
+}
 
 missing=()
 for p in "${packages[@]}"; do
   status=$(dpkg-query -W -f='${Status}' "$p" 2>/dev/null || true)
   [[ "$status" == "install ok installed" ]] || missing+=("$p")
 done
-[[ ${#missing[@]} -eq 0 ]] && exit 0
+if [[ ${#missing[@]} -eq 0 ]]; then
+  install_npm_packages
+  exit 0
+fi
 
 echo "setup: installing ${missing[*]}"
 if [[ $(id -u) -eq 0 ]]; then sudo=(); else sudo=(sudo); fi
 export DEBIAN_FRONTEND=noninteractive
 "${sudo[@]}" apt-get update -qq
 "${sudo[@]}" apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+install_npm_packages
 echo "setup: done"

@@ -36,7 +36,7 @@ Command add_inspect(CLI::App& app) {
               << summary["surface_voxels"] << " surface voxels, back-projection hit rate "
               << summary["backprojection_hit_rate"] << "\n"
               << "  summary: " << args->json_path << "\n";
-    for (const auto& f : summary["files"]) std::cout << "  ply:     " << f.get<std::string>() << "\n";
+    for (const auto& f : summary["files"]) std::cout << "  wrote:   " << f.get<std::string>() << "\n";
     return 0;
   }};
 }

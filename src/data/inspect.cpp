@@ -3,10 +3,12 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <map>
 
 #include "core/atomic_file.h"
 #include "core/labels.h"
+#include "io/image.h"
 #include "io/mesh.h"
 #include "io/ply.h"
 
@@ -109,10 +111,19 @@ nlohmann::json inspect_sample(const Dataset& dataset, size_t index, const std::s
                {"pad", {grid.pad()[0], grid.pad()[1], grid.pad()[2]}},
                {"index_offset", {go.index_offset[0], go.index_offset[1], go.index_offset[2]}}};
 
+  // The input image and camera, for the viewer's picture-in-picture and frustum.
+  io::Image8 input(static_cast<int>(s.color_u8.size(1)), static_cast<int>(s.color_u8.size(0)), 3);
+  std::memcpy(input.data.data(), s.color_u8.contiguous().data_ptr<uint8_t>(), input.data.size());
+  io::write_png(out_dir + "/input.png", input);
+  const nlohmann::json camera = {{"fx", s.intrinsics.fx},       {"fy", s.intrinsics.fy},
+                                 {"cx", s.intrinsics.cx},       {"cy", s.intrinsics.cy},
+                                 {"width", s.intrinsics.width}, {"height", s.intrinsics.height}};
+  write_file_atomic(out_dir + "/camera.json", camera.dump(2) + "\n");
   io::write_ply(out_dir + "/gt_semantic.ply", by_class);
   io::write_ply(out_dir + "/gt_instance.ply", by_instance);
   io::write_ply(out_dir + "/depth_points.ply", cloud);
-  j["files"] = {out_dir + "/gt_semantic.ply", out_dir + "/gt_instance.ply", out_dir + "/depth_points.ply"};
+  j["files"] = {out_dir + "/gt_semantic.ply", out_dir + "/gt_instance.ply", out_dir + "/depth_points.ply",
+                out_dir + "/input.png", out_dir + "/camera.json"};
   return j;
 }
 

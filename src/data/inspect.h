@@ -17,7 +17,8 @@ namespace p3d::data {
 /// plus name, dataset, grid {min_corner, dims, pad}.
 /// Writes into `out_dir`: gt_semantic.ply and gt_instance.ply (surface voxel centres in camera
 /// space, metres, coloured by class / instance, with semantic and instance properties) and
-/// depth_points.ply (back-projected 160x120 depth, coloured by the image). Returns the JSON.
+/// depth_points.ply (back-projected 160x120 depth, coloured by the image), input.png (the RGB) and
+/// camera.json (its intrinsics: fx, fy, cx, cy, width, height), for the viewer. Returns the JSON.
 nlohmann::json inspect_sample(const Dataset& dataset, size_t index, const std::string& out_dir);
 
 }  // namespace p3d::data
