@@ -142,6 +142,7 @@ async function main() {
   // Ground truth vs prediction side by side when both are present.
   const isGt = (l) => /^gt[_-]/.test(l.name), isPred = (l) => /^pred/.test(l.name);
   const sideBySide = layers.some(isGt) && layers.some(isPred);
+  status.sideBySide = sideBySide;
   const container = document.getElementById('view');
   const renderer = new THREE.WebGLRenderer({ antialias: true, preserveDrawingBuffer: true });
   renderer.setPixelRatio(window.devicePixelRatio);

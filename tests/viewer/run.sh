@@ -16,5 +16,9 @@ printf 'ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty floa
 printf 'ply\nformat ascii 1.0\nelement vertex 5\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 1\n1 0 1\n' > "$work/bad/wrong_count.ply"
 cp "$work/good/depth_points.ply" "$work/bad/"
 "$cli" view "$work/bad" --out "$work/bad.html" >/dev/null
+mkdir -p "$work/split"
+cp "$work/good/gt_semantic.ply" "$work/split/gt_semantic.ply"
+cp "$work/good/gt_instance.ply" "$work/split/pred_instance.ply"
+"$cli" view "$work/split" --out "$work/split.html" >/dev/null
 mkdir -p "${P3D_VIEWER_SHOTS:-$work/shots}"
-node "$root/tests/viewer/viewer_test.mjs" "$work/good.html" "$work/summary.json" "$work/bad.html" "${P3D_VIEWER_SHOTS:-$work/shots}"
+node "$root/tests/viewer/viewer_test.mjs" "$work/good.html" "$work/summary.json" "$work/bad.html" "$work/split.html" "${P3D_VIEWER_SHOTS:-$work/shots}"

@@ -1,8 +1,9 @@
 // SPDX-License-Identifier: MIT
 // The viewer in a real browser (Debian's chromium, headless, driven by playwright-core):
-//   node viewer_test.mjs GOOD.html SUMMARY.json BAD.html SHOT_DIR
+//   node viewer_test.mjs GOOD.html SUMMARY.json BAD.html SPLIT.html SHOT_DIR
 // GOOD.html: viewer of `inspect` output; SUMMARY.json: that inspect's JSON (the classes present);
-// BAD.html: viewer of a folder with broken PLY files. Screenshots are written to SHOT_DIR.
+// BAD.html: viewer of a folder with broken PLY files; SPLIT.html: a folder with gt_* and pred_*
+// layers. Screenshots are written to SHOT_DIR.
 import { createRequire } from 'node:module';
 import { readFileSync, writeFileSync } from 'node:fs';
 import { inflateSync } from 'node:zlib';
@@ -10,7 +11,7 @@ import { pathToFileURL } from 'node:url';
 
 const require = createRequire(new URL('../../viewer/package.json', import.meta.url));
 const { chromium } = require('playwright-core');
-const [good, summaryPath, bad, shotDir] = process.argv.slice(2);
+const [good, summaryPath, bad, split, shotDir] = process.argv.slice(2);
 
 // Minimal PNG decoder for the screenshots (8-bit RGB/RGBA, not interlaced).
 function decodePng(buf) {
@@ -110,6 +111,20 @@ try {
         JSON.stringify(badErrors));
   const badShot = decodePng(await badPage.screenshot({ path: `${shotDir}/bad.png` }));
   check('bad page is not blank', distinctColours(badShot) >= 10, 'blank');
+
+  const splitPage = await browser.newPage({ viewport: { width: 1000, height: 640 } });
+  await splitPage.goto(pathToFileURL(split).href);
+  await splitPage.waitForFunction(() => window.p3dViewer && window.p3dViewer.ready, null, { timeout: 60000 });
+  check('gt and pred layers are shown side by side', await splitPage.evaluate(() => window.p3dViewer.sideBySide), 'not split');
+  const both = decodePng(await splitPage.locator('#view canvas').screenshot({ path: `${shotDir}/split.png` }));
+  const half = (img, right) => {
+    const w = img.width / 2, out = { width: w, height: img.height, channels: img.channels, data: Buffer.alloc(w * img.height * img.channels) };
+    for (let y = 0; y < img.height; ++y)
+      img.data.copy(out.data, y * w * img.channels, (y * img.width + (right ? w : 0)) * img.channels, (y * img.width + (right ? 2 * w : w)) * img.channels);
+    return out;
+  };
+  check('both halves of the split view show geometry', distinctColours(half(both, false)) >= 20 && distinctColours(half(both, true)) >= 20,
+        `${distinctColours(half(both, false))} | ${distinctColours(half(both, true))} colours`);
 } finally {
   await browser.close();
 }
