@@ -1,0 +1,227 @@
+// SPDX-License-Identifier: MIT
+// Sparse convolution throughput on a realistic surface band (all voxels within 3 voxels of the
+// surfaces of a few boxes and planes in a 256^3 grid), against baselines measured in the same run:
+//   - a plain torch::mm doing the same FLOPs, in the thin shape of the per-offset GEMMs
+//     ([pairs, C] x [C, C]) and as a square GEMM (the machine's GEMM peak);
+//   - dense conv3d on the whole 256^3 grid for the same layer (run once, it takes seconds).
+// Also the kernel-map build time and memory, and the time per voxel from 10k to 1M voxels.
+//
+// Counters: N voxels, pairs (active (in, out, offset) triples), GFLOPs = useful FLOPs
+// 2 * pairs * C_in * C_out (x3 for forward+backward: output, input and weight gradients) per second,
+// of_thin_mm / of_square_mm = that rate over the GEMM baselines, x_dense = dense time / this time.
+#include <benchmark/benchmark.h>
+#include <torch/torch.h>
+
+#include <chrono>
+#include <cmath>
+#include <map>
+
+#include "core/blas_check.h"
+#include "sparse/ops.h"
+
+namespace {
+
+using namespace p3d::sparse;
+
+constexpr int64_t kGrid = 256;
+constexpr double kBand = 3.0;
+
+// Unsigned distance from voxel centres to the surface of an axis-aligned box [lo, hi].
+torch::Tensor box_distance(const torch::Tensor& x, const torch::Tensor& y, const torch::Tensor& z,
+                           std::array<double, 3> lo, std::array<double, 3> hi) {
+  const torch::Tensor* p[3] = {&x, &y, &z};
+  torch::Tensor outside = torch::zeros_like(x), inside = torch::full_like(x, 1e9);
+  for (int a = 0; a < 3; ++a) {
+    torch::Tensor d = torch::maximum(lo[a] - *p[a], *p[a] - hi[a]);  // > 0 outside on this axis
+    outside = outside + torch::clamp_min(d, 0).pow(2);
+    inside = torch::minimum(inside, -d);
+  }
+  torch::Tensor is_inside = outside == 0;
+  return torch::where(is_inside, inside.clamp_min(0), outside.sqrt());
+}
+
+// The band scene: a floor, two walls (clipped planes) and three boxes of furniture size.
+torch::Tensor surface_band_coords() {
+  auto r = torch::arange(kGrid, torch::kFloat) + 0.5f;
+  auto grids = torch::meshgrid({r, r, r}, "ij");
+  const auto &x = grids[0], &y = grids[1], &z = grids[2];
+  torch::Tensor d = torch::full_like(x, 1e9);
+  // floor (y = 200) and two walls, each a thin box = a clipped plane
+  d = torch::minimum(d, box_distance(x, y, z, {40, 200, 40}, {200, 200, 200}));
+  d = torch::minimum(d, box_distance(x, y, z, {40, 90, 200}, {200, 200, 200}));
+  d = torch::minimum(d, box_distance(x, y, z, {40, 120, 40}, {40, 200, 200}));
+  // furniture
+  d = torch::minimum(d, box_distance(x, y, z, {70, 160, 80}, {110, 200, 130}));
+  d = torch::minimum(d, box_distance(x, y, z, {130, 150, 140}, {170, 200, 190}));
+  d = torch::minimum(d, box_distance(x, y, z, {150, 175, 60}, {185, 200, 100}));
+  torch::Tensor idx = (d <= kBand).nonzero();
+  return torch::cat({torch::zeros({idx.size(0), 1}, torch::kLong), idx}, 1).to(torch::kInt);
+}
+
+const torch::Tensor& band_coords() {
+  static const torch::Tensor c = surface_band_coords();
+  return c;
+}
+
+// Best-of-n seconds of f().
+template <class F>
+double best_seconds(F&& f, int reps) {
+  double best = 1e30;
+  for (int i = 0; i < reps; ++i) {
+    auto t0 = std::chrono::steady_clock::now();
+    f();
+    best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+  }
+  return best;
+}
+
+// GFLOP/s of torch::mm [m, k] x [k, n].
+double mm_gflops(int64_t m, int64_t k, int64_t n) {
+  auto a = torch::randn({m, k}), b = torch::randn({k, n});
+  auto c = torch::empty({m, n});
+  torch::mm_out(c, a, b);
+  const double s = best_seconds([&] { torch::mm_out(c, a, b); }, 5);
+  return 2.0 * m * k * n / s * 1e-9;
+}
+
+std::map<int64_t, double>& dense_seconds() {  // by channels
+  static std::map<int64_t, double> m;
+  return m;
+}
+
+void BM_DenseConv3d256(benchmark::State& state) {
+  const int64_t c = state.range(0);
+  torch::NoGradGuard guard;
+  auto x = torch::randn({1, c, kGrid, kGrid, kGrid});
+  auto w = torch::randn({c, c, 3, 3, 3});
+  for (auto _ : state) {
+    auto t0 = std::chrono::steady_clock::now();
+    auto y = torch::conv3d(x, w, {}, 1, 1);
+    benchmark::DoNotOptimize(y.data_ptr<float>());
+    dense_seconds()[c] = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+  state.counters["GFLOPs"] = 2.0 * 27 * c * c * kGrid * kGrid * kGrid / dense_seconds()[c] * 1e-9;
+}
+
+// args: channels, backward (0/1), algorithm (0 auto, 1 fused, 2 per-offset)
+void BM_SparseConv3x3(benchmark::State& state) {
+  const int64_t c = state.range(0);
+  const bool backward = state.range(1) != 0;
+  const auto algo = static_cast<ConvAlgorithm>(state.range(2));
+  torch::manual_seed(0);
+  const torch::Tensor& coords = band_coords();
+  SparseTensor x = SparseTensor::from_coordinates(coords, torch::randn({coords.size(0), c}));
+  auto w = torch::randn({27, c, c}) * 0.1;
+  auto f = x.features();
+  if (backward) {
+    f.requires_grad_(true);
+    w.requires_grad_(true);
+  }
+  auto map = x.manager()->kernel_map(x.coordinate_set(), x.coordinate_set(), 3, false);
+  auto run = [&] {
+    auto y = conv_features(f, w, map, algo);
+    if (backward) {
+      y.backward(torch::ones_like(y));
+      f.mutable_grad().reset();
+      w.mutable_grad().reset();
+    }
+    benchmark::DoNotOptimize(y.data_ptr<float>());
+  };
+  run();  // warm-up
+  double total = 0;
+  for (auto _ : state) {
+    auto t0 = std::chrono::steady_clock::now();
+    run();
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    total += s;
+    state.SetIterationTime(s);
+  }
+  const double per = total / state.iterations();
+  const double flops = 2.0 * map->pairs() * c * c * (backward ? 3 : 1);
+  const double gflops = flops / per * 1e-9;
+  const double thin = mm_gflops(map->pairs(), c, c);
+  const int64_t sq = static_cast<int64_t>(std::cbrt(map->pairs() * static_cast<double>(c * c)));
+  const double square = mm_gflops(sq, sq, sq);
+  state.counters["N"] = static_cast<double>(x.size());
+  state.counters["pairs"] = static_cast<double>(map->pairs());
+  state.counters["GFLOPs"] = gflops;
+  state.counters["thin_mm_GFLOPs"] = thin;
+  state.counters["square_mm_GFLOPs"] = square;
+  state.counters["of_thin_mm"] = gflops / thin;
+  state.counters["of_square_mm"] = gflops / square;
+  if (!backward && dense_seconds().count(c)) state.counters["x_dense"] = dense_seconds()[c] / per;
+}
+
+// Kernel-map build (3x3x3 stride 1 and stride 2) on the band, fresh coordinate set each time.
+void BM_KernelMapBuild(benchmark::State& state) {
+  const int64_t stride = state.range(0);
+  const torch::Tensor& coords = band_coords();
+  int64_t bytes = 0, hash_bytes = 0, n_out = 0;
+  for (auto _ : state) {
+    CoordinateSetPtr in = make_coordinate_set(coords, 1);
+    CoordinateManager manager;
+    CoordinateSetPtr out = stride == 1 ? in : manager.downsample(in, stride);
+    KernelMapPtr map = manager.kernel_map(in, out, 3, false);
+    bytes = map->memory_bytes();
+    hash_bytes = in->hash.memory_bytes();
+    n_out = out->size();
+    benchmark::DoNotOptimize(map.get());
+  }
+  state.counters["N"] = static_cast<double>(coords.size(0));
+  state.counters["N_out"] = static_cast<double>(n_out);
+  state.counters["map_MiB"] = bytes / 1048576.0;
+  state.counters["hash_MiB"] = hash_bytes / 1048576.0;
+}
+
+// Stacked plane bands (6 layers each) of n voxels in total, rows in scan order.
+torch::Tensor plane_stack(int64_t n) {
+  const int64_t per_layer = kGrid * kGrid;
+  auto i = torch::arange(n, torch::kLong);
+  auto layer = torch::div(i, per_layer, "floor");
+  auto rest = i - layer * per_layer;
+  auto plane = torch::div(layer, 6, "floor");
+  auto yy = 8 + plane * 16 + (layer - plane * 6);
+  return torch::stack({torch::zeros_like(i), torch::div(rest, kGrid, "floor"), yy, rest % kGrid}, 1)
+      .to(torch::kInt);
+}
+
+// Forward 3x3x3, C = 32 (map build + conv), time per voxel vs N.
+void BM_Scaling(benchmark::State& state) {
+  const int64_t n = state.range(0), c = 32;
+  torch::NoGradGuard guard;
+  torch::manual_seed(0);
+  torch::Tensor coords = plane_stack(n);
+  auto f = torch::randn({n, c}), w = torch::randn({27, c, c});
+  double total = 0;
+  for (auto _ : state) {
+    auto t0 = std::chrono::steady_clock::now();
+    SparseTensor x = SparseTensor::from_coordinates(coords, f);
+    SparseTensor y = conv3d(x, w, {}, ConvOptions(3));
+    benchmark::DoNotOptimize(y.features().data_ptr<float>());
+    total += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  }
+  state.counters["N"] = static_cast<double>(n);
+  state.counters["ns_per_voxel"] = total / state.iterations() / n * 1e9;
+}
+
+void Setup(const benchmark::State&) {
+  torch::set_num_threads(2);
+  p3d::warn_if_reference_blas();
+}
+
+}  // namespace
+
+BENCHMARK(BM_DenseConv3d256)->Arg(16)->Arg(32)->Iterations(1)->Unit(benchmark::kMillisecond)->Setup(Setup);
+BENCHMARK(BM_SparseConv3x3)
+    ->ArgsProduct({{16, 32}, {0, 1}, {0, 1, 2}})
+    ->UseManualTime()
+    ->MinTime(1.0)
+    ->Unit(benchmark::kMillisecond)
+    ->Setup(Setup);
+BENCHMARK(BM_KernelMapBuild)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->Setup(Setup);
+BENCHMARK(BM_Scaling)
+    ->Arg(10000)->Arg(30000)->Arg(100000)->Arg(300000)->Arg(1000000)
+    ->Unit(benchmark::kMillisecond)
+    ->Setup(Setup);
+
+BENCHMARK_MAIN();

@@ -1,0 +1,575 @@
+// SPDX-License-Identifier: MIT
+#include "sparse/ops.h"
+
+#include <ATen/Dispatch.h>
+#include <ATen/Parallel.h>
+#include <torch/csrc/autograd/custom_function.h>
+
+#include <algorithm>
+#include <cstring>
+
+namespace p3d::sparse {
+
+using torch::autograd::AutogradContext;
+using torch::autograd::tensor_list;
+
+namespace {
+
+// The parts of a kernel map the feature kernels read; rebuilt from ctx->saved_data in backward.
+struct MapView {
+  int64_t K = 0, n_in = 0, n_out = 0;
+  at::Tensor nbr, rev, in_idx, out_idx;
+  std::vector<int64_t> begin;
+  std::vector<int64_t> identity;
+  int64_t pairs() const { return begin.back(); }
+};
+
+MapView view_of(const KernelMap& m) {
+  MapView v;
+  v.K = m.kernel_volume;
+  v.n_in = m.n_in;
+  v.n_out = m.n_out;
+  v.nbr = m.nbr;
+  v.rev = m.rev;
+  v.in_idx = m.in_idx;
+  v.out_idx = m.out_idx;
+  v.begin = m.pair_begin;
+  v.identity.assign(m.identity.begin(), m.identity.end());
+  return v;
+}
+
+void save_view(AutogradContext* ctx, const MapView& v) {
+  ctx->saved_data["nbr"] = v.nbr;
+  ctx->saved_data["rev"] = v.rev;
+  ctx->saved_data["in_idx"] = v.in_idx;
+  ctx->saved_data["out_idx"] = v.out_idx;
+  ctx->saved_data["begin"] = v.begin;
+  ctx->saved_data["identity"] = v.identity;
+  ctx->saved_data["K"] = v.K;
+  ctx->saved_data["n_in"] = v.n_in;
+  ctx->saved_data["n_out"] = v.n_out;
+}
+
+MapView load_view(AutogradContext* ctx) {
+  MapView v;
+  v.nbr = ctx->saved_data["nbr"].toTensor();
+  v.rev = ctx->saved_data["rev"].toTensor();
+  v.in_idx = ctx->saved_data["in_idx"].toTensor();
+  v.out_idx = ctx->saved_data["out_idx"].toTensor();
+  v.begin = ctx->saved_data["begin"].toIntVector();
+  v.identity = ctx->saved_data["identity"].toIntVector();
+  v.K = ctx->saved_data["K"].toInt();
+  v.n_in = ctx->saved_data["n_in"].toInt();
+  v.n_out = ctx->saved_data["n_out"].toInt();
+  return v;
+}
+
+// dst[t] = src[idx[t]] for t < n; rows of c values.
+template <class T>
+void gather_rows(const T* src, int64_t c, const int32_t* idx, int64_t n, T* dst) {
+  at::parallel_for(0, n, 2048, [&](int64_t b, int64_t e) {
+    for (int64_t t = b; t < e; ++t) std::memcpy(dst + t * c, src + idx[t] * c, sizeof(T) * c);
+  });
+}
+
+// dst[idx[t]] += src[t]; idx unique, so rows never collide.
+template <class T>
+void scatter_add_rows(const T* src, int64_t c, const int32_t* idx, int64_t n, T* dst) {
+  at::parallel_for(0, n, 2048, [&](int64_t b, int64_t e) {
+    for (int64_t t = b; t < e; ++t) {
+      T* d = dst + idx[t] * c;
+      const T* s = src + t * c;
+      for (int64_t i = 0; i < c; ++i) d[i] += s[i];
+    }
+  });
+}
+
+// A[r, k*c : (k+1)*c] = src[table[k, j0 + r]] (zeros where -1), for r < rows.
+template <class T>
+void gather_neighbours(const T* src, int64_t c, const int32_t* table, int64_t K, int64_t n,
+                       int64_t j0, int64_t rows, T* A) {
+  at::parallel_for(0, rows, 256, [&](int64_t b, int64_t e) {
+    for (int64_t r = b; r < e; ++r) {
+      T* row = A + r * K * c;
+      for (int64_t k = 0; k < K; ++k) {
+        const int32_t i = table[k * n + j0 + r];
+        if (i >= 0)
+          std::memcpy(row + k * c, src + static_cast<int64_t>(i) * c, sizeof(T) * c);
+        else
+          std::memset(row + k * c, 0, sizeof(T) * c);
+      }
+    }
+  });
+}
+
+// Rows per fused GEMM block: the gathered block stays around 2^19 elements (2 MiB in float).
+int64_t block_rows(int64_t width) { return std::max<int64_t>(128, (int64_t{1} << 19) / std::max<int64_t>(width, 1)); }
+
+// Fused only where most neighbours exist: below that, the zero rows cost more than the scatter.
+constexpr double kFusedMinFill = 0.55;
+
+bool use_fused(ConvAlgorithm a, int64_t pairs, int64_t K, int64_t rows) {
+  if (a == ConvAlgorithm::kFused) return true;
+  if (a == ConvAlgorithm::kPerOffset) return false;
+  return rows > 0 && static_cast<double>(pairs) >= kFusedMinFill * static_cast<double>(K * rows);
+}
+
+// out[n_dst, c_out] = sum_k src[table rows] W_k, where table is [K, n_dst] (nbr or rev) and the
+// pair lists give (src_idx, dst_idx); wk(k) returns the [c_in, c_out] matrix of offset k and
+// wflat the [K*c_in, c_out] stack.
+at::Tensor apply_map(const at::Tensor& src, const at::Tensor& wflat, int64_t c_out,
+                     const MapView& v, bool forward, bool fused) {
+  const int64_t K = v.K, c_in = src.size(1);
+  const int64_t n_dst = forward ? v.n_out : v.n_in;
+  const at::Tensor& table = forward ? v.nbr : v.rev;
+  const at::Tensor& src_idx = forward ? v.in_idx : v.out_idx;
+  const at::Tensor& dst_idx = forward ? v.out_idx : v.in_idx;
+  at::Tensor out;
+  if (fused) {
+    out = at::empty({n_dst, c_out}, src.options());
+    const int64_t R = std::min<int64_t>(block_rows(K * c_in), std::max<int64_t>(n_dst, 1));
+    at::Tensor buf = at::empty({R, K * c_in}, src.options());
+    for (int64_t j0 = 0; j0 < n_dst; j0 += R) {
+      const int64_t rows = std::min(R, n_dst - j0);
+      AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_gather", [&] {
+        gather_neighbours(src.data_ptr<scalar_t>(), c_in, table.data_ptr<int32_t>(), K, n_dst, j0,
+                          rows, buf.data_ptr<scalar_t>());
+      });
+      at::Tensor o = out.narrow(0, j0, rows);
+      at::mm_out(o, buf.narrow(0, 0, rows), wflat);
+    }
+    return out;
+  }
+  out = at::zeros({n_dst, c_out}, src.options());
+  int64_t max_pairs = 0;
+  for (int64_t k = 0; k < K; ++k) max_pairs = std::max(max_pairs, v.begin[k + 1] - v.begin[k]);
+  at::Tensor g = at::empty({max_pairs, c_in}, src.options());
+  at::Tensor p = at::empty({max_pairs, c_out}, src.options());
+  for (int64_t k = 0; k < K; ++k) {
+    const int64_t b = v.begin[k], n = v.begin[k + 1] - b;
+    if (n == 0) continue;
+    at::Tensor wk = wflat.narrow(0, k * c_in, c_in);
+    if (v.identity[k]) {
+      out.addmm_(src, wk);
+      continue;
+    }
+    at::Tensor gk = g.narrow(0, 0, n), pk = p.narrow(0, 0, n);
+    AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_gather", [&] {
+      gather_rows(src.data_ptr<scalar_t>(), c_in, src_idx.data_ptr<int32_t>() + b, n,
+                  gk.data_ptr<scalar_t>());
+    });
+    at::mm_out(pk, gk, wk);
+    AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_scatter", [&] {
+      scatter_add_rows(pk.data_ptr<scalar_t>(), c_out, dst_idx.data_ptr<int32_t>() + b, n,
+                       out.data_ptr<scalar_t>());
+    });
+  }
+  return out;
+}
+
+// dW [K, c_in, c_out] = sum over pairs x[in]^T g[out], per offset.
+at::Tensor weight_grad(const at::Tensor& x, const at::Tensor& g, const MapView& v, bool fused) {
+  const int64_t K = v.K, c_in = x.size(1), c_out = g.size(1);
+  at::Tensor dw = at::zeros({K * c_in, c_out}, x.options());
+  if (fused) {
+    const int64_t R = std::min<int64_t>(block_rows(K * c_in), std::max<int64_t>(v.n_out, 1));
+    at::Tensor buf = at::empty({R, K * c_in}, x.options());
+    for (int64_t j0 = 0; j0 < v.n_out; j0 += R) {
+      const int64_t rows = std::min(R, v.n_out - j0);
+      AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sparse_gather", [&] {
+        gather_neighbours(x.data_ptr<scalar_t>(), c_in, v.nbr.data_ptr<int32_t>(), K, v.n_out, j0,
+                          rows, buf.data_ptr<scalar_t>());
+      });
+      dw.addmm_(buf.narrow(0, 0, rows).t(), g.narrow(0, j0, rows));
+    }
+    return dw.view({K, c_in, c_out});
+  }
+  int64_t max_pairs = 0;
+  for (int64_t k = 0; k < K; ++k) max_pairs = std::max(max_pairs, v.begin[k + 1] - v.begin[k]);
+  at::Tensor gx = at::empty({max_pairs, c_in}, x.options());
+  at::Tensor gg = at::empty({max_pairs, c_out}, x.options());
+  for (int64_t k = 0; k < K; ++k) {
+    const int64_t b = v.begin[k], n = v.begin[k + 1] - b;
+    if (n == 0) continue;
+    at::Tensor dwk = dw.narrow(0, k * c_in, c_in);
+    if (v.identity[k]) {
+      at::mm_out(dwk, x.t(), g);
+      continue;
+    }
+    at::Tensor xk = gx.narrow(0, 0, n), gk = gg.narrow(0, 0, n);
+    AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sparse_gather", [&] {
+      gather_rows(x.data_ptr<scalar_t>(), c_in, v.in_idx.data_ptr<int32_t>() + b, n,
+                  xk.data_ptr<scalar_t>());
+      gather_rows(g.data_ptr<scalar_t>(), c_out, v.out_idx.data_ptr<int32_t>() + b, n,
+                  gk.data_ptr<scalar_t>());
+    });
+    at::mm_out(dwk, xk.t(), gk);
+  }
+  return dw.view({K, c_in, c_out});
+}
+
+class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> {
+ public:
+  static at::Tensor forward(AutogradContext* ctx, const at::Tensor& features,
+                            const at::Tensor& weight, const KernelMapPtr& map,
+                            ConvAlgorithm algorithm) {
+    MapView v = view_of(*map);
+    at::Tensor x = features.contiguous();
+    at::Tensor w = weight.contiguous();
+    const int64_t c_out = w.size(2);
+    at::Tensor wflat = w.view({v.K * w.size(1), c_out});
+    const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_out);
+    at::Tensor out = apply_map(x, wflat, c_out, v, /*forward=*/true, fused);
+    save_view(ctx, v);
+    ctx->saved_data["algorithm"] = static_cast<int64_t>(algorithm);
+    ctx->save_for_backward({x, w});
+    return out;
+  }
+
+  static tensor_list backward(AutogradContext* ctx, tensor_list grads) {
+    const MapView v = load_view(ctx);
+    const auto algorithm = static_cast<ConvAlgorithm>(ctx->saved_data["algorithm"].toInt());
+    const auto saved = ctx->get_saved_variables();
+    const at::Tensor& x = saved[0];
+    const at::Tensor& w = saved[1];
+    at::Tensor g = grads[0].contiguous();
+    const int64_t c_in = w.size(1), c_out = w.size(2);
+    at::Tensor dx, dw;
+    if (ctx->needs_input_grad(0)) {
+      // Transposed weights [K*c_out, c_in], applied through the reverse table.
+      at::Tensor wt = w.transpose(1, 2).contiguous().view({v.K * c_out, c_in});
+      dx = apply_map(g, wt, c_in, v, /*forward=*/false, use_fused(algorithm, v.pairs(), v.K, v.n_in));
+    }
+    if (ctx->needs_input_grad(1))
+      dw = weight_grad(x, g, v, use_fused(algorithm, v.pairs(), v.K, v.n_out));
+    return {dx, dw, at::Tensor(), at::Tensor()};
+  }
+};
+
+void check_conv_inputs(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                       int64_t kernel_size) {
+  TORCH_CHECK(x.defined(), "sparse: convolution of an undefined tensor");
+  TORCH_CHECK(kernel_size >= 1 && kernel_size <= 7, "sparse: kernel size must be in [1, 7], got ",
+              kernel_size);
+  const int64_t K = kernel_size * kernel_size * kernel_size;
+  TORCH_CHECK(weight.dim() == 3 && weight.size(0) == K && weight.size(1) == x.channels(),
+              "sparse: weight must be [", K, ", ", x.channels(), ", C_out], got ", weight.sizes());
+  TORCH_CHECK(weight.scalar_type() == x.features().scalar_type(), "sparse: weight dtype ",
+              weight.scalar_type(), " differs from the features' ", x.features().scalar_type());
+  TORCH_CHECK(weight.device() == x.device(), "sparse: weight on ", weight.device(),
+              ", features on ", x.device());
+  if (bias.defined())
+    TORCH_CHECK(bias.dim() == 1 && bias.size(0) == weight.size(2), "sparse: bias must be [",
+                weight.size(2), "], got ", bias.sizes());
+}
+
+SparseTensor finish_conv(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                         const CoordinateSetPtr& out_set, bool transposed,
+                         const ConvOptions& options) {
+  KernelMapPtr map = x.manager()->kernel_map(x.coordinate_set(), out_set, options.kernel_size(),
+                                             transposed);
+  at::Tensor f = conv_features(x.features(), weight, map, options.algorithm());
+  if (bias.defined()) f = f + bias;
+  return SparseTensor(f, out_set, x.manager());
+}
+
+}  // namespace
+
+at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
+                         const KernelMapPtr& map, ConvAlgorithm algorithm) {
+  TORCH_CHECK(map != nullptr, "sparse: undefined kernel map");
+  TORCH_CHECK(features.dim() == 2 && features.size(0) == map->n_in, "sparse: features ",
+              features.sizes(), " for a kernel map with ", map->n_in, " inputs");
+  TORCH_CHECK(weight.dim() == 3 && weight.size(0) == map->kernel_volume &&
+                  weight.size(1) == features.size(1),
+              "sparse: weight ", weight.sizes(), " for ", map->kernel_volume, " offsets and ",
+              features.size(1), " input channels");
+  return SparseConvFunction::apply(features, weight, map, algorithm);
+}
+
+SparseTensor conv3d(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                    const ConvOptions& options) {
+  check_conv_inputs(x, weight, bias, options.kernel_size());
+  TORCH_CHECK(options.stride() >= 1, "sparse: stride must be >= 1, got ", options.stride());
+  CoordinateSetPtr out = options.stride() == 1
+                             ? x.coordinate_set()
+                             : x.manager()->downsample(x.coordinate_set(), options.stride());
+  return finish_conv(x, weight, bias, out, /*transposed=*/false, options);
+}
+
+SparseTensor conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
+                              const at::Tensor& bias, const ConvOptions& options,
+                              const CoordinateSetPtr& target) {
+  check_conv_inputs(x, weight, bias, options.kernel_size());
+  const int64_t S = options.stride();
+  TORCH_CHECK(S >= 1 && x.stride() % S == 0, "sparse: transposed stride ", S,
+              " must divide the tensor stride ", x.stride());
+  CoordinateSetPtr out = target;
+  if (out) {
+    TORCH_CHECK(out->stride == x.stride() / S, "sparse: target has stride ", out->stride,
+                ", expected ", x.stride() / S);
+  } else if (S == 1) {
+    out = x.coordinate_set();
+  } else {
+    out = x.manager()->parent(x.coordinate_set(), S);
+    if (!out) {
+      TORCH_CHECK(S == 2, "sparse: no target coordinates for transposed stride ", S,
+                  " (children are generated for stride 2 only)");
+      out = x.manager()->expand(x.coordinate_set(), 2, 2);
+    }
+  }
+  return finish_conv(x, weight, bias, out, /*transposed=*/true, options);
+}
+
+SparseTensor generative_conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
+                                         const at::Tensor& bias, const ConvOptions& options) {
+  check_conv_inputs(x, weight, bias, options.kernel_size());
+  const int64_t S = options.stride();
+  TORCH_CHECK(S >= 1 && x.stride() % S == 0, "sparse: transposed stride ", S,
+              " must divide the tensor stride ", x.stride());
+  CoordinateSetPtr out = x.manager()->expand(x.coordinate_set(), options.kernel_size(), S);
+  return finish_conv(x, weight, bias, out, /*transposed=*/true, options);
+}
+
+at::Tensor weight_from_dense(const at::Tensor& w) {
+  TORCH_CHECK(w.dim() == 5 && w.size(2) == w.size(3) && w.size(3) == w.size(4),
+              "sparse: dense conv weight must be [C_out, C_in, k, k, k], got ", w.sizes());
+  const int64_t k = w.size(2);
+  return w.permute({2, 3, 4, 1, 0}).reshape({k * k * k, w.size(1), w.size(0)}).contiguous();
+}
+
+at::Tensor weight_from_dense_transposed(const at::Tensor& w) {
+  TORCH_CHECK(w.dim() == 5 && w.size(2) == w.size(3) && w.size(3) == w.size(4),
+              "sparse: dense transposed conv weight must be [C_in, C_out, k, k, k], got ",
+              w.sizes());
+  const int64_t k = w.size(2);
+  return w.permute({2, 3, 4, 0, 1}).reshape({k * k * k, w.size(0), w.size(1)}).contiguous();
+}
+
+// ---------------------------------------------------------------------------------------------
+// Structure ops
+
+SparseTensor prune(const SparseTensor& x, const at::Tensor& mask) {
+  TORCH_CHECK(mask.dim() == 1 && mask.size(0) == x.size() && mask.scalar_type() == at::kBool,
+              "sparse: prune mask must be bool [", x.size(), "], got ", mask.scalar_type(), " ",
+              mask.sizes());
+  at::Tensor idx = mask.nonzero().squeeze(1);
+  CoordinateSetPtr set = make_coordinate_set(x.coordinates().index_select(0, idx), x.stride());
+  return SparseTensor(x.features().index_select(0, idx), set, x.manager());
+}
+
+namespace {
+struct Aligned {
+  CoordinateSetPtr set;
+  at::Tensor fa, fb;
+};
+Aligned align(const SparseTensor& a, const SparseTensor& b) {
+  TORCH_CHECK(a.defined() && b.defined(), "sparse: union of undefined tensors");
+  TORCH_CHECK(a.stride() == b.stride(), "sparse: union of tensor strides ", a.stride(), " and ",
+              b.stride());
+  TORCH_CHECK(a.features().scalar_type() == b.features().scalar_type(), "sparse: union of ",
+              a.features().scalar_type(), " and ", b.features().scalar_type(), " features");
+  if (a.coordinate_set()->id == b.coordinate_set()->id)
+    return {a.coordinate_set(), a.features(), b.features()};
+  UnionResult u = union_coordinates(*a.coordinate_set(), *b.coordinate_set());
+  const int64_t n = u.set->size();
+  at::Tensor fa = a.features();
+  if (n > a.size())
+    fa = at::cat({fa, at::zeros({n - a.size(), a.channels()}, fa.options())}, 0);
+  at::Tensor fb = at::zeros({n, b.channels()}, b.features().options()).index_put({u.rows_b}, b.features());
+  return {u.set, fa, fb};
+}
+}  // namespace
+
+SparseTensor cat(const SparseTensor& a, const SparseTensor& b) {
+  Aligned u = align(a, b);
+  return SparseTensor(at::cat({u.fa, u.fb}, 1), u.set, a.manager());
+}
+
+SparseTensor add(const SparseTensor& a, const SparseTensor& b) {
+  TORCH_CHECK(a.channels() == b.channels(), "sparse: add of ", a.channels(), " and ", b.channels(),
+              " channels");
+  Aligned u = align(a, b);
+  return SparseTensor(u.fa + u.fb, u.set, a.manager());
+}
+
+// ---------------------------------------------------------------------------------------------
+// Normalisation and activations
+
+SparseTensor batch_norm(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                        const at::Tensor& running_mean, const at::Tensor& running_var,
+                        bool training, double momentum, double eps) {
+  return x.with_features(at::batch_norm(x.features(), weight, bias, running_mean, running_var,
+                                        training, momentum, eps, /*cudnn_enabled=*/false));
+}
+
+SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight,
+                           const at::Tensor& bias, double eps) {
+  const at::Tensor& f = x.features();
+  const int64_t n = x.size(), c = x.channels();
+  if (n == 0) return x;
+  at::Tensor b = x.coordinates().select(1, 0).to(at::kLong);
+  const int64_t batches = b.max().item<int64_t>() + 1;
+  at::Tensor count = at::bincount(b, {}, batches).to(f.scalar_type()).clamp_min(1).unsqueeze(1);
+  at::Tensor index = b.unsqueeze(1).expand({n, c});
+  at::Tensor mean = at::zeros({batches, c}, f.options()).scatter_add(0, index, f) / count;
+  at::Tensor centred = f - mean.index_select(0, b);
+  at::Tensor var =
+      at::zeros({batches, c}, f.options()).scatter_add(0, index, centred * centred) / count;
+  at::Tensor y = centred * at::rsqrt(var + eps).index_select(0, b);
+  if (weight.defined()) y = y * weight;
+  if (bias.defined()) y = y + bias;
+  return x.with_features(y);
+}
+
+SparseTensor relu(const SparseTensor& x) { return x.with_features(at::relu(x.features())); }
+SparseTensor leaky_relu(const SparseTensor& x, double negative_slope) {
+  return x.with_features(at::leaky_relu(x.features(), negative_slope));
+}
+SparseTensor sigmoid(const SparseTensor& x) { return x.with_features(at::sigmoid(x.features())); }
+
+// ---------------------------------------------------------------------------------------------
+// Pooling
+
+namespace {
+
+class MaxPoolFunction : public torch::autograd::Function<MaxPoolFunction> {
+ public:
+  static at::Tensor forward(AutogradContext* ctx, const at::Tensor& features,
+                            const KernelMapPtr& map) {
+    at::Tensor x = features.contiguous();
+    const int64_t K = map->kernel_volume, n_out = map->n_out, c = x.size(1);
+    at::Tensor out = at::zeros({n_out, c}, x.options());
+    at::Tensor arg = at::full({n_out, c}, -1, at::kInt);
+    const int32_t* nbr = map->nbr.data_ptr<int32_t>();
+    int32_t* a = arg.data_ptr<int32_t>();
+    AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sparse_max_pool", [&] {
+      const scalar_t* xp = x.data_ptr<scalar_t>();
+      scalar_t* op = out.data_ptr<scalar_t>();
+      at::parallel_for(0, n_out, 1024, [&](int64_t b, int64_t e) {
+        for (int64_t j = b; j < e; ++j)
+          for (int64_t k = 0; k < K; ++k) {
+            const int32_t i = nbr[k * n_out + j];
+            if (i < 0) continue;
+            for (int64_t ch = 0; ch < c; ++ch) {
+              const scalar_t v = xp[i * c + ch];
+              if (a[j * c + ch] < 0 || v > op[j * c + ch]) {
+                op[j * c + ch] = v;
+                a[j * c + ch] = i;
+              }
+            }
+          }
+      });
+    });
+    ctx->saved_data["arg"] = arg;
+    ctx->saved_data["n_in"] = map->n_in;
+    return out;
+  }
+
+  static tensor_list backward(AutogradContext* ctx, tensor_list grads) {
+    at::Tensor g = grads[0].contiguous();
+    at::Tensor arg = ctx->saved_data["arg"].toTensor();
+    const int64_t n_in = ctx->saved_data["n_in"].toInt(), n_out = g.size(0), c = g.size(1);
+    at::Tensor dx = at::zeros({n_in, c}, g.options());
+    const int32_t* a = arg.data_ptr<int32_t>();
+    // Windows overlap, so outputs may share an arg-max row: parallel over channels only.
+    AT_DISPATCH_FLOATING_TYPES(g.scalar_type(), "sparse_max_pool_backward", [&] {
+      const scalar_t* gp = g.data_ptr<scalar_t>();
+      scalar_t* dp = dx.data_ptr<scalar_t>();
+      at::parallel_for(0, c, 1, [&](int64_t b, int64_t e) {
+        for (int64_t j = 0; j < n_out; ++j)
+          for (int64_t ch = b; ch < e; ++ch) {
+            const int32_t i = a[j * c + ch];
+            if (i >= 0) dp[i * c + ch] += gp[j * c + ch];
+          }
+      });
+    });
+    return {dx, at::Tensor()};
+  }
+};
+
+class AvgPoolFunction : public torch::autograd::Function<AvgPoolFunction> {
+ public:
+  static at::Tensor forward(AutogradContext* ctx, const at::Tensor& features,
+                            const KernelMapPtr& map) {
+    at::Tensor x = features.contiguous();
+    const int64_t K = map->kernel_volume, n_out = map->n_out, c = x.size(1);
+    at::Tensor out = at::zeros({n_out, c}, x.options());
+    const int32_t* nbr = map->nbr.data_ptr<int32_t>();
+    AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sparse_avg_pool", [&] {
+      const scalar_t* xp = x.data_ptr<scalar_t>();
+      scalar_t* op = out.data_ptr<scalar_t>();
+      at::parallel_for(0, n_out, 1024, [&](int64_t b, int64_t e) {
+        for (int64_t j = b; j < e; ++j) {
+          int64_t count = 0;
+          for (int64_t k = 0; k < K; ++k) {
+            const int32_t i = nbr[k * n_out + j];
+            if (i < 0) continue;
+            ++count;
+            for (int64_t ch = 0; ch < c; ++ch) op[j * c + ch] += xp[i * c + ch];
+          }
+          if (count > 0)
+            for (int64_t ch = 0; ch < c; ++ch) op[j * c + ch] /= static_cast<scalar_t>(count);
+        }
+      });
+    });
+    ctx->saved_data["nbr"] = map->nbr;
+    ctx->saved_data["n_in"] = map->n_in;
+    return out;
+  }
+
+  static tensor_list backward(AutogradContext* ctx, tensor_list grads) {
+    at::Tensor g = grads[0].contiguous();
+    at::Tensor nbr_t = ctx->saved_data["nbr"].toTensor();
+    const int64_t n_in = ctx->saved_data["n_in"].toInt(), n_out = g.size(0), c = g.size(1);
+    const int64_t K = nbr_t.size(0);
+    const int32_t* nbr = nbr_t.data_ptr<int32_t>();
+    at::Tensor dx = at::zeros({n_in, c}, g.options());
+    AT_DISPATCH_FLOATING_TYPES(g.scalar_type(), "sparse_avg_pool_backward", [&] {
+      const scalar_t* gp = g.data_ptr<scalar_t>();
+      scalar_t* dp = dx.data_ptr<scalar_t>();
+      std::vector<scalar_t> inv(static_cast<size_t>(n_out), 0);
+      at::parallel_for(0, n_out, 4096, [&](int64_t b, int64_t e) {
+        for (int64_t j = b; j < e; ++j) {
+          int64_t count = 0;
+          for (int64_t k = 0; k < K; ++k) count += nbr[k * n_out + j] >= 0;
+          inv[j] = count > 0 ? scalar_t(1) / static_cast<scalar_t>(count) : scalar_t(0);
+        }
+      });
+      // Per offset an input feeds at most one output: rows never collide within one k.
+      for (int64_t k = 0; k < K; ++k)
+        at::parallel_for(0, n_out, 4096, [&](int64_t b, int64_t e) {
+          for (int64_t j = b; j < e; ++j) {
+            const int32_t i = nbr[k * n_out + j];
+            if (i < 0) continue;
+            for (int64_t ch = 0; ch < c; ++ch) dp[i * c + ch] += gp[j * c + ch] * inv[j];
+          }
+        });
+    });
+    return {dx, at::Tensor()};
+  }
+};
+
+std::pair<CoordinateSetPtr, KernelMapPtr> pool_map(const SparseTensor& x, int64_t kernel_size,
+                                                   int64_t stride) {
+  TORCH_CHECK(x.defined(), "sparse: pooling of an undefined tensor");
+  TORCH_CHECK(kernel_size >= 1 && stride >= 1, "sparse: pooling kernel ", kernel_size,
+              " and stride ", stride, " must be >= 1");
+  CoordinateSetPtr out =
+      stride == 1 ? x.coordinate_set() : x.manager()->downsample(x.coordinate_set(), stride);
+  return {out, x.manager()->kernel_map(x.coordinate_set(), out, kernel_size, false)};
+}
+
+}  // namespace
+
+SparseTensor max_pool3d(const SparseTensor& x, int64_t kernel_size, int64_t stride) {
+  auto [out, map] = pool_map(x, kernel_size, stride);
+  return SparseTensor(MaxPoolFunction::apply(x.features(), map), out, x.manager());
+}
+
+SparseTensor avg_pool3d(const SparseTensor& x, int64_t kernel_size, int64_t stride) {
+  auto [out, map] = pool_map(x, kernel_size, stride);
+  return SparseTensor(AvgPoolFunction::apply(x.features(), map), out, x.manager());
+}
+
+}  // namespace p3d::sparse

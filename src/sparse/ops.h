@@ -1,0 +1,106 @@
+// SPDX-License-Identifier: MIT
+// Operations on SparseTensor, all batched and differentiable in features and weights
+// (custom autograd functions for the convolutions and poolings, LibTorch ops elsewhere).
+//
+// Coordinate conventions, with p = (k - 1) / 2 (integer division) for a kernel of size k and
+// kernel offsets d - p, d in [0, k)^3, kernel index dx*k*k + dy*k + dz:
+//
+//   conv3d, stride S, input stride s:  output coordinates floor(c / (S s)) * (S s) of the input
+//     coordinates (the input set itself for S = 1);
+//       out[c] = bias + sum_d x[c + (d - p) s] W[d]
+//     which equals dense conv3d(kernel k, stride S, padding p) on the dense view (index c / s),
+//     evaluated on the active output sites. Missing inputs count as zero.
+//   conv_transpose3d, stride S, input stride s, output stride s' = s / S:
+//       out[c] = bias + sum_d x[c - (d - p) s'] W[d]
+//     i.e. input voxel c scatters to c + (d - p) s', which equals dense conv_transpose3d(kernel k,
+//     stride S, padding p) on the active output sites: kernel 4 / stride 2 is ConvTranspose 4/2/1,
+//     kernel 2 / stride 2 writes the 8 children. With the same k and S it is exactly the adjoint
+//     of conv3d (the same kernel map, read the other way).
+//     Output coordinates: `target` when given, else the finer set this tensor's set was
+//     downsampled from (U-Net skips), else (S = 2) the 8 children of every voxel.
+//   generative_conv_transpose3d: the same sum onto all coordinates c + (d - p) s' of every input
+//     voxel (the full support of dense conv_transpose3d; SG-NN style growth).
+//   max/avg pooling: the windows of conv3d (kernel k, stride S, padding p) over the active inputs
+//     (max: dense max_pool3d with empty voxels at -inf; avg: the mean of the active inputs).
+//
+// Weights are [K = k^3, C_in, C_out] in the feature dtype; weight_from_dense() converts dense
+// conv3d weights [C_out, C_in, k, k, k] and weight_from_dense_transposed() dense
+// conv_transpose3d weights [C_in, C_out, k, k, k].
+#pragma once
+
+#include <ATen/ATen.h>
+#include <torch/arg.h>
+
+#include "sparse/sparse_tensor.h"
+
+namespace p3d::sparse {
+
+/// Feature kernel of the convolutions. kFused: per block of output rows, gather all K neighbour
+/// rows into one [rows, K*C_in] matrix and run one GEMM (no scatter, but computes on missing
+/// neighbours as zeros). kPerOffset: per kernel offset gather the n_k active rows, GEMM, scatter
+/// (only active pairs). kAuto picks per product by the kernel map's fill ratio.
+enum class ConvAlgorithm { kAuto, kFused, kPerOffset };
+
+struct ConvOptions {
+  /* implicit */ ConvOptions(int64_t kernel_size = 3) : kernel_size_(kernel_size) {}
+  TORCH_ARG(int64_t, kernel_size);
+  TORCH_ARG(int64_t, stride) = 1;
+  TORCH_ARG(ConvAlgorithm, algorithm) = ConvAlgorithm::kAuto;
+};
+
+/// Sparse convolution. weight [k^3, C_in, C_out], bias [C_out] or undefined.
+SparseTensor conv3d(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                    const ConvOptions& options);
+
+/// Transposed convolution onto `target` (stride x.stride() / S) or the generated set (see above).
+SparseTensor conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
+                              const at::Tensor& bias, const ConvOptions& options,
+                              const CoordinateSetPtr& target = nullptr);
+
+/// Generative transposed convolution: output = every coordinate the kernel reaches.
+SparseTensor generative_conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
+                                         const at::Tensor& bias, const ConvOptions& options);
+
+/// Features of a convolution given a kernel map (what the three ops above call):
+/// features [n_in, C_in], weight [K, C_in, C_out] -> [n_out, C_out]. Differentiable in both.
+at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
+                         const KernelMapPtr& map, ConvAlgorithm algorithm = ConvAlgorithm::kAuto);
+
+/// [C_out, C_in, k, k, k] -> [k^3, C_in, C_out].
+at::Tensor weight_from_dense(const at::Tensor& w);
+/// [C_in, C_out, k, k, k] -> [k^3, C_in, C_out].
+at::Tensor weight_from_dense_transposed(const at::Tensor& w);
+
+/// The voxels where mask ([N] bool) is true; new coordinate set, same manager and stride.
+SparseTensor prune(const SparseTensor& x, const at::Tensor& mask);
+
+/// Channel concatenation over the union of both coordinate sets (same stride): [N_u, C_a + C_b],
+/// rows of a first, features missing on one side are zero.
+SparseTensor cat(const SparseTensor& a, const SparseTensor& b);
+/// Sum over the union of both coordinate sets (same stride and channels; missing = zero).
+SparseTensor add(const SparseTensor& a, const SparseTensor& b);
+
+/// Batch norm over all voxels of all batch items (at::batch_norm on the features).
+SparseTensor batch_norm(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                        const at::Tensor& running_mean, const at::Tensor& running_var,
+                        bool training, double momentum = 0.1, double eps = 1e-5);
+/// Instance norm: per batch item and channel, over that item's voxels (biased variance);
+/// weight/bias [C] or undefined.
+SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight = {},
+                           const at::Tensor& bias = {}, double eps = 1e-5);
+
+SparseTensor relu(const SparseTensor& x);
+SparseTensor leaky_relu(const SparseTensor& x, double negative_slope = 0.01);
+SparseTensor sigmoid(const SparseTensor& x);
+/// Any feature-wise function f([N, C]) -> [N, C'].
+template <class F>
+SparseTensor map_features(const SparseTensor& x, F&& f) {
+  return x.with_features(f(x.features()));
+}
+
+/// Max pooling (kernel k, stride S; output set as conv3d's).
+SparseTensor max_pool3d(const SparseTensor& x, int64_t kernel_size, int64_t stride);
+/// Average over the active inputs of each window.
+SparseTensor avg_pool3d(const SparseTensor& x, int64_t kernel_size, int64_t stride);
+
+}  // namespace p3d::sparse

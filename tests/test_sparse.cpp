@@ -1,0 +1,482 @@
+// SPDX-License-Identifier: MIT
+// The sparse engine against dense LibTorch references (conv3d, conv_transpose3d, max_pool3d),
+// finite-difference gradients in double, hand-made cases and edge cases.
+#include <ATen/ATen.h>
+#include <gtest/gtest.h>
+#include <torch/csrc/autograd/autograd.h>
+
+#include <functional>
+#include <set>
+
+#include "sparse/ops.h"
+#include "sparse/sparse_tensor.h"
+
+namespace p3d::sparse {
+namespace {
+
+using ::testing::TestWithParam;
+
+// Random voxels in a G^3 block per batch item, coordinates origin + index * stride.
+SparseTensor random_sparse(int64_t batch, int64_t grid, double density, int64_t channels,
+                           at::ScalarType dtype, int64_t origin = 0, int64_t stride = 1) {
+  at::Tensor mask = at::rand({batch, grid, grid, grid}) < density;
+  at::Tensor coords = mask.nonzero();
+  coords.slice(1, 1).mul_(stride).add_(origin);
+  at::Tensor f = at::randn({coords.size(0), channels}, at::TensorOptions().dtype(dtype));
+  return SparseTensor::from_coordinates(coords, f, stride);
+}
+
+// Rows of dense [B, C, ...] at the sites of x: index (c - origin) / stride (+ shift).
+at::Tensor dense_at_sites(const at::Tensor& dense, const SparseTensor& x, int64_t origin,
+                          int64_t stride, int64_t shift = 0) {
+  at::Tensor c = x.coordinates().to(at::kLong);
+  at::Tensor b = c.select(1, 0);
+  std::vector<at::Tensor> idx{b};
+  for (int a = 1; a < 4; ++a) idx.push_back(at::div(c.select(1, a) - origin, stride, "floor") + shift);
+  at::Tensor d = dense.permute({0, 2, 3, 4, 1});
+  return d.index({idx[0], idx[1], idx[2], idx[3]});
+}
+
+double rel_error(const at::Tensor& a, const at::Tensor& ref) {
+  if (ref.numel() == 0) return a.numel() == 0 ? 0.0 : 1.0;
+  const double scale = std::max(ref.abs().max().item<double>(), 1e-30);
+  return (a - ref).abs().max().item<double>() / scale;
+}
+
+double tolerance(at::ScalarType t) { return t == at::kDouble ? 1e-12 : 1e-4; }
+
+at::TensorOptions opts(at::ScalarType t) { return at::TensorOptions().dtype(t); }
+
+// Central-difference check of d(sum(f(v) * r))/dv against autograd for one leaf tensor v.
+void expect_gradient_matches(at::Tensor v, const std::function<at::Tensor()>& f,
+                             double tol = 1e-6) {
+  at::Tensor out = f();
+  at::Tensor r = at::randn(out.sizes(), out.options());
+  at::Tensor loss = (out * r).sum();
+  at::Tensor analytic = torch::autograd::grad({loss}, {v})[0];
+  at::NoGradGuard guard;
+  at::Tensor flat = v.view({-1});
+  at::Tensor numeric = at::zeros_like(flat);
+  const double eps = 1e-6;
+  for (int64_t i = 0; i < flat.numel(); ++i) {
+    const double old = flat[i].item<double>();
+    flat[i] = old + eps;
+    const double up = (f() * r).sum().item<double>();
+    flat[i] = old - eps;
+    const double down = (f() * r).sum().item<double>();
+    flat[i] = old;
+    numeric[i] = (up - down) / (2 * eps);
+  }
+  EXPECT_LT((analytic.view({-1}) - numeric).abs().max().item<double>(), tol)
+      << "analytic " << analytic.view({-1}).slice(0, 0, 6) << " numeric " << numeric.slice(0, 0, 6);
+}
+
+class SparseCoords : public ::testing::Test {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+};
+
+TEST_F(SparseCoords, HashFindsEveryRowAndNothingElse) {
+  at::Tensor c = at::randint(-300, 300, {5000, 4}, at::kInt);
+  c.select(1, 0).random_(0, 3);
+  Deduplicated d = deduplicate_coordinates(c, 1);
+  const int32_t* p = d.set->coords.data_ptr<int32_t>();
+  for (int64_t i = 0; i < d.set->size(); ++i)
+    ASSERT_EQ(d.set->hash.find(p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]), i);
+  EXPECT_EQ(d.set->hash.find(0, 1000, 0, 0), -1);
+  EXPECT_EQ(d.set->hash.find(5, 0, 0, 0), -1);
+  // inverse maps every original row to an identical unique row
+  at::Tensor back = d.set->coords.index_select(0, d.inverse);
+  EXPECT_TRUE(back.equal(c));
+}
+
+TEST_F(SparseCoords, QuantizationModesOnDuplicates) {
+  at::Tensor c = at::tensor({0, 1, 2, 3, 0, 4, 4, 4, 0, 1, 2, 3, 1, 1, 2, 3, 0, 1, 2, 3}, at::kInt)
+                     .view({5, 4});
+  at::Tensor f = at::tensor({1.0, 2.0, 3.0, 4.0, 5.0}, at::kDouble).view({5, 1});
+  SparseTensor first = quantize(c, f, Quantization::kFirst);
+  ASSERT_EQ(first.size(), 3);
+  EXPECT_TRUE(first.coordinates().equal(c.index_select(0, at::tensor({0, 1, 3}, at::kLong))));
+  EXPECT_TRUE(first.features().view({-1}).equal(at::tensor({1.0, 2.0, 4.0}, at::kDouble)));
+  SparseTensor mean = quantize(c, f, Quantization::kMean);
+  EXPECT_TRUE(mean.features().view({-1}).allclose(at::tensor({3.0, 2.0, 4.0}, at::kDouble)));
+  // random: one of rows 0, 2, 4 for the first voxel; both 1 and 5 appear over seeds;
+  // the same seed gives the same choice
+  std::set<double> seen;
+  for (int seed = 0; seed < 40; ++seed) {
+    at::manual_seed(seed);
+    const double v = quantize(c, f, Quantization::kRandom).features()[0][0].item<double>();
+    EXPECT_TRUE(v == 1.0 || v == 3.0 || v == 5.0) << v;
+    seen.insert(v);
+    at::manual_seed(seed);
+    EXPECT_EQ(quantize(c, f, Quantization::kRandom).features()[0][0].item<double>(), v);
+  }
+  EXPECT_EQ(seen.size(), 3u);
+  // mean is differentiable: each duplicate gets 1/3 of its voxel's gradient
+  at::Tensor fg = f.clone().requires_grad_(true);
+  quantize(c, fg, Quantization::kMean).features().sum().backward();
+  EXPECT_TRUE(fg.grad().view({-1}).allclose(at::tensor({1.0 / 3, 1.0, 1.0 / 3, 1.0, 1.0 / 3}, at::kDouble)));
+}
+
+TEST_F(SparseCoords, VoxelizePointsFloors) {
+  at::Tensor pts = at::tensor({0.01, -0.01, 0.059, 0.031, 0.0, -0.061}, at::kDouble).view({2, 3});
+  at::Tensor c = voxelize_points(pts, at::tensor({0, 1}, at::kLong), 0.03);
+  EXPECT_TRUE(c.equal(at::tensor({0, 0, -1, 1, 1, 1, 0, -3}, at::kInt).view({2, 4})));
+}
+
+TEST_F(SparseCoords, DenseRoundTripAndLookup) {
+  SparseTensor x = random_sparse(2, 6, 0.3, 3, at::kFloat, -4, 2);
+  at::Tensor d = to_dense(x, 2, {6, 6, 6}, {-4, -4, -4}, -7.0);
+  EXPECT_EQ((d.select(1, 0) != -7.0).sum().item<int64_t>(), x.size());
+  SparseTensor y = from_dense(d, d.select(1, 0) != -7.0, 2, {-4, -4, -4});
+  EXPECT_TRUE(y.coordinates().equal(x.coordinates()));  // both in row-major (b, x, y, z) order
+  EXPECT_TRUE(y.features().equal(x.features()));
+  at::Tensor q = at::cat({x.coordinates().slice(0, 0, 5),
+                          at::tensor({0, 1, 0, 0, 3, 0, 0, 0}, at::kInt).view({2, 4})});
+  auto [f, found] = features_at(x, q, -1.0);
+  EXPECT_TRUE(f.slice(0, 0, 5).equal(x.features().slice(0, 0, 5)));
+  EXPECT_TRUE(found.slice(0, 0, 5).all().item<bool>());
+  EXPECT_FALSE(found.slice(0, 5).any().item<bool>());  // odd coordinate, absent batch
+  EXPECT_TRUE((f.slice(0, 5) == -1.0).all().item<bool>());
+}
+
+TEST_F(SparseCoords, RejectsBadCoordinates) {
+  at::Tensor dup = at::tensor({0, 1, 2, 3, 0, 1, 2, 3}, at::kInt).view({2, 4});
+  try {
+    SparseTensor::from_coordinates(dup, at::zeros({2, 1}));
+    ADD_FAILURE() << "duplicates accepted";
+  } catch (const c10::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("not unique (2 rows, 1 distinct)"), std::string::npos);
+  }
+  at::Tensor odd = at::tensor({0, 1, 2, 4}, at::kInt).view({1, 4});
+  EXPECT_THROW(SparseTensor::from_coordinates(odd, at::zeros({1, 1}), 2), c10::Error);
+  at::Tensor far = at::tensor({0, 40000, 0, 0}, at::kLong).view({1, 4});
+  EXPECT_THROW(SparseTensor::from_coordinates(far, at::zeros({1, 1})), c10::Error);
+  EXPECT_THROW(SparseTensor::from_coordinates(odd, at::zeros({2, 1})), c10::Error);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+struct ConvCase {
+  int64_t kernel;
+  int64_t stride;
+  at::ScalarType dtype;
+  ConvAlgorithm algorithm;
+};
+
+std::string case_name(const ::testing::TestParamInfo<ConvCase>& info) {
+  const ConvCase& c = info.param;
+  return "k" + std::to_string(c.kernel) + "s" + std::to_string(c.stride) +
+         (c.dtype == at::kDouble ? "Double" : "Float") +
+         (c.algorithm == ConvAlgorithm::kFused ? "Fused" : "PerOffset");
+}
+
+std::vector<ConvCase> conv_cases(std::vector<int64_t> kernels, std::vector<int64_t> strides) {
+  std::vector<ConvCase> out;
+  for (int64_t k : kernels)
+    for (int64_t s : strides)
+      for (auto t : {at::kFloat, at::kDouble})
+        for (auto a : {ConvAlgorithm::kFused, ConvAlgorithm::kPerOffset}) out.push_back({k, s, t, a});
+  return out;
+}
+
+class SparseConv : public TestWithParam<ConvCase> {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+};
+
+// conv3d on several overlapping batch items with negative coordinates, against dense conv3d
+// with padding (k-1)/2 on the active output sites.
+TEST_P(SparseConv, MatchesDenseConv3d) {
+  const ConvCase p = GetParam();
+  const int64_t G = 9, D = G + 4, origin = -4, B = 3;
+  SparseTensor x = random_sparse(B, G, 0.3, 5, p.dtype, origin);
+  at::Tensor w = at::randn({4, 5, p.kernel, p.kernel, p.kernel}, opts(p.dtype));
+  at::Tensor bias = at::randn({4}, opts(p.dtype));
+  SparseTensor y = conv3d(x, weight_from_dense(w), bias,
+                          ConvOptions(p.kernel).stride(p.stride).algorithm(p.algorithm));
+  EXPECT_EQ(y.stride(), p.stride);
+  at::Tensor dense = at::conv3d(to_dense(x, B, {D, D, D}, {origin, origin, origin}), w, bias,
+                                p.stride, (p.kernel - 1) / 2);
+  EXPECT_LT(rel_error(y.features(), dense_at_sites(dense, y, origin, p.stride)),
+            tolerance(p.dtype));
+  // output set: the floored input coordinates
+  if (p.stride > 1) {
+    at::Tensor floored = at::div(x.coordinates().slice(1, 1), p.stride, "floor") * p.stride;
+    SparseTensor rebuilt = quantize(at::cat({x.coordinates().slice(1, 0, 1), floored}, 1),
+                                    at::zeros({x.size(), 1}), Quantization::kFirst, p.stride);
+    EXPECT_TRUE(rebuilt.coordinates().equal(y.coordinates()));
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(KernelsStrides, SparseConv,
+                         ::testing::ValuesIn(conv_cases({1, 2, 3, 5}, {1, 2})), case_name);
+
+class SparseConvTranspose : public TestWithParam<ConvCase> {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+};
+
+// Transposed conv from a stride-2 set back onto the finer set it came from.
+TEST_P(SparseConvTranspose, OntoParentMatchesDense) {
+  const ConvCase p = GetParam();
+  const int64_t G = 10, origin = -6, B = 2, k = p.kernel, pad = (k - 1) / 2;
+  SparseTensor x = random_sparse(B, G, 0.3, 3, p.dtype, origin);
+  SparseTensor coarse = max_pool3d(x, 2, 2);  // any stride-2 op: its set's parent is x's set
+  at::Tensor w = at::randn({3, 4, k, k, k}, opts(p.dtype));
+  SparseTensor y = conv_transpose3d(coarse, weight_from_dense_transposed(w), {},
+                                    ConvOptions(k).stride(2).algorithm(p.algorithm));
+  EXPECT_EQ(y.coordinate_set()->id, x.coordinate_set()->id);
+  const int64_t n = G / 2 + 1;
+  at::Tensor dense = at::conv_transpose3d(
+      to_dense(coarse, B, {n, n, n}, {origin, origin, origin}), w, {}, 2, 0);
+  EXPECT_LT(rel_error(y.features(), dense_at_sites(dense, y, origin, 1, pad)), tolerance(p.dtype));
+}
+
+// Generative: the output set is the whole support of dense conv_transpose3d, values equal
+// everywhere on the densified grid.
+TEST_P(SparseConvTranspose, GenerativeEqualsDenseEverywhere) {
+  const ConvCase p = GetParam();
+  const int64_t n = 5, B = 2, k = p.kernel, pad = (k - 1) / 2;
+  SparseTensor x = random_sparse(B, n, 0.15, 3, p.dtype, 0, 2);
+  at::Tensor w = at::randn({3, 2, k, k, k}, opts(p.dtype));
+  at::Tensor bias = at::randn({2}, opts(p.dtype));
+  SparseTensor y = generative_conv_transpose3d(x, weight_from_dense_transposed(w), bias,
+                                               ConvOptions(k).stride(2).algorithm(p.algorithm));
+  EXPECT_EQ(y.stride(), 1);
+  at::Tensor dense =
+      at::conv_transpose3d(to_dense(x, B, {n, n, n}), w, {}, 2, 0);  // full support
+  const int64_t m = dense.size(2);
+  at::Tensor support = (dense.abs().sum(1) > 0);
+  EXPECT_EQ(support.sum().item<int64_t>(), y.size());
+  at::Tensor ours = to_dense(y.with_features(y.features() - bias), B, {m, m, m}, {-pad, -pad, -pad});
+  EXPECT_LT(rel_error(ours, dense), tolerance(p.dtype));
+}
+
+INSTANTIATE_TEST_SUITE_P(Kernels, SparseConvTranspose,
+                         ::testing::ValuesIn(conv_cases({2, 3, 4}, {2})), case_name);
+
+class SparseOps : public ::testing::Test {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+};
+
+TEST_F(SparseOps, GeneratedChildrenWithoutParent) {
+  at::Tensor c = at::tensor({0, 2, 4, -2, 1, 0, 0, 0}, at::kInt).view({2, 4});
+  SparseTensor x = SparseTensor::from_coordinates(c, at::randn({2, 3}, at::kDouble), 2);
+  at::Tensor w = at::randn({3, 2, 2, 2, 2}, at::kDouble);
+  SparseTensor y = conv_transpose3d(x, weight_from_dense_transposed(w), {}, ConvOptions(2).stride(2));
+  ASSERT_EQ(y.size(), 16);
+  // child (c + e) of voxel c gets x[c] . w[:, :, e]
+  auto [f, found] = features_at(y, at::tensor({0, 3, 4, -1, 1, 1, 1, 1}, at::kInt).view({2, 4}));
+  EXPECT_TRUE(found.all().item<bool>());
+  EXPECT_TRUE(f[0].allclose(x.features()[0].matmul(w.select(2, 1).select(2, 0).select(2, 1))));
+  EXPECT_TRUE(f[1].allclose(x.features()[1].matmul(w.select(2, 1).select(2, 1).select(2, 1))));
+}
+
+TEST_F(SparseOps, MaxAndAvgPoolMatchDense) {
+  for (int64_t k : {2, 3})
+    for (int64_t s : {1, 2}) {
+      const int64_t G = 8, D = G + 4, B = 2, origin = -2, pad = (k - 1) / 2;
+      SparseTensor x = random_sparse(B, G, 0.3, 4, at::kDouble, origin);
+      SparseTensor mx = max_pool3d(x, k, s);
+      at::Tensor dense_max = at::max_pool3d(to_dense(x, B, {D, D, D}, {origin, origin, origin},
+                                                     -INFINITY),
+                                            k, s, pad);
+      EXPECT_LT(rel_error(mx.features(), dense_at_sites(dense_max, mx, origin, s)), 1e-12)
+          << k << " " << s;
+      SparseTensor av = avg_pool3d(x, k, s);
+      at::Tensor sum = at::avg_pool3d(to_dense(x, B, {D, D, D}, {origin, origin, origin}), k, s,
+                                      pad, false, true);
+      at::Tensor ones = to_dense(x.with_features(at::ones({x.size(), 1}, at::kDouble)), B,
+                                 {D, D, D}, {origin, origin, origin});
+      at::Tensor cnt = at::avg_pool3d(ones, k, s, pad, false, true);
+      EXPECT_LT(rel_error(av.features(), dense_at_sites(sum / cnt, av, origin, s)), 1e-12);
+    }
+}
+
+TEST_F(SparseOps, PruneKeepsMaskedRows) {
+  SparseTensor x = random_sparse(2, 6, 0.4, 2, at::kFloat);
+  at::Tensor mask = x.features().select(1, 0) > 0;
+  SparseTensor y = prune(x, mask);
+  EXPECT_EQ(y.size(), mask.sum().item<int64_t>());
+  EXPECT_TRUE(y.coordinates().equal(x.coordinates().index({mask})));
+  EXPECT_TRUE(y.features().equal(x.features().index({mask})));
+  EXPECT_EQ(y.coordinate_set()->hash.find(0, 1000, 0, 0), -1);
+  // a conv on the pruned tensor only sees the kept voxels
+  at::Tensor w = at::randn({27, 2, 3});
+  SparseTensor z = conv3d(y, w, {}, ConvOptions(3));
+  at::Tensor dense = at::conv3d(to_dense(y, 2, {6, 6, 6}), w.permute({2, 1, 0}).reshape({3, 2, 3, 3, 3}), {}, 1, 1);
+  EXPECT_LT(rel_error(z.features(), dense_at_sites(dense, z, 0, 1)), 1e-4);
+}
+
+TEST_F(SparseOps, UnionConcatenationHandCase) {
+  SparseTensor a = SparseTensor::from_coordinates(at::tensor({0, 0, 0, 0, 1, 2, 2, 2}, at::kInt).view({2, 4}),
+                                                  at::tensor({1.f, 10.f}).view({2, 1}));
+  SparseTensor b = SparseTensor::from_coordinates(
+      at::tensor({0, 1, 0, 0, 0, 0, 0, 0}, at::kInt).view({2, 4}),
+      at::tensor({3.f, 30.f, 2.f, 20.f}).view({2, 2}), 1, a.manager());
+  SparseTensor u = cat(a, b);
+  ASSERT_EQ(u.size(), 3);
+  EXPECT_TRUE(u.coordinates().equal(
+      at::tensor({0, 0, 0, 0, 1, 2, 2, 2, 0, 1, 0, 0}, at::kInt).view({3, 4})));
+  EXPECT_TRUE(u.features().equal(
+      at::tensor({1.f, 2.f, 20.f, 10.f, 0.f, 0.f, 0.f, 3.f, 30.f}).view({3, 3})));
+  SparseTensor s = add(a, b.with_features(b.features().slice(1, 0, 1)));
+  EXPECT_TRUE(s.features().view({-1}).equal(at::tensor({3.f, 10.f, 3.f})));
+  // same set: plain concatenation; gradients flow to both sides
+  at::Tensor fa = at::randn({2, 1}).requires_grad_(true);
+  at::Tensor fb = at::randn({2, 2}).requires_grad_(true);
+  cat(a.with_features(fa), b.with_features(fb)).features().sum().backward();
+  EXPECT_TRUE(fa.grad().equal(at::ones({2, 1})));
+  EXPECT_TRUE(fb.grad().equal(at::ones({2, 2})));
+}
+
+TEST_F(SparseOps, InstanceNormPerBatchItem) {
+  SparseTensor x = random_sparse(3, 6, 0.3, 4, at::kDouble);
+  at::Tensor g = at::randn({4}, at::kDouble), b = at::randn({4}, at::kDouble);
+  SparseTensor y = instance_norm(x, g, b, 1e-5);
+  at::Tensor batch = x.coordinates().select(1, 0);
+  for (int i = 0; i < 3; ++i) {
+    at::Tensor rows = x.features().index({batch == i});
+    at::Tensor ref = (rows - rows.mean(0)) / at::sqrt(rows.var(0, false) + 1e-5) * g + b;
+    EXPECT_LT(rel_error(y.features().index({batch == i}), ref), 1e-12);
+  }
+  // one batch item: the same as batch norm in training mode
+  SparseTensor one = random_sparse(1, 6, 0.3, 4, at::kDouble);
+  SparseTensor bn = batch_norm(one, g, b, {}, {}, true);
+  EXPECT_LT(rel_error(instance_norm(one, g, b).features(), bn.features()), 1e-12);
+  EXPECT_TRUE(relu(x).features().equal(at::relu(x.features())));
+  EXPECT_TRUE(leaky_relu(x, 0.2).features().equal(at::leaky_relu(x.features(), 0.2)));
+}
+
+TEST_F(SparseOps, KernelMapsAreCached) {
+  SparseTensor x = random_sparse(1, 8, 0.3, 2, at::kFloat);
+  at::Tensor w = at::randn({27, 2, 2});
+  SparseTensor y = conv3d(x, w, {}, ConvOptions(3));
+  conv3d(y, w, {}, ConvOptions(3));
+  EXPECT_EQ(x.manager()->cached_kernel_maps(), 1);
+  SparseTensor d1 = conv3d(x, w, {}, ConvOptions(3).stride(2));
+  SparseTensor d2 = conv3d(y, w, {}, ConvOptions(3).stride(2));
+  EXPECT_EQ(d1.coordinate_set()->id, d2.coordinate_set()->id);
+  EXPECT_EQ(x.manager()->cached_kernel_maps(), 2);
+  EXPECT_GT(x.manager()->kernel_map_bytes(), 0);
+}
+
+TEST_F(SparseOps, RejectsMismatchedWeights) {
+  SparseTensor x = random_sparse(1, 4, 0.5, 2, at::kFloat);
+  try {
+    conv3d(x, at::randn({27, 3, 2}), {}, ConvOptions(3));
+    ADD_FAILURE() << "accepted";
+  } catch (const c10::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("weight must be [27, 2, C_out], got [27, 3, 2]"),
+              std::string::npos);
+  }
+  EXPECT_THROW(conv3d(x, at::randn({27, 2, 2}, at::kDouble), {}, ConvOptions(3)), c10::Error);
+  EXPECT_THROW(conv_transpose3d(x, at::randn({27, 2, 2}), {}, ConvOptions(3).stride(2)),
+               c10::Error);  // stride 2 does not divide tensor stride 1
+}
+
+// ---------------------------------------------------------------------------------------------
+
+class SparseEdge : public ::testing::Test {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+};
+
+TEST_F(SparseEdge, EmptyTensor) {
+  SparseTensor x = SparseTensor::from_coordinates(at::zeros({0, 4}, at::kInt),
+                                                  at::zeros({0, 3}).requires_grad_(true));
+  at::Tensor w = at::randn({27, 3, 2}).requires_grad_(true);
+  SparseTensor y = conv3d(x, w, at::zeros({2}), ConvOptions(3).stride(2));
+  EXPECT_EQ(y.size(), 0);
+  EXPECT_EQ(y.channels(), 2);
+  SparseTensor g = generative_conv_transpose3d(y, at::randn({64, 2, 2}), {}, ConvOptions(4).stride(2));
+  EXPECT_EQ(g.size(), 0);
+  EXPECT_EQ(max_pool3d(x, 2, 2).size(), 0);
+  EXPECT_EQ(instance_norm(x).size(), 0);
+  EXPECT_EQ(cat(x, x).channels(), 6);
+  EXPECT_EQ(to_dense(x, 1, {2, 2, 2}).abs().sum().item<float>(), 0.f);
+  y.features().sum().backward();
+  EXPECT_TRUE(w.grad().equal(at::zeros_like(w)));
+}
+
+TEST_F(SparseEdge, OneVoxelAtTheCoordinateLimits) {
+  at::Tensor c = at::tensor(std::vector<int32_t>{0, kMaxCoord, kMinCoord, 0}, at::kInt).view({1, 4});
+  SparseTensor x = SparseTensor::from_coordinates(c, at::randn({1, 3}, at::kDouble));
+  at::Tensor w = at::randn({27, 3, 2}, at::kDouble), b = at::randn({2}, at::kDouble);
+  SparseTensor y = conv3d(x, w, b, ConvOptions(3));
+  EXPECT_TRUE(y.features().allclose(x.features().mm(w[13]) + b));
+  SparseTensor z = conv3d(x, w, b, ConvOptions(3).stride(2));
+  EXPECT_TRUE(z.coordinates().equal(at::tensor(std::vector<int32_t>{0, kMaxCoord - 1, kMinCoord, 0}, at::kInt).view({1, 4})));
+  // the voxel at odd x + 32767 sits at offset +1 of its coarse voxel: kernel index (2, 1, 1)
+  EXPECT_TRUE(z.features().allclose(x.features().mm(w[2 * 9 + 4]) + b));
+  EXPECT_THROW(generative_conv_transpose3d(z, at::randn({64, 2, 1}, at::kDouble), {},
+                                           ConvOptions(4).stride(2)),
+               c10::Error);  // children would leave the coordinate range
+}
+
+TEST_F(SparseEdge, GridBorderMatchesZeroPadding) {
+  // voxels on the faces and corners of an 8^3 grid: dense zero padding equals missing neighbours
+  std::vector<int32_t> v;
+  for (int x : {0, 7})
+    for (int y : {0, 3, 7})
+      for (int z : {0, 7}) v.insert(v.end(), {0, x, y, z});
+  at::Tensor c = at::tensor(v, at::kInt).view({-1, 4});
+  SparseTensor x = SparseTensor::from_coordinates(c, at::randn({c.size(0), 2}, at::kDouble));
+  at::Tensor w = at::randn({3, 2, 5, 5, 5}, at::kDouble);
+  SparseTensor y = conv3d(x, weight_from_dense(w), {}, ConvOptions(5));
+  at::Tensor dense = at::conv3d(to_dense(x, 1, {8, 8, 8}), w, {}, 1, 2);
+  EXPECT_LT(rel_error(y.features(), dense_at_sites(dense, y, 0, 1)), 1e-12);
+}
+
+// ---------------------------------------------------------------------------------------------
+
+class SparseGrad : public TestWithParam<ConvAlgorithm> {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+};
+
+TEST_P(SparseGrad, ConvolutionsMatchFiniteDifferences) {
+  const ConvAlgorithm algo = GetParam();
+  SparseTensor x = random_sparse(2, 4, 0.35, 2, at::kDouble);
+  at::Tensor f = x.features().clone().requires_grad_(true);
+  struct Layer {
+    int64_t k, s;
+    int kind;  // 0 conv, 1 transposed onto parent, 2 generative
+  };
+  for (Layer l : {Layer{3, 1, 0}, Layer{3, 2, 0}, Layer{2, 2, 1}, Layer{4, 2, 2}}) {
+    SCOPED_TRACE(std::to_string(l.k) + "/" + std::to_string(l.s) + "/" + std::to_string(l.kind));
+    const int64_t K = l.k * l.k * l.k;
+    at::Tensor w = at::randn({K, 2, 3}, at::kDouble).requires_grad_(true);
+    SparseTensor coarse = max_pool3d(x, 2, 2);
+    at::Tensor fc = coarse.features().detach().clone().requires_grad_(true);
+    auto run = [&](const at::Tensor& feat) {
+      const ConvOptions o = ConvOptions(l.k).stride(l.s).algorithm(algo);
+      if (l.kind == 0) return conv3d(x.with_features(feat), w, {}, o).features();
+      if (l.kind == 1) return conv_transpose3d(coarse.with_features(feat), w, {}, o).features();
+      return generative_conv_transpose3d(coarse.with_features(feat), w, {}, o).features();
+    };
+    at::Tensor& input = l.kind == 0 ? f : fc;
+    expect_gradient_matches(input, [&] { return run(input); });
+    expect_gradient_matches(w, [&] { return run(input); });
+  }
+}
+
+TEST_P(SparseGrad, PoolingMatchesFiniteDifferences) {
+  SparseTensor x = random_sparse(2, 5, 0.4, 2, at::kDouble);
+  at::Tensor f = x.features().clone().requires_grad_(true);
+  expect_gradient_matches(f, [&] { return max_pool3d(x.with_features(f), 3, 2).features(); });
+  expect_gradient_matches(f, [&] { return avg_pool3d(x.with_features(f), 3, 1).features(); });
+  expect_gradient_matches(f, [&] { return instance_norm(x.with_features(f)).features(); }, 1e-5);
+}
+
+INSTANTIATE_TEST_SUITE_P(Algorithms, SparseGrad,
+                         ::testing::Values(ConvAlgorithm::kFused, ConvAlgorithm::kPerOffset),
+                         [](const ::testing::TestParamInfo<ConvAlgorithm>& i) {
+                           return std::string(i.param == ConvAlgorithm::kFused ? "Fused"
+                                                                               : "PerOffset");
+                         });
+
+}  // namespace
+}  // namespace p3d::sparse
