@@ -46,14 +46,13 @@ torch::Tensor surface_band_coords() {
   auto grids = torch::meshgrid({r, r, r}, "ij");
   const auto &x = grids[0], &y = grids[1], &z = grids[2];
   torch::Tensor d = torch::full_like(x, 1e9);
-  // floor (y = 200) and two walls, each a thin box = a clipped plane
-  d = torch::minimum(d, box_distance(x, y, z, {40, 200, 40}, {200, 200, 200}));
-  d = torch::minimum(d, box_distance(x, y, z, {40, 90, 200}, {200, 200, 200}));
-  d = torch::minimum(d, box_distance(x, y, z, {40, 120, 40}, {40, 200, 200}));
+  // floor (y = 200) and two walls, each a zero-thickness box = a clipped plane
+  d = torch::minimum(d, box_distance(x, y, z, {60, 200, 60}, {160, 200, 160}));
+  d = torch::minimum(d, box_distance(x, y, z, {60, 120, 160}, {160, 200, 160}));
+  d = torch::minimum(d, box_distance(x, y, z, {60, 140, 60}, {60, 200, 160}));
   // furniture
-  d = torch::minimum(d, box_distance(x, y, z, {70, 160, 80}, {110, 200, 130}));
-  d = torch::minimum(d, box_distance(x, y, z, {130, 150, 140}, {170, 200, 190}));
-  d = torch::minimum(d, box_distance(x, y, z, {150, 175, 60}, {185, 200, 100}));
+  d = torch::minimum(d, box_distance(x, y, z, {80, 170, 80}, {105, 200, 110}));
+  d = torch::minimum(d, box_distance(x, y, z, {120, 180, 120}, {145, 200, 150}));
   torch::Tensor idx = (d <= kBand).nonzero();
   return torch::cat({torch::zeros({idx.size(0), 1}, torch::kLong), idx}, 1).to(torch::kInt);
 }
@@ -204,6 +203,18 @@ void BM_Scaling(benchmark::State& state) {
   state.counters["ns_per_voxel"] = total / state.iterations() / n * 1e9;
 }
 
+// GEMM of a given shape [m, k] x [k, n] (diagnostic: the fused kernel's block GEMM).
+void BM_GemmShape(benchmark::State& state) {
+  const int64_t m = state.range(0), k = state.range(1), n = state.range(2);
+  auto a = torch::randn({m, k}), b = torch::randn({k, n});
+  auto c = torch::empty({m, n});
+  for (auto _ : state) {
+    torch::mm_out(c, a, b);
+    benchmark::DoNotOptimize(c.data_ptr<float>());
+  }
+  state.counters["GFLOPs"] = benchmark::Counter(2.0 * m * k * n * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
+}
+
 void Setup(const benchmark::State&) {
   torch::set_num_threads(2);
   p3d::warn_if_reference_blas();
@@ -211,12 +222,17 @@ void Setup(const benchmark::State&) {
 
 }  // namespace
 
-BENCHMARK(BM_DenseConv3d256)->Arg(16)->Arg(32)->Iterations(1)->Unit(benchmark::kMillisecond)->Setup(Setup);
+BENCHMARK(BM_DenseConv3d256)->Arg(16)->Iterations(1)->Unit(benchmark::kMillisecond)->Setup(Setup);
 BENCHMARK(BM_SparseConv3x3)
     ->ArgsProduct({{16, 32}, {0, 1}, {0, 1, 2}})
     ->UseManualTime()
     ->MinTime(1.0)
     ->Unit(benchmark::kMillisecond)
+    ->Setup(Setup);
+BENCHMARK(BM_GemmShape)
+    ->Args({606, 864, 32})->Args({4096, 864, 32})->Args({16384, 864, 32})->Args({1212, 432, 16})
+    ->Args({8192, 432, 16})->Args({400000, 32, 32})->Args({1024, 1024, 1024})
+    ->UseRealTime()
     ->Setup(Setup);
 BENCHMARK(BM_KernelMapBuild)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->Setup(Setup);
 BENCHMARK(BM_Scaling)

@@ -377,6 +377,14 @@ TEST_F(SparseOps, RejectsMismatchedWeights) {
                c10::Error);  // stride 2 does not divide tensor stride 1
 }
 
+TEST_F(SparseOps, PoolingAndNormGradientsMatchFiniteDifferences) {
+  SparseTensor x = random_sparse(2, 5, 0.4, 2, at::kDouble);
+  at::Tensor f = x.features().clone().requires_grad_(true);
+  expect_gradient_matches(f, [&] { return max_pool3d(x.with_features(f), 3, 2).features(); });
+  expect_gradient_matches(f, [&] { return avg_pool3d(x.with_features(f), 3, 1).features(); });
+  expect_gradient_matches(f, [&] { return instance_norm(x.with_features(f)).features(); }, 1e-5);
+}
+
 // ---------------------------------------------------------------------------------------------
 
 class SparseEdge : public ::testing::Test {
@@ -461,14 +469,6 @@ TEST_P(SparseGrad, ConvolutionsMatchFiniteDifferences) {
     expect_gradient_matches(input, [&] { return run(input); });
     expect_gradient_matches(w, [&] { return run(input); });
   }
-}
-
-TEST_P(SparseGrad, PoolingMatchesFiniteDifferences) {
-  SparseTensor x = random_sparse(2, 5, 0.4, 2, at::kDouble);
-  at::Tensor f = x.features().clone().requires_grad_(true);
-  expect_gradient_matches(f, [&] { return max_pool3d(x.with_features(f), 3, 2).features(); });
-  expect_gradient_matches(f, [&] { return avg_pool3d(x.with_features(f), 3, 1).features(); });
-  expect_gradient_matches(f, [&] { return instance_norm(x.with_features(f)).features(); }, 1e-5);
 }
 
 INSTANTIATE_TEST_SUITE_P(Algorithms, SparseGrad,

@@ -181,15 +181,32 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   int32_t* nbr = map->nbr.data_ptr<int32_t>();
   const int32_t* oc = out.coords.data_ptr<int32_t>();
   const int64_t s = step * sign;
+  // Same set and an odd kernel: offsets k and K-1-k are opposite, so nbr[k, j] = i implies
+  // nbr[K-1-k, i] = j and the centre is the identity; only the first half needs hash lookups.
+  const bool symmetric = in.id == out.id && kernel_size % 2 == 1;
+  const int64_t looked_up = symmetric ? K / 2 : K;
   at::parallel_for(0, n_out, 2048, [&](int64_t b, int64_t e) {
     for (int64_t j = b; j < e; ++j) {
       const int32_t* c = oc + 4 * j;
-      for (int64_t k = 0; k < K; ++k) {
+      for (int64_t k = 0; k < looked_up; ++k) {
         const auto& o = offsets[k];
         nbr[k * n_out + j] = in.hash.find(c[0], c[1] + o[0] * s, c[2] + o[1] * s, c[3] + o[2] * s);
       }
     }
   });
+  if (symmetric) {
+    const int64_t centre = K / 2;
+    int32_t* mirror = nbr + (centre + 1) * n_out;
+    std::fill(mirror, mirror + (K - centre - 1) * n_out, -1);
+    for (int64_t j = 0; j < n_out; ++j) nbr[centre * n_out + j] = static_cast<int32_t>(j);
+    for (int64_t k = 0; k < centre; ++k)
+      at::parallel_for(0, n_out, 4096, [&](int64_t b, int64_t e) {
+        for (int64_t j = b; j < e; ++j) {
+          const int32_t i = nbr[k * n_out + j];
+          if (i >= 0) nbr[(K - 1 - k) * n_out + i] = static_cast<int32_t>(j);
+        }
+      });
+  }
   std::vector<int64_t> counts(static_cast<size_t>(K), 0);
   std::vector<char> ident(static_cast<size_t>(K), 0);
   at::parallel_for(0, K, 1, [&](int64_t b, int64_t e) {
@@ -211,7 +228,9 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   const int64_t P = map->pair_begin.back();
   map->in_idx = at::empty({P}, at::kInt);
   map->out_idx = at::empty({P}, at::kInt);
-  map->rev = at::full({K, n_in}, -1, at::kInt);
+  // In the symmetric case rev[k] = nbr[K-1-k]: copied instead of scattered below.
+  const bool symmetric_rev = symmetric;
+  map->rev = symmetric_rev ? map->nbr.flip(0).contiguous() : at::full({K, n_in}, -1, at::kInt);
   int32_t* ii = map->in_idx.data_ptr<int32_t>();
   int32_t* oi = map->out_idx.data_ptr<int32_t>();
   int32_t* rev = map->rev.data_ptr<int32_t>();
@@ -223,7 +242,7 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
         if (v < 0) continue;
         ii[t] = v;
         oi[t] = static_cast<int32_t>(j);
-        rev[k * n_in + v] = static_cast<int32_t>(j);
+        if (!symmetric_rev) rev[k * n_in + v] = static_cast<int32_t>(j);
         ++t;
       }
     }

@@ -60,13 +60,16 @@ class CoordHash {
   int64_t memory_bytes() const { return static_cast<int64_t>(capacity_) * 12; }
 
  private:
-  static uint64_t mix(uint64_t k) {  // splitmix64 finaliser
+  // splitmix64 of the key without its two lowest z bits, which are kept: runs of 4 voxels along
+  // z land in consecutive slots, so the z-neighbour lookups of a kernel map share cache lines.
+  static uint64_t mix(uint64_t key) {
+    uint64_t k = key >> 2;
     k ^= k >> 30;
     k *= 0xbf58476d1ce4e5b9ull;
     k ^= k >> 27;
     k *= 0x94d049bb133111ebull;
     k ^= k >> 31;
-    return k;
+    return (k << 2) | (key & 3);
   }
   std::unique_ptr<std::atomic<uint64_t>[]> keys_;
   std::unique_ptr<std::atomic<int32_t>[]> vals_;
