@@ -362,3 +362,20 @@ TEST_F(DatasetTest, MatterportVariant) {
   EXPECT_TRUE(s.frustum_mask[10][20][30].item<bool>());
   EXPECT_THROW(sample_paths(DatasetKind::kMatterport, root_, "mp1", "nounderscore"), InputError);
 }
+
+TEST_F(DatasetTest, KeepsAllStoredInstanceIdsForEvaluation) {
+  DatasetOptions o = small_options(DatasetKind::kFront3d);
+  o.fields = kGeometry | kSegmentation3d;
+  o.keep_all_instances3d = true;
+  const Dataset ds(root_, std::vector<std::string>{"s1/0007"}, o);
+  const Sample s = ds.load(0);
+  ASSERT_EQ(s.instance3d.scalar_type(), torch::kInt32);
+  // Stored ids, flipped back into the grid convention; the lamp (not a 2D target) is kept.
+  EXPECT_EQ(s.instance3d[10][20][30].item<int32_t>(), 3);
+  EXPECT_EQ(s.instance3d[40][41][42].item<int32_t>(), 5);
+  EXPECT_EQ(s.instance3d[1][2][3].item<int32_t>(), 4);
+  EXPECT_EQ(s.instance3d.sum().item<int64_t>(), 12);
+  EXPECT_EQ(s.semantic3d[1][2][3].item<uint8_t>(), 8);
+  o.fields |= kHierarchy;
+  EXPECT_THROW(Dataset(root_, std::vector<std::string>{"s1/0007"}, o).load(0), c10::Error);
+}

@@ -465,18 +465,28 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     std::vector<std::pair<int64_t, uint8_t>> id_map;
     for (const Instance2d& inst : s.instances2d)
       id_map.emplace_back(static_cast<int64_t>(static_cast<uint32_t>(inst.stored_id)), static_cast<uint8_t>(inst.id));
+    const bool keep_all = options_.keep_all_instances3d;
+    TORCH_CHECK(!(keep_all && (fields & kHierarchy)),
+                "Dataset: keep_all_instances3d cannot be combined with kHierarchy");
     s.semantic3d = empty_volume(vol, torch::kUInt8);
-    s.instance3d = empty_volume(vol, torch::kUInt8);
+    s.instance3d = empty_volume(vol, keep_all ? torch::kInt32 : torch::kUInt8);
     uint8_t* sem = s.semantic3d.data_ptr<uint8_t>();
-    uint8_t* ins = s.instance3d.data_ptr<uint8_t>();
+    uint8_t* ins = keep_all ? nullptr : s.instance3d.data_ptr<uint8_t>();
+    int32_t* ins_all = keep_all ? s.instance3d.data_ptr<int32_t>() : nullptr;
     const int64_t n = gd[0] * gd[1] * gd[2];
     std::atomic<int64_t> bad_label{-1};
+    std::atomic<int64_t> bad_id{-1};
     dispatch_dtype(seg, paths.segmentation, [&](const auto* src) {
       for_each_flipped(dims, [&](int64_t g, int64_t st) {
         const int64_t label = static_cast<int64_t>(src[st]);
         if (label < 0 || label > 255) bad_label = g;
         sem[g] = static_cast<uint8_t>(label);
         const int64_t id = static_cast<int64_t>(src[n + st]);
+        if (keep_all) {
+          if (id < 0 || id > INT32_MAX) bad_id = g;
+          ins_all[g] = static_cast<int32_t>(id);
+          return;
+        }
         uint8_t target = 0;
         if (id != 0)
           for (const auto& [stored_id, mapped] : id_map)
@@ -485,6 +495,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
       });
     });
     P3D_CHECK_INPUT(bad_label < 0, paths.segmentation, ": semantic label outside 0..255 at voxel ", bad_label.load());
+    P3D_CHECK_INPUT(bad_id < 0, paths.segmentation, ": instance id outside 0..2^31-1 at voxel ", bad_id.load());
     if (fields & kHierarchy) {
       s.semantic3d_128 = max_pool_labels(s.semantic3d, 4, 2, 1);
       s.semantic3d_64 = max_pool_labels(s.semantic3d, 8, 4, 2);

@@ -51,6 +51,10 @@ struct DatasetOptions {
   /// Assign 2D/3D instance ids as a random permutation of 1..max_instances (training, as the
   /// reference does) instead of 1..K in ascending order of the stored ids.
   bool shuffle_instance_ids = false;
+  /// Keep every stored 3D instance id in Sample::instance3d (then int32) instead of only the 2D
+  /// targets remapped to 1..K (uint8). Evaluation needs every ground-truth instance. Not
+  /// combinable with kHierarchy (the instance pyramids are uint8 target ids).
+  bool keep_all_instances3d = false;
 
   /// Reads data.* and grid.* of a config file.
   static DatasetOptions from_config(const Config& config, DatasetKind kind);
@@ -80,7 +84,8 @@ struct Sample {
   torch::Tensor distance;               // [D^3] float32 as stored, clipped to +-stored_truncation
   torch::Tensor geometry;               // [D^3] float32 |distance| clipped to truncation
   torch::Tensor occupancy_256, occupancy_128, occupancy_64;  // bool
-  torch::Tensor semantic3d, instance3d;                       // [D^3] uint8 (ids remapped as 2D)
+  /// [D^3] uint8; instance3d: uint8 ids remapped as 2D, or, with keep_all_instances3d, int32 stored ids.
+  torch::Tensor semantic3d, instance3d;
   torch::Tensor semantic3d_128, semantic3d_64, instance3d_128, instance3d_64;
   torch::Tensor weighting3d, weighting3d_128, weighting3d_64;  // float32
   torch::Tensor frustum_mask;           // [D^3] bool

@@ -1,0 +1,85 @@
+// SPDX-License-Identifier: MIT
+// PRQ evaluation of one 256^3 image (the shipped box-room sample against a perturbed copy of
+// itself: shifted by one voxel, instance ids renumbered), on 2 threads. Target: <= 0.5 s.
+// Baseline measured in the same run: one pass that only counts the surface voxels of both
+// volumes (the memory traffic any evaluation needs).
+#include <benchmark/benchmark.h>
+#include <torch/torch.h>
+
+#include <ATen/Parallel.h>
+
+#include <cmath>
+#include <functional>
+
+#include "data/dataset.h"
+#include "eval/panoptic_quality.h"
+
+namespace {
+
+const std::string kRoot = std::string(P3D_SOURCE_DIR) + "/data/samples/front3d-boxroom";
+
+struct Fixture {
+  p3d::data::Sample gt;
+  p3d::eval::PanopticVolume pred;
+};
+
+const Fixture& fixture() {
+  static const Fixture f = [] {
+    torch::set_num_threads(2);
+    p3d::data::DatasetOptions o;
+    o.grid.intrinsics = p3d::geometry::Intrinsics::front3d().rescaled(160, 120);
+    o.fields = p3d::data::kGeometry | p3d::data::kSegmentation3d;
+    o.keep_all_instances3d = true;
+    const p3d::data::Dataset ds(kRoot, std::vector<std::string>{"boxroom-1/0001"}, o);
+    Fixture x;
+    x.gt = ds.load(0);
+    x.pred.distance = torch::roll(x.gt.distance, {1}, {0}).contiguous();
+    x.pred.semantic = torch::roll(x.gt.semantic3d.to(torch::kInt32), {1}, {0}).contiguous();
+    x.pred.instance = (torch::roll(x.gt.instance3d, {1}, {0}) * 7 + 3).contiguous();
+    x.pred.instance.masked_fill_(torch::roll(x.gt.instance3d, {1}, {0}).eq(0), 0);
+    return x;
+  }();
+  return f;
+}
+
+int64_t count_surface(const torch::Tensor& distance) {
+  const float* d = distance.data_ptr<float>();
+  return at::parallel_reduce(
+      0, distance.numel(), 1 << 16, int64_t{0},
+      [&](int64_t b, int64_t e, int64_t acc) {
+        for (int64_t i = b; i < e; ++i) acc += std::abs(d[i]) < 1.0f;
+        return acc;
+      },
+      std::plus<int64_t>());
+}
+
+void BM_CountSurfaceBaseline(benchmark::State& state) {
+  const Fixture& f = fixture();
+  int64_t n = 0;
+  for (auto _ : state) {
+    n = count_surface(f.gt.distance) + count_surface(f.pred.distance);
+    benchmark::DoNotOptimize(n);
+  }
+  state.counters["surface_voxels"] = static_cast<double>(n);
+}
+BENCHMARK(BM_CountSurfaceBaseline)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_EvaluateImage256(benchmark::State& state) {
+  const Fixture& f = fixture();
+  const p3d::eval::PanopticVolume gt{f.gt.distance, f.gt.semantic3d, f.gt.instance3d};
+  const auto options = p3d::eval::PanopticQualityOptions::for_dataset("front3d");
+  int64_t segments = 0;
+  double prq = 0;
+  for (auto _ : state) {
+    const p3d::eval::ImageResult r = p3d::eval::evaluate_image(gt, &f.pred, f.gt.frustum_mask, options, "bench");
+    segments = r.num_gt_segments + r.num_pred_segments;
+    prq = p3d::eval::summarize(r.stats, options).prq;
+  }
+  state.counters["segments"] = static_cast<double>(segments);
+  state.counters["prq"] = prq;
+}
+BENCHMARK(BM_EvaluateImage256)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+}  // namespace
+
+BENCHMARK_MAIN();

@@ -1,0 +1,92 @@
+// SPDX-License-Identifier: MIT
+#include <filesystem>
+#include <iostream>
+
+#include "cli/commands.h"
+#include "core/atomic_file.h"
+#include "core/config.h"
+#include "core/error.h"
+#include "core/log.h"
+#include "data/dataset.h"
+#include "eval/panoptic_quality.h"
+#include "eval/prediction.h"
+#include "eval/report.h"
+
+namespace p3d::cli {
+
+namespace {
+
+Command add_evaluate(CLI::App& app) {
+  auto* cmd = app.add_subcommand(
+      "evaluate", "Panoptic reconstruction quality (PRQ / RSQ / RRQ) of predictions against the ground truth");
+  struct Args {
+    std::string gt_root, pred_root, list, dataset = "front3d", config = "paper", json_path, markdown_path;
+    bool oracle = false, reference_dilation = false;
+  };
+  auto args = std::make_shared<Args>();
+  cmd->add_option("--gt-root", args->gt_root, "Ground-truth dataset root (preprocessed format)")->required();
+  cmd->add_option("--pred-root", args->pred_root,
+                  "Predictions: <pred-root>/<scene_id>/prediction_<image_id>.npz (keys distance, semantic, instance)");
+  cmd->add_option("--list", args->list, "File list of scene_id/image_id lines (path, or relative to --gt-root)")
+      ->required();
+  cmd->add_option("--dataset", args->dataset, "front3d (ceiling ignored) or matterport (ceiling counted)")
+      ->check(CLI::IsMember({"front3d", "matterport"}))
+      ->capture_default_str();
+  cmd->add_option("--config", args->config, "Config name (configs/<name>.json) or path")->capture_default_str();
+  cmd->add_option("--json", args->json_path, "Write the results (with per-image results) here");
+  cmd->add_option("--markdown", args->markdown_path, "Write the tables as markdown here");
+  cmd->add_flag("--oracle", args->oracle, "Evaluate the ground truth against itself (a self-check: gives 100)");
+  cmd->add_flag("--reference-dilation", args->reference_dilation,
+                "Dilate with the reference script's shifted offsets {0,1,2}^3 instead of {-1,0,1}^3");
+  return {cmd, [args]() {
+    P3D_CHECK_INPUT(args->oracle != !args->pred_root.empty(), "evaluate: give exactly one of --pred-root and --oracle");
+    const Config config = Config::load(args->config);
+    const data::DatasetKind kind = data::parse_dataset_kind(args->dataset);
+    data::DatasetOptions options = data::DatasetOptions::from_config(config, kind);
+    options.fields = data::kGeometry | data::kSegmentation3d;
+    options.keep_all_instances3d = true;  // every GT instance, not only the 2D targets
+    const data::Dataset dataset(args->gt_root, args->list, options);
+    P3D_CHECK_INPUT(dataset.size() > 0, args->list, ": the file list is empty");
+    const auto& gd = options.grid.grid_dims;
+    const std::array<int64_t, 3> dims{gd[0], gd[1], gd[2]};
+
+    eval::PanopticQualityOptions quality = eval::PanopticQualityOptions::for_dataset(args->dataset);
+    quality.reference_dilation(args->reference_dilation);
+    eval::PanopticAccumulator acc(quality);
+    Progress progress("evaluate", static_cast<int64_t>(dataset.size()));
+    for (size_t i = 0; i < dataset.size(); ++i) {
+      const data::Sample s = dataset.load(i);
+      const eval::PanopticVolume gt{s.distance, s.semantic3d, s.instance3d};
+      if (args->oracle) {
+        acc.add(eval::evaluate_image(gt, &gt, s.frustum_mask, quality, s.name));
+      } else {
+        const std::string path = eval::prediction_path(args->pred_root, s.name);
+        if (std::filesystem::exists(path)) {
+          const eval::PanopticVolume pred = eval::read_prediction(path, dims);
+          acc.add(eval::evaluate_image(gt, &pred, s.frustum_mask, quality, s.name));
+        } else {
+          log_warning(str_cat(s.name, ": no prediction at ", path, ": evaluated as an empty prediction"));
+          acc.add(eval::evaluate_image(gt, nullptr, s.frustum_mask, quality, s.name));
+        }
+      }
+      progress.advance();
+    }
+    progress.finish();
+    std::cout << eval::results_text(acc);
+    if (!args->json_path.empty()) {
+      write_file_atomic(args->json_path, eval::results_json(acc).dump(2) + "\n");
+      std::cout << "results: " << args->json_path << "\n";
+    }
+    if (!args->markdown_path.empty()) {
+      write_file_atomic(args->markdown_path, eval::results_markdown(acc));
+      std::cout << "tables:  " << args->markdown_path << "\n";
+    }
+    return 0;
+  }};
+}
+
+}  // namespace
+
+P3D_REGISTER_COMMAND("evaluate", add_evaluate);
+
+}  // namespace p3d::cli

@@ -1,0 +1,397 @@
+// SPDX-License-Identifier: MIT
+#include "eval/panoptic_quality.h"
+
+#include <ATen/Parallel.h>
+
+#include <algorithm>
+#include <atomic>
+#include <cmath>
+#include <unordered_map>
+
+#include "core/error.h"
+
+namespace p3d::eval {
+
+PanopticQualityOptions PanopticQualityOptions::for_dataset(const std::string& dataset) {
+  PanopticQualityOptions o;
+  if (dataset == "front3d") return o.ignored_classes({kFreeSpace, kCeiling});
+  // Matterport counts the ceiling as a stuff class.
+  if (dataset == "matterport") return o.ignored_classes({kFreeSpace});
+  throw InputError(str_cat("unknown dataset '", dataset, "' (expected front3d or matterport)"));
+}
+
+bool PanopticQualityOptions::ignored(int32_t c) const {
+  return std::find(ignored_classes_.begin(), ignored_classes_.end(), c) != ignored_classes_.end();
+}
+
+double ClassStats::prq() const {
+  const double d = tp + 0.5 * fp + 0.5 * fn;
+  return d > 0 ? iou_sum / d : 0.0;
+}
+double ClassStats::rsq() const { return tp > 0 ? iou_sum / static_cast<double>(tp) : 0.0; }
+double ClassStats::rrq() const {
+  const double d = tp + 0.5 * fp + 0.5 * fn;
+  return d > 0 ? tp / d : 0.0;
+}
+ClassStats& ClassStats::operator+=(const ClassStats& o) {
+  tp += o.tp;
+  fp += o.fp;
+  fn += o.fn;
+  num_gt += o.num_gt;
+  iou_sum += o.iou_sum;
+  return *this;
+}
+
+PanopticStats& PanopticStats::operator+=(const PanopticStats& o) {
+  for (int c = 0; c < kNumClasses; ++c) per_class[c] += o.per_class[c];
+  return *this;
+}
+
+PanopticSummary summarize(const PanopticStats& stats, const PanopticQualityOptions& options) {
+  PanopticSummary s;
+  for (int c = 0; c < kNumClasses; ++c) {
+    const ClassStats& cs = stats.per_class[c];
+    if (options.ignored(c) || cs.num_gt == 0) continue;
+    s.prq += cs.prq();
+    s.rsq += cs.rsq();
+    s.rrq += cs.rrq();
+    ++s.num_classes;
+    if (is_thing_class(c)) {
+      s.prq_things += cs.prq();
+      s.rsq_things += cs.rsq();
+      s.rrq_things += cs.rrq();
+      ++s.num_thing_classes;
+    } else if (is_stuff_class(c)) {
+      s.prq_stuff += cs.prq();
+      s.rsq_stuff += cs.rsq();
+      s.rrq_stuff += cs.rrq();
+      ++s.num_stuff_classes;
+    }
+  }
+  auto mean = [](double& v, int n) { v = n > 0 ? v / n : 0.0; };
+  mean(s.prq, s.num_classes);
+  mean(s.rsq, s.num_classes);
+  mean(s.rrq, s.num_classes);
+  mean(s.prq_things, s.num_thing_classes);
+  mean(s.rsq_things, s.num_thing_classes);
+  mean(s.rrq_things, s.num_thing_classes);
+  mean(s.prq_stuff, s.num_stuff_classes);
+  mean(s.rsq_stuff, s.num_stuff_classes);
+  mean(s.rrq_stuff, s.num_stuff_classes);
+  return s;
+}
+
+namespace {
+
+// A set of voxels of the grid as a bit per voxel: 2 MiB for 256^3, so it stays in cache while a
+// segment is dilated or intersected. Callers clear the bits they set (by their voxel lists).
+class VoxelBits {
+ public:
+  explicit VoxelBits(int64_t n) : words_(static_cast<size_t>((n + 63) / 64), 0) {}
+  bool test_and_set(int32_t i) {
+    uint64_t& w = words_[static_cast<size_t>(i) >> 6];
+    const uint64_t bit = uint64_t{1} << (i & 63);
+    const bool was = (w & bit) != 0;
+    w |= bit;
+    return was;
+  }
+  bool test(int32_t i) const { return (words_[static_cast<size_t>(i) >> 6] >> (i & 63)) & 1u; }
+  void clear(int32_t i) { words_[static_cast<size_t>(i) >> 6] &= ~(uint64_t{1} << (i & 63)); }
+
+ private:
+  std::vector<uint64_t> words_;
+};
+
+struct SurfaceVoxel {
+  int32_t flat;
+  int32_t id;   // instance id, or -class for a stuff voxel
+  int32_t semantic;
+};
+
+template <class Sem, class Ins>
+void scan_surface(const float* dist, const Sem* sem, const Ins* ins, const std::array<int64_t, 3>& d, float threshold,
+                  std::vector<std::vector<SurfaceVoxel>>& chunks, std::atomic<int64_t>& bad_voxel) {
+  const int64_t plane = d[1] * d[2];
+  // One chunk per x slab range, concatenated in order afterwards: deterministic output.
+  const int64_t grain = 8;
+  chunks.assign(static_cast<size_t>((d[0] + grain - 1) / grain), {});
+  at::parallel_for(0, static_cast<int64_t>(chunks.size()), 1, [&](int64_t c0, int64_t c1) {
+    for (int64_t c = c0; c < c1; ++c) {
+      std::vector<SurfaceVoxel>& out = chunks[static_cast<size_t>(c)];
+      const int64_t begin = c * grain * plane, end = std::min(d[0], (c + 1) * grain) * plane;
+      for (int64_t i = begin; i < end; ++i) {
+        if (!(std::abs(dist[i]) < threshold)) continue;
+        const int64_t label = static_cast<int64_t>(sem[i]);
+        if (label < 0 || label >= kNumClasses) {
+          bad_voxel = i;
+          continue;
+        }
+        const int32_t l = static_cast<int32_t>(label);
+        const int64_t id = static_cast<int64_t>(ins[i]);
+        out.push_back({static_cast<int32_t>(i), is_stuff_class(l) ? -l : static_cast<int32_t>(id), l});
+      }
+    }
+  });
+}
+
+template <class Fn>
+void dispatch_labels(const torch::Tensor& sem, const torch::Tensor& ins, const std::string& what, const Fn& fn) {
+  auto with_ins = [&](const auto* s) {
+    if (ins.scalar_type() == torch::kUInt8)
+      fn(s, ins.data_ptr<uint8_t>());
+    else if (ins.scalar_type() == torch::kInt32)
+      fn(s, ins.data_ptr<int32_t>());
+    else
+      throw InputError(str_cat(what, ": instance volume must be uint8 or int32, got ", ins.scalar_type()));
+  };
+  if (sem.scalar_type() == torch::kUInt8)
+    with_ins(sem.data_ptr<uint8_t>());
+  else if (sem.scalar_type() == torch::kInt32)
+    with_ins(sem.data_ptr<int32_t>());
+  else
+    throw InputError(str_cat(what, ": semantic volume must be uint8 or int32, got ", sem.scalar_type()));
+}
+
+// Dilates `surface` (flat indices) by the box of offsets lo..hi per axis, keeping voxels inside
+// the frustum mask; fills seg.voxels and seg.box. `bits` is all clear on entry and on return.
+void dilate(const std::vector<int32_t>& surface, const std::array<int64_t, 3>& d, const bool* frustum, int lo, int hi,
+            VoxelBits& bits, Segment& seg) {
+  seg.voxels.clear();
+  seg.voxels.reserve(surface.size() * 4);
+  std::array<int32_t, 6> box{INT32_MAX, INT32_MAX, INT32_MAX, -1, -1, -1};
+  const int64_t plane = d[1] * d[2];
+  for (const int32_t f : surface) {
+    const int64_t x = f / plane, y = (f / d[2]) % d[1], z = f % d[2];
+    for (int dx = lo; dx <= hi; ++dx) {
+      const int64_t nx = x + dx;
+      if (nx < 0 || nx >= d[0]) continue;
+      for (int dy = lo; dy <= hi; ++dy) {
+        const int64_t ny = y + dy;
+        if (ny < 0 || ny >= d[1]) continue;
+        const int64_t row = (nx * d[1] + ny) * d[2];
+        for (int dz = lo; dz <= hi; ++dz) {
+          const int64_t nz = z + dz;
+          if (nz < 0 || nz >= d[2]) continue;
+          const int32_t n = static_cast<int32_t>(row + nz);
+          if (frustum && !frustum[n]) continue;
+          if (bits.test_and_set(n)) continue;
+          seg.voxels.push_back(n);
+          box[0] = std::min<int32_t>(box[0], static_cast<int32_t>(nx));
+          box[1] = std::min<int32_t>(box[1], static_cast<int32_t>(ny));
+          box[2] = std::min<int32_t>(box[2], static_cast<int32_t>(nz));
+          box[3] = std::max<int32_t>(box[3], static_cast<int32_t>(nx));
+          box[4] = std::max<int32_t>(box[4], static_cast<int32_t>(ny));
+          box[5] = std::max<int32_t>(box[5], static_cast<int32_t>(nz));
+        }
+      }
+    }
+  }
+  for (const int32_t n : seg.voxels) bits.clear(n);
+  seg.box = box;
+}
+
+bool boxes_overlap(const Segment& a, const Segment& b) {
+  for (int k = 0; k < 3; ++k)
+    if (a.box[k] > b.box[k + 3] || b.box[k] > a.box[k + 3]) return false;
+  return true;
+}
+
+int64_t intersection(const Segment& a, const Segment& b, VoxelBits& bits) {
+  const Segment& small = a.voxels.size() <= b.voxels.size() ? a : b;
+  const Segment& large = &small == &a ? b : a;
+  for (const int32_t n : small.voxels) bits.test_and_set(n);
+  int64_t count = 0;
+  for (const int32_t n : large.voxels) count += bits.test(n);
+  for (const int32_t n : small.voxels) bits.clear(n);
+  return count;
+}
+
+double iou_from(int64_t inter, const Segment& a, const Segment& b) {
+  const int64_t uni = static_cast<int64_t>(a.voxels.size() + b.voxels.size()) - inter;
+  return uni > 0 ? static_cast<double>(inter) / static_cast<double>(uni) : 0.0;
+}
+
+void check_volume(const PanopticVolume& v, const torch::Tensor& frustum_mask, const std::string& what) {
+  P3D_CHECK_INPUT(v.distance.defined() && v.semantic.defined() && v.instance.defined(), what,
+                  ": distance, semantic and instance volumes are required");
+  P3D_CHECK_INPUT(v.distance.dim() == 3, what, ": distance must be a 3D volume, got shape ", v.distance.sizes());
+  P3D_CHECK_INPUT(v.distance.scalar_type() == torch::kFloat32, what, ": distance must be float32, got ",
+                  v.distance.scalar_type());
+  P3D_CHECK_INPUT(v.semantic.sizes() == v.distance.sizes() && v.instance.sizes() == v.distance.sizes(), what,
+                  ": semantic ", v.semantic.sizes(), " and instance ", v.instance.sizes(),
+                  " must have the distance's shape ", v.distance.sizes());
+  P3D_CHECK_INPUT(!frustum_mask.defined() ||
+                      (frustum_mask.sizes() == v.distance.sizes() && frustum_mask.scalar_type() == torch::kBool),
+                  what, ": frustum mask must be bool of shape ", v.distance.sizes());
+  P3D_CHECK_INPUT(v.distance.numel() < INT32_MAX, what, ": volume too large (", v.distance.numel(), " voxels)");
+}
+
+}  // namespace
+
+std::vector<Segment> extract_segments(const PanopticVolume& volume, const torch::Tensor& frustum_mask,
+                                      const PanopticQualityOptions& options, const std::string& what) {
+  check_volume(volume, frustum_mask, what);
+  const torch::Tensor dist = volume.distance.contiguous();
+  const torch::Tensor sem = volume.semantic.contiguous();
+  const torch::Tensor ins = volume.instance.contiguous();
+  const torch::Tensor mask = frustum_mask.defined() ? frustum_mask.contiguous() : frustum_mask;
+  const std::array<int64_t, 3> d{dist.size(0), dist.size(1), dist.size(2)};
+
+  std::vector<std::vector<SurfaceVoxel>> chunks;
+  std::atomic<int64_t> bad_voxel{-1};
+  dispatch_labels(sem, ins, what, [&](const auto* s, const auto* i) {
+    scan_surface(dist.data_ptr<float>(), s, i, d, static_cast<float>(options.surface_threshold()), chunks,
+                 bad_voxel);
+  });
+  if (bad_voxel >= 0) {
+    const int64_t v = bad_voxel;
+    const int64_t label = sem.scalar_type() == torch::kUInt8 ? sem.data_ptr<uint8_t>()[v] : sem.data_ptr<int32_t>()[v];
+    throw InputError(str_cat(what, ": semantic label ", label, " outside 0..", kNumClasses - 1, " at voxel (",
+                             v / (d[1] * d[2]), ", ", (v / d[2]) % d[1], ", ", v % d[2], ")"));
+  }
+
+  // Group surface voxels into instances (things) and classes (stuff).
+  struct Group {
+    int32_t id = 0;
+    std::vector<int32_t> surface;
+    std::array<int64_t, kNumClasses> counts{};
+  };
+  std::unordered_map<int32_t, size_t> instance_index;
+  std::vector<Group> instances;
+  std::array<Group, kNumClasses> stuff;
+  for (const auto& chunk : chunks)
+    for (const SurfaceVoxel& v : chunk) {
+      if (v.id < 0) {
+        stuff[static_cast<size_t>(-v.id)].surface.push_back(v.flat);
+        continue;
+      }
+      if (v.id == 0) continue;  // thing or free label without an instance: no segment
+      auto [it, inserted] = instance_index.try_emplace(v.id, instances.size());
+      if (inserted) {
+        instances.emplace_back();
+        instances.back().id = v.id;
+      }
+      Group& g = instances[it->second];
+      g.surface.push_back(v.flat);
+      g.counts[static_cast<size_t>(v.semantic)]++;
+    }
+  std::sort(instances.begin(), instances.end(), [](const Group& a, const Group& b) { return a.id < b.id; });
+
+  std::vector<Segment> segments;
+  std::vector<const std::vector<int32_t>*> surfaces;
+  for (const Group& g : instances) {
+    int32_t label = 0;
+    int64_t best = 0;
+    for (int c = kFirstThingClass; c <= kLastThingClass; ++c)
+      if (g.counts[c] > best) {
+        best = g.counts[c];
+        label = c;
+      }
+    if (label == 0 || options.ignored(label)) continue;
+    Segment s;
+    s.id = g.id;
+    s.semantic = label;
+    s.surface_voxels = static_cast<int64_t>(g.surface.size());
+    segments.push_back(std::move(s));
+    surfaces.push_back(&g.surface);
+  }
+  for (int c = 0; c < kNumClasses; ++c) {
+    if (stuff[c].surface.empty() || options.ignored(c)) continue;
+    Segment s;
+    s.semantic = c;
+    s.surface_voxels = static_cast<int64_t>(stuff[c].surface.size());
+    segments.push_back(std::move(s));
+    surfaces.push_back(&stuff[c].surface);
+  }
+
+  const int r = static_cast<int>(options.dilation());
+  TORCH_CHECK(r >= 0, "PanopticQualityOptions: dilation must be >= 0, got ", r);
+  const int lo = options.reference_dilation() ? 0 : -r;
+  const int hi = options.reference_dilation() ? 2 * r : r;
+  const bool* fm = mask.defined() ? mask.data_ptr<bool>() : nullptr;
+  const int64_t n = dist.numel();
+  at::parallel_for(0, static_cast<int64_t>(segments.size()), 1, [&](int64_t s0, int64_t s1) {
+    VoxelBits bits(n);
+    for (int64_t s = s0; s < s1; ++s) dilate(*surfaces[s], d, fm, lo, hi, bits, segments[s]);
+  });
+  segments.erase(std::remove_if(segments.begin(), segments.end(), [](const Segment& s) { return s.voxels.empty(); }),
+                 segments.end());
+  return segments;
+}
+
+double segment_iou(const Segment& a, const Segment& b, const std::array<int64_t, 3>& dims) {
+  if (a.voxels.empty() || b.voxels.empty() || !boxes_overlap(a, b)) return 0.0;
+  VoxelBits bits(dims[0] * dims[1] * dims[2]);
+  return iou_from(intersection(a, b, bits), a, b);
+}
+
+std::vector<SegmentMatch> match_segments(const std::vector<Segment>& gt, const std::vector<Segment>& pred,
+                                         const std::array<int64_t, 3>& dims, const PanopticQualityOptions& options,
+                                         PanopticStats& stats) {
+  // Candidate pairs per ground-truth segment, computed in parallel.
+  std::vector<std::vector<SegmentMatch>> candidates(gt.size());
+  const int64_t n = dims[0] * dims[1] * dims[2];
+  at::parallel_for(0, static_cast<int64_t>(gt.size()), 1, [&](int64_t g0, int64_t g1) {
+    VoxelBits bits(n);
+    for (int64_t g = g0; g < g1; ++g)
+      for (size_t p = 0; p < pred.size(); ++p) {
+        if (pred[p].semantic != gt[g].semantic || !boxes_overlap(gt[g], pred[p])) continue;
+        const double iou = iou_from(intersection(gt[g], pred[p], bits), gt[g], pred[p]);
+        if (iou > options.iou_threshold())
+          candidates[g].push_back({static_cast<int32_t>(g), static_cast<int32_t>(p), iou});
+      }
+  });
+  std::vector<SegmentMatch> all;
+  for (auto& c : candidates) all.insert(all.end(), c.begin(), c.end());
+  std::stable_sort(all.begin(), all.end(), [](const SegmentMatch& a, const SegmentMatch& b) {
+    if (a.iou != b.iou) return a.iou > b.iou;
+    if (a.gt != b.gt) return a.gt < b.gt;
+    return a.pred < b.pred;
+  });
+  std::vector<char> gt_used(gt.size(), 0), pred_used(pred.size(), 0);
+  std::vector<SegmentMatch> matches;
+  for (const SegmentMatch& m : all) {
+    if (gt_used[m.gt] || pred_used[m.pred]) continue;
+    gt_used[m.gt] = pred_used[m.pred] = 1;
+    matches.push_back(m);
+    ClassStats& cs = stats.per_class[gt[m.gt].semantic];
+    cs.tp++;
+    cs.iou_sum += m.iou;
+  }
+  for (size_t g = 0; g < gt.size(); ++g) {
+    stats.per_class[gt[g].semantic].num_gt++;
+    if (!gt_used[g]) stats.per_class[gt[g].semantic].fn++;
+  }
+  for (size_t p = 0; p < pred.size(); ++p)
+    if (!pred_used[p]) stats.per_class[pred[p].semantic].fp++;
+  return matches;
+}
+
+ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
+                           const PanopticQualityOptions& options, const std::string& name) {
+  ImageResult r;
+  r.name = name;
+  const std::vector<Segment> gt_segments =
+      extract_segments(gt, frustum_mask, options, name.empty() ? "ground truth" : name + ": ground truth");
+  std::vector<Segment> pred_segments;
+  if (pred) {
+    P3D_CHECK_INPUT(pred->distance.defined() && pred->distance.sizes() == gt.distance.sizes(), name,
+                    ": prediction shape ", pred->distance.defined() ? pred->distance.sizes() : torch::IntArrayRef{},
+                    " differs from the ground truth's ", gt.distance.sizes());
+    pred_segments = extract_segments(*pred, frustum_mask, options, name.empty() ? "prediction" : name + ": prediction");
+  } else {
+    r.missing_prediction = true;
+  }
+  r.num_gt_segments = static_cast<int64_t>(gt_segments.size());
+  r.num_pred_segments = static_cast<int64_t>(pred_segments.size());
+  const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
+  r.matches = match_segments(gt_segments, pred_segments, dims, options, r.stats);
+  return r;
+}
+
+void PanopticAccumulator::add(ImageResult result) {
+  totals_ += result.stats;
+  images_.push_back(std::move(result));
+}
+
+}  // namespace p3d::eval

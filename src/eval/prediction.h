@@ -1,0 +1,31 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+
+#include <string>
+
+#include "eval/panoptic_quality.h"
+
+namespace p3d::eval {
+
+/// The evaluable prediction of one image: `<pred_root>/<scene_id>/prediction_<image_id>.npz`
+/// with keys (frustum-grid convention, no flips, shape = the grid dims)
+///   distance  float32  unsigned distance in voxel units (or signed)
+///   semantic  int32    class per voxel (0..12)
+///   instance  int32    instance id per voxel (0 = none)
+/// A thing segment's class is the majority thing label of its voxels; stuff segments come from
+/// `semantic` alone (see extract_segments). The model's `reconstruct` writes it; other methods
+/// can write the same file.
+std::string prediction_path(const std::string& pred_root, const std::string& sample_name);
+
+/// Writes `volume` (distance float32; semantic and instance uint8 or int32, all of one 3D shape)
+/// atomically to `path` as float32 / int32 / int32 (deflate-compressed: mostly constant volumes
+/// shrink ~100x). Parent directories are created.
+void write_prediction(const std::string& path, const PanopticVolume& volume, bool compressed = true);
+
+/// Reads a prediction file. `distance` may be stored as float16/32/64, `semantic`/`instance` as
+/// any integer type; they are converted to float32 / int32. Throws InputError naming the file
+/// and key at fault (missing key, wrong shape, NaN distance, id out of int32 range).
+/// `dims`: the expected grid dims.
+PanopticVolume read_prediction(const std::string& path, const std::array<int64_t, 3>& dims);
+
+}  // namespace p3d::eval

@@ -1,0 +1,29 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+
+#include <nlohmann/json.hpp>
+
+#include <string>
+
+#include "eval/panoptic_quality.h"
+
+namespace p3d::eval {
+
+/// The results of a dataset as JSON (all quality values in percent):
+///   prq, rsq, rrq, prq_things, rsq_things, rrq_things, prq_stuff, rsq_stuff, rrq_stuff,
+///   per_class: {"<class id>": {name, prq, rsq, rrq, tp, fp, fn, num_gt}} for every class with
+///     TP + FP + FN > 0 or a GT segment (ignored classes left out),
+///   num_images, missing_predictions: [names],
+///   per_image: [{name, missing_prediction, num_gt_segments, num_pred_segments, prq, rsq, rrq,
+///     prq_things, ..., per_class}],
+///   options: {surface_threshold, dilation, reference_dilation, iou_threshold, ignored_classes}.
+nlohmann::json results_json(const PanopticAccumulator& acc);
+
+/// The paper's table layout as plain text: one row PRQ RSQ RRQ for all | things | stuff, then the
+/// per-class tables (PRQ, RSQ, RRQ rows over the classes, as in the appendix).
+std::string results_text(const PanopticAccumulator& acc);
+
+/// The same tables in GitHub markdown, followed by a per-image table.
+std::string results_markdown(const PanopticAccumulator& acc);
+
+}  // namespace p3d::eval

@@ -1,0 +1,109 @@
+// SPDX-License-Identifier: MIT
+// `panoptic3d evaluate` on the shipped sample: the oracle scores 100, a prediction file written
+// with write_prediction from the ground truth scores 100, a missing one counts as empty.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <unistd.h>
+
+#include <array>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "data/dataset.h"
+#include "eval/prediction.h"
+
+namespace fs = std::filesystem;
+using namespace p3d;
+
+namespace {
+
+struct RunResult {
+  int exit_code = -1;
+  std::string output;
+};
+
+RunResult run_cli(const std::string& args) {
+  const std::string cmd = std::string(P3D_CLI_PATH) + " " + args + " 2>&1";
+  RunResult r;
+  FILE* pipe = ::popen(cmd.c_str(), "r");
+  if (!pipe) return r;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), pipe)) > 0) r.output.append(buf.data(), n);
+  const int status = ::pclose(pipe);
+  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
+}
+
+nlohmann::json read_json(const std::string& path) {
+  std::ifstream in(path);
+  return nlohmann::json::parse(in);
+}
+
+const std::string kSampleRoot = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
+
+class CliEvaluate : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    torch::manual_seed(0);
+    dir_ = ::testing::TempDir() + "/p3d_cli_eval_" + std::to_string(::getpid());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+  std::string dir_;
+};
+
+}  // namespace
+
+TEST_F(CliEvaluate, OracleScoresOneHundred) {
+  const RunResult r = run_cli("evaluate --gt-root " + kSampleRoot + " --list test_list_3d.txt --oracle --json " +
+                              dir_ + "/oracle.json --markdown " + dir_ + "/oracle.md");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json j = read_json(dir_ + "/oracle.json");
+  for (const char* key : {"prq", "rsq", "rrq", "prq_things", "rsq_things", "rrq_things", "prq_stuff", "rsq_stuff",
+                          "rrq_stuff"})
+    EXPECT_DOUBLE_EQ(j[key].get<double>(), 100.0) << key;
+  EXPECT_EQ(j["num_images"], 1);
+  EXPECT_GE(j["per_class"].size(), 3u);  // furniture, wall and floor
+  EXPECT_TRUE(j["per_class"].contains("10"));
+  EXPECT_TRUE(j["per_class"].contains("11"));
+  EXPECT_FALSE(j["per_class"].contains("12"));  // ceiling ignored on 3D-Front
+  EXPECT_NE(r.output.find("100.00"), std::string::npos) << r.output;
+  EXPECT_TRUE(fs::exists(dir_ + "/oracle.md"));
+}
+
+TEST_F(CliEvaluate, PredictionFilesAndMissingPredictions) {
+  data::DatasetOptions o;
+  o.fields = data::kGeometry | data::kSegmentation3d;
+  o.keep_all_instances3d = true;
+  o.grid.intrinsics = geometry::Intrinsics::front3d().rescaled(160, 120);
+  const data::Dataset ds(kSampleRoot, "test_list_3d.txt", o);
+  const data::Sample s = ds.load(0);
+  eval::write_prediction(eval::prediction_path(dir_ + "/pred", s.name), {s.distance, s.semantic3d, s.instance3d});
+  RunResult r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ +
+                        "/pred --list test_list_3d.txt --json " + dir_ + "/r.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_DOUBLE_EQ(read_json(dir_ + "/r.json")["prq"].get<double>(), 100.0);
+
+  // Without a prediction file: every GT segment is a false negative, and the image is named.
+  r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ + "/none --list test_list_3d.txt --json " +
+              dir_ + "/m.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir_ + "/m.json");
+  EXPECT_DOUBLE_EQ(m["prq"].get<double>(), 0.0);
+  EXPECT_EQ(m["missing_predictions"], nlohmann::json::array({s.name}));
+  EXPECT_EQ(m["per_class"]["10"]["fn"], 1);
+  EXPECT_NE(r.output.find("no prediction"), std::string::npos) << r.output;
+
+  // A prediction of the wrong shape: exit 2, one line naming the file.
+  const std::string bad = eval::prediction_path(dir_ + "/bad", s.name);
+  const auto small = torch::zeros({8, 8, 8}, torch::kInt32);
+  eval::write_prediction(bad, {small.to(torch::kFloat32), small, small});
+  r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ + "/bad --list test_list_3d.txt");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find(bad + ": key 'distance'"), std::string::npos) << r.output;
+}

@@ -1,0 +1,308 @@
+// SPDX-License-Identifier: MIT
+// PRQ / RSQ / RRQ on hand-made volumes whose every IoU is known in closed form: a solid box of
+// a x b x c surface voxels dilated by one voxel covers (a+2)(b+2)(c+2) voxels.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <unistd.h>
+
+#include <filesystem>
+#include <random>
+
+#include "core/error.h"
+#include "eval/panoptic_quality.h"
+#include "eval/prediction.h"
+#include "eval/report.h"
+#include "test_util.h"
+
+using namespace p3d;
+using namespace p3d::eval;
+
+namespace {
+
+constexpr int64_t D = 32;
+
+struct Vol {
+  torch::Tensor distance = torch::full({D, D, D}, 3.0f);
+  torch::Tensor semantic = torch::zeros({D, D, D}, torch::kInt32);
+  torch::Tensor instance = torch::zeros({D, D, D}, torch::kInt32);
+  PanopticVolume view() const { return {distance, semantic, instance}; }
+  Vol clone() const {
+    Vol v;
+    v.distance = distance.clone();
+    v.semantic = semantic.clone();
+    v.instance = instance.clone();
+    return v;
+  }
+  // Solid box [x0, x0 + sx) x ... of surface voxels with a class and an instance id.
+  void box(int64_t x0, int64_t y0, int64_t z0, int64_t sx, int64_t sy, int64_t sz, int32_t c, int32_t id) {
+    using torch::indexing::Slice;
+    const std::vector<torch::indexing::TensorIndex> idx{Slice(x0, x0 + sx), Slice(y0, y0 + sy), Slice(z0, z0 + sz)};
+    distance.index_put_(idx, 0.0f);
+    semantic.index_put_(idx, c);
+    instance.index_put_(idx, id);
+  }
+};
+
+torch::Tensor full_mask() { return torch::ones({D, D, D}, torch::kBool); }
+
+ImageResult run(const Vol& gt, const Vol& pred, PanopticQualityOptions o = PanopticQualityOptions()) {
+  const PanopticVolume p = pred.view();
+  return evaluate_image(gt.view(), &p, full_mask(), o, "test");
+}
+
+class PanopticQuality : public ::testing::Test {
+ protected:
+  void SetUp() override { torch::manual_seed(0); }
+};
+
+}  // namespace
+
+TEST_F(PanopticQuality, SegmentsFollowTheDefinition) {
+  Vol v;
+  v.box(2, 2, 2, 4, 4, 4, kChair, 7);
+  v.semantic[2][2][2] = kTable;           // minority label inside the chair: class stays chair
+  v.box(10, 10, 10, 3, 1, 1, kWall, 3);   // wall voxels with two instance ids: one wall segment
+  v.box(10, 20, 10, 3, 1, 1, kWall, 4);
+  v.box(20, 20, 20, 2, 2, 2, kCeiling, 0);  // ignored on 3D-Front
+  v.distance[2][2][3] = 1.0f;             // |d| = 1 is not surface
+  v.box(25, 2, 2, 2, 2, 2, 0, 9);         // an instance with no thing label: no segment
+  const auto segs = extract_segments(v.view(), full_mask(), PanopticQualityOptions::for_dataset("front3d"));
+  ASSERT_EQ(segs.size(), 2u);
+  EXPECT_EQ(segs[0].id, 7);
+  EXPECT_EQ(segs[0].semantic, kChair);
+  EXPECT_EQ(segs[0].surface_voxels, 63);
+  EXPECT_EQ(segs[0].voxels.size(), 216u);  // 6^3
+  EXPECT_EQ(segs[0].box, (std::array<int32_t, 6>{1, 1, 1, 6, 6, 6}));
+  EXPECT_EQ(segs[1].semantic, kWall);
+  EXPECT_EQ(segs[1].id, 0);
+  EXPECT_EQ(segs[1].voxels.size(), 2u * 5 * 3 * 3);
+  // Matterport counts the ceiling.
+  const auto mp = extract_segments(v.view(), full_mask(), PanopticQualityOptions::for_dataset("matterport"));
+  ASSERT_EQ(mp.size(), 3u);
+  EXPECT_EQ(mp[2].semantic, kCeiling);
+  EXPECT_EQ(mp[2].voxels.size(), 64u);
+  // The frustum mask cuts the dilated segment; a segment outside it disappears.
+  torch::Tensor mask = full_mask();
+  mask.index_put_({torch::indexing::Slice(0, 4)}, false);
+  const auto cut = extract_segments(v.view(), mask, PanopticQualityOptions());
+  EXPECT_EQ(cut[0].voxels.size(), 3u * 6 * 6);
+  mask.index_put_({torch::indexing::Slice(0, 8)}, false);
+  EXPECT_EQ(extract_segments(v.view(), mask, PanopticQualityOptions())[0].semantic, kWall);
+}
+
+TEST_F(PanopticQuality, ReferenceDilationIsShiftedByOneVoxel) {
+  Vol v;
+  v.box(0, 5, 5, 2, 2, 2, kBed, 1);  // touches the grid border at x = 0
+  const auto sym = extract_segments(v.view(), full_mask(), PanopticQualityOptions());
+  const auto ref = extract_segments(v.view(), full_mask(), PanopticQualityOptions().reference_dilation(true));
+  EXPECT_EQ(sym[0].box, (std::array<int32_t, 6>{0, 4, 4, 2, 7, 7}));
+  EXPECT_EQ(ref[0].box, (std::array<int32_t, 6>{0, 5, 5, 3, 8, 8}));
+  EXPECT_EQ(sym[0].voxels.size(), 3u * 4 * 4);  // x = -1 falls off the grid
+  EXPECT_EQ(ref[0].voxels.size(), 4u * 4 * 4);
+}
+
+TEST_F(PanopticQuality, PerfectPredictionScoresOne) {
+  Vol gt;
+  gt.box(2, 2, 2, 4, 4, 4, kChair, 1);
+  gt.box(10, 2, 2, 5, 3, 4, kTable, 2);
+  gt.box(0, 20, 0, D, 2, D, kFloor, 0);
+  const ImageResult r = run(gt, gt);
+  const PanopticSummary s = summarize(r.stats, PanopticQualityOptions());
+  EXPECT_DOUBLE_EQ(s.prq, 1.0);
+  EXPECT_DOUBLE_EQ(s.rsq, 1.0);
+  EXPECT_DOUBLE_EQ(s.rrq, 1.0);
+  EXPECT_EQ(s.num_classes, 3);
+  EXPECT_EQ(s.num_thing_classes, 2);
+  EXPECT_EQ(s.num_stuff_classes, 1);
+  EXPECT_EQ(r.stats.per_class[kChair].tp, 1);
+}
+
+TEST_F(PanopticQuality, ShiftedObjectHasTheClosedFormIoU) {
+  Vol gt, pred;
+  gt.box(5, 5, 5, 4, 4, 4, kSofa, 1);
+  pred.box(6, 5, 5, 4, 4, 4, kSofa, 1);  // shifted by one voxel: IoU = (a+1)/(a+3) = 5/7
+  const ImageResult r = run(gt, pred);
+  EXPECT_NEAR(r.stats.per_class[kSofa].iou_sum, 5.0 / 7.0, 1e-12);
+  const PanopticSummary s = summarize(r.stats, PanopticQualityOptions());
+  EXPECT_NEAR(s.prq, 5.0 / 7.0, 1e-12);
+  EXPECT_NEAR(s.rsq, 5.0 / 7.0, 1e-12);
+  EXPECT_DOUBLE_EQ(s.rrq, 1.0);
+  // Shifted by 4: IoU = 2/10 < 0.25: a FN and a FP.
+  Vol far;
+  far.box(9, 5, 5, 4, 4, 4, kSofa, 1);
+  const ImageResult f = run(gt, far);
+  EXPECT_EQ(f.stats.per_class[kSofa].tp, 0);
+  EXPECT_EQ(f.stats.per_class[kSofa].fp, 1);
+  EXPECT_EQ(f.stats.per_class[kSofa].fn, 1);
+  EXPECT_DOUBLE_EQ(summarize(f.stats, PanopticQualityOptions()).prq, 0.0);
+}
+
+TEST_F(PanopticQuality, IoUOfExactlyAQuarterDoesNotMatch) {
+  Vol gt, pred;
+  gt.box(5, 5, 5, 3, 3, 3, kBed, 1);
+  pred.box(8, 5, 5, 3, 3, 3, kBed, 1);  // (a+2-s)/(a+2+s) = 2/8
+  const auto g = extract_segments(gt.view(), full_mask(), PanopticQualityOptions());
+  const auto p = extract_segments(pred.view(), full_mask(), PanopticQualityOptions());
+  EXPECT_DOUBLE_EQ(segment_iou(g[0], p[0], {D, D, D}), 0.25);
+  EXPECT_EQ(run(gt, pred).stats.per_class[kBed].tp, 0);
+  EXPECT_EQ(run(gt, pred, PanopticQualityOptions().iou_threshold(0.2)).stats.per_class[kBed].tp, 1);
+}
+
+TEST_F(PanopticQuality, MissedObjectAndFalsePositive) {
+  Vol gt, pred;
+  gt.box(2, 2, 2, 4, 4, 4, kChair, 1);
+  gt.box(12, 2, 2, 4, 4, 4, kChair, 2);
+  pred.box(2, 2, 2, 4, 4, 4, kChair, 5);  // the second chair is missed
+  const ClassStats missed = run(gt, pred).stats.per_class[kChair];
+  EXPECT_EQ(missed.tp, 1);
+  EXPECT_EQ(missed.fn, 1);
+  EXPECT_NEAR(missed.prq(), 1.0 / 1.5, 1e-12);
+  EXPECT_DOUBLE_EQ(missed.rsq(), 1.0);
+  EXPECT_NEAR(missed.rrq(), 1.0 / 1.5, 1e-12);
+  // The reverse: one chair too many.
+  const ClassStats extra = run(pred, gt).stats.per_class[kChair];
+  EXPECT_EQ(extra.tp, 1);
+  EXPECT_EQ(extra.fp, 1);
+  EXPECT_NEAR(extra.prq(), 1.0 / 1.5, 1e-12);
+  // A false positive of a class absent from the ground truth counts for that class only, and
+  // that class is not part of the average.
+  Vol lamp = gt.clone();
+  lamp.box(20, 20, 20, 3, 3, 3, kLamp, 9);
+  const ImageResult r = run(gt, lamp);
+  EXPECT_EQ(r.stats.per_class[kLamp].fp, 1);
+  EXPECT_DOUBLE_EQ(summarize(r.stats, PanopticQualityOptions()).prq, 1.0);
+}
+
+TEST_F(PanopticQuality, WrongClassIsAFalseNegativeAndAFalsePositive) {
+  Vol gt, pred;
+  gt.box(2, 2, 2, 4, 4, 4, kTable, 1);
+  gt.box(0, 20, 0, D, 2, D, kFloor, 0);
+  pred = gt.clone();
+  pred.semantic.index_put_({pred.instance == 1}, kDesk);
+  const ImageResult r = run(gt, pred);
+  EXPECT_EQ(r.stats.per_class[kTable].fn, 1);
+  EXPECT_EQ(r.stats.per_class[kDesk].fp, 1);
+  const PanopticSummary s = summarize(r.stats, PanopticQualityOptions());
+  EXPECT_DOUBLE_EQ(s.prq_things, 0.0);
+  EXPECT_DOUBLE_EQ(s.prq_stuff, 1.0);
+  EXPECT_DOUBLE_EQ(s.prq, 0.5);  // mean over table and floor
+}
+
+TEST_F(PanopticQuality, MergedAndSplitInstances) {
+  // Two adjacent 4^3 chairs; their union dilated is 10 x 6 x 6 = 360, each one 216: IoU 0.6.
+  Vol two, one;
+  two.box(2, 2, 2, 4, 4, 4, kChair, 1);
+  two.box(6, 2, 2, 4, 4, 4, kChair, 2);
+  one.box(2, 2, 2, 8, 4, 4, kChair, 1);
+  const ClassStats merged = run(two, one).stats.per_class[kChair];
+  EXPECT_EQ(merged.tp, 1);
+  EXPECT_EQ(merged.fn, 1);
+  EXPECT_EQ(merged.fp, 0);
+  EXPECT_NEAR(merged.prq(), 0.6 / 1.5, 1e-12);
+  const ClassStats split = run(one, two).stats.per_class[kChair];
+  EXPECT_EQ(split.tp, 1);
+  EXPECT_EQ(split.fp, 1);
+  EXPECT_NEAR(split.prq(), 0.6 / 1.5, 1e-12);
+}
+
+TEST_F(PanopticQuality, GreedyMatchingTakesTheLargestIoUFirst) {
+  // Prediction 1, a one-voxel slab beside the cabinet (dilated IoU 72/252 > 0.25), comes first in
+  // id order; prediction 2 is exact. The reference script takes the first pair above the
+  // threshold; the paper's greedy search for the maximum IoU takes the exact one.
+  Vol gt, pred;
+  gt.box(5, 5, 5, 4, 4, 4, kCabinet, 1);
+  pred.box(9, 5, 5, 1, 4, 4, kCabinet, 1);
+  pred.box(5, 5, 5, 4, 4, 4, kCabinet, 2);
+  const auto g = extract_segments(gt.view(), full_mask(), PanopticQualityOptions());
+  const auto p = extract_segments(pred.view(), full_mask(), PanopticQualityOptions());
+  EXPECT_DOUBLE_EQ(segment_iou(g[0], p[0], {D, D, D}), 72.0 / 252.0);
+  const ImageResult r = run(gt, pred);
+  ASSERT_EQ(r.matches.size(), 1u);
+  EXPECT_DOUBLE_EQ(r.matches[0].iou, 1.0);
+  EXPECT_EQ(r.stats.per_class[kCabinet].fp, 1);
+}
+
+TEST_F(PanopticQuality, InvariantToInstanceIdRenumbering) {
+  Vol gt, pred;
+  std::mt19937 rng(0);
+  for (int k = 0; k < 6; ++k) {
+    const int32_t c = 1 + static_cast<int32_t>(rng() % 9);
+    gt.box(1 + 5 * (k % 6), 2 + (k % 2) * 12, 3, 4, 5, 4, c, k + 1);
+    pred.box(1 + 5 * (k % 6) + static_cast<int64_t>(rng() % 2), 2 + (k % 2) * 12, 3, 4, 5, 4,
+             k == 3 ? kLamp : c, k + 1);
+  }
+  const ImageResult a = run(gt, pred);
+  Vol renumbered = pred.clone();
+  const std::vector<int32_t> ids{0, 1000, 17, 3, 99999, 5, 2};  // id k -> ids[k]
+  for (int k = 1; k <= 6; ++k) renumbered.instance.index_put_({pred.instance == k}, ids[k]);
+  const ImageResult b = run(gt, renumbered);
+  for (int c = 0; c < kNumClasses; ++c) {
+    EXPECT_EQ(a.stats.per_class[c].tp, b.stats.per_class[c].tp) << c;
+    EXPECT_EQ(a.stats.per_class[c].fp, b.stats.per_class[c].fp) << c;
+    EXPECT_EQ(a.stats.per_class[c].fn, b.stats.per_class[c].fn) << c;
+    EXPECT_DOUBLE_EQ(a.stats.per_class[c].iou_sum, b.stats.per_class[c].iou_sum) << c;
+  }
+  EXPECT_GT(a.stats.per_class[kLamp].fp + a.stats.per_class[kLamp].tp, 0);
+}
+
+TEST_F(PanopticQuality, MissingPredictionAndDatasetAccumulation) {
+  Vol gt;
+  gt.box(2, 2, 2, 4, 4, 4, kChair, 1);
+  PanopticAccumulator acc(PanopticQualityOptions::for_dataset("front3d"));
+  acc.add(run(gt, gt));
+  acc.add(evaluate_image(gt.view(), nullptr, full_mask(), acc.options(), "a/0002"));
+  EXPECT_TRUE(acc.images()[1].missing_prediction);
+  EXPECT_EQ(acc.images()[1].stats.per_class[kChair].fn, 1);
+  // Statistics are summed over images before the ratio (not a mean of per-image PRQ).
+  EXPECT_NEAR(acc.summary().prq, 1.0 / 1.5, 1e-12);
+  const nlohmann::json j = results_json(acc);
+  EXPECT_EQ(j["num_images"], 2);
+  EXPECT_NEAR(j["prq"].get<double>(), 100.0 / 1.5, 1e-9);
+  EXPECT_EQ(j["per_class"]["3"]["tp"], 1);
+  EXPECT_EQ(j["per_class"]["3"]["fn"], 1);
+  EXPECT_EQ(j["missing_predictions"], nlohmann::json::array({"a/0002"}));
+  EXPECT_DOUBLE_EQ(j["per_image"][0]["prq"].get<double>(), 100.0);
+  EXPECT_DOUBLE_EQ(j["per_image"][1]["prq"].get<double>(), 0.0);
+  EXPECT_NE(results_text(acc).find("66.67"), std::string::npos) << results_text(acc);
+  EXPECT_NE(results_markdown(acc).find("| a/0002 | 0.00"), std::string::npos);
+}
+
+TEST_F(PanopticQuality, BadLabelsAreInputErrors) {
+  Vol v;
+  v.box(2, 2, 2, 1, 1, 1, 13, 0);
+  const std::string msg =
+      test::input_error_of([&] { extract_segments(v.view(), full_mask(), PanopticQualityOptions(), "p.npz"); });
+  EXPECT_NE(msg.find("p.npz: semantic label 13"), std::string::npos) << msg;
+  EXPECT_NE(msg.find("(2, 2, 2)"), std::string::npos) << msg;
+  Vol u;
+  u.semantic[0][0][0] = 200;  // not a surface voxel: ignored
+  EXPECT_TRUE(extract_segments(u.view(), full_mask(), PanopticQualityOptions()).empty());
+}
+
+TEST_F(PanopticQuality, PredictionFilesRoundTrip) {
+  const std::string dir = ::testing::TempDir() + "/p3d_pred_" + std::to_string(::getpid());
+  std::filesystem::remove_all(dir);
+  Vol v;
+  v.box(2, 3, 4, 3, 2, 1, kDresser, 70000);
+  v.distance[0][1][2] = -2.5f;
+  const std::string path = prediction_path(dir, "scene_a/0042");
+  EXPECT_EQ(path, dir + "/scene_a/prediction_0042.npz");
+  for (bool compressed : {true, false}) {
+    write_prediction(path, v.view(), compressed);
+    const PanopticVolume r = read_prediction(path, {D, D, D});
+    EXPECT_EQ(r.distance.scalar_type(), torch::kFloat32);
+    EXPECT_EQ(r.semantic.scalar_type(), torch::kInt32);
+    EXPECT_TRUE(torch::equal(r.distance, v.distance));
+    EXPECT_TRUE(torch::equal(r.semantic, v.semantic));
+    EXPECT_TRUE(torch::equal(r.instance, v.instance));
+  }
+  // uint8 labels are written as int32.
+  write_prediction(path, {v.distance, v.semantic.to(torch::kUInt8), v.instance.clamp_max(255).to(torch::kUInt8)});
+  EXPECT_EQ(read_prediction(path, {D, D, D}).instance[2][3][4].item<int32_t>(), 255);
+  std::string msg = test::input_error_of([&] { read_prediction(path, {D, D, 16}); });
+  EXPECT_NE(msg.find(path + ": key 'distance'"), std::string::npos) << msg;
+  msg = test::input_error_of([&] { read_prediction(dir + "/nope.npz", {D, D, D}); });
+  EXPECT_NE(msg.find("nope.npz"), std::string::npos) << msg;
+  std::filesystem::remove_all(dir);
+}
