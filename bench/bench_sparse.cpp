@@ -74,15 +74,6 @@ double best_seconds(F&& f, int reps) {
   return best;
 }
 
-// GFLOP/s of torch::mm [m, k] x [k, n].
-double mm_gflops(int64_t m, int64_t k, int64_t n) {
-  auto a = torch::randn({m, k}), b = torch::randn({k, n});
-  auto c = torch::empty({m, n});
-  torch::mm_out(c, a, b);
-  const double s = best_seconds([&] { torch::mm_out(c, a, b); }, 5);
-  return 2.0 * m * k * n / s * 1e-9;
-}
-
 std::map<int64_t, double>& dense_seconds() {  // by channels
   static std::map<int64_t, double> m;
   return m;
@@ -126,21 +117,28 @@ void BM_SparseConv3x3(benchmark::State& state) {
     }
     benchmark::DoNotOptimize(y.data_ptr<float>());
   };
+  // Baselines interleaved with the measured op, best time of each: on a shared machine the
+  // minimum is the least disturbed sample, and interleaving exposes both to the same load.
+  const double flops = 2.0 * map->pairs() * c * c * (backward ? 3 : 1);
+  const int64_t sq = static_cast<int64_t>(std::cbrt(flops / 2.0));
+  auto ta = torch::randn({map->pairs(), c}), tb = torch::randn({c, c}), tc = torch::empty({map->pairs(), c});
+  auto sa = torch::randn({sq, sq}), sb = torch::randn({sq, sq}), sc = torch::empty({sq, sq});
   run();  // warm-up
-  double total = 0;
+  double best = 1e30, best_thin = 1e30, best_square = 1e30;
   for (auto _ : state) {
     auto t0 = std::chrono::steady_clock::now();
     run();
     const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
-    total += s;
+    best = std::min(best, s);
     state.SetIterationTime(s);
+    best_thin = std::min(best_thin, best_seconds([&] { torch::mm_out(tc, ta, tb); }, 1));
+    best_square = std::min(best_square, best_seconds([&] { torch::mm_out(sc, sa, sb); }, 1));
   }
-  const double per = total / state.iterations();
-  const double flops = 2.0 * map->pairs() * c * c * (backward ? 3 : 1);
+  const double per = best;
   const double gflops = flops / per * 1e-9;
-  const double thin = mm_gflops(map->pairs(), c, c);
-  const int64_t sq = static_cast<int64_t>(std::cbrt(map->pairs() * static_cast<double>(c * c)));
-  const double square = mm_gflops(sq, sq, sq);
+  const double thin = 2.0 * map->pairs() * c * c / best_thin * 1e-9;
+  const double square = 2.0 * sq * sq * sq / best_square * 1e-9;
+  state.counters["best_ms"] = per * 1e3;
   state.counters["N"] = static_cast<double>(x.size());
   state.counters["pairs"] = static_cast<double>(map->pairs());
   state.counters["GFLOPs"] = gflops;
@@ -156,7 +154,9 @@ void BM_KernelMapBuild(benchmark::State& state) {
   const int64_t stride = state.range(0);
   const torch::Tensor& coords = band_coords();
   int64_t bytes = 0, hash_bytes = 0, n_out = 0;
+  double best = 1e30;
   for (auto _ : state) {
+    auto t0 = std::chrono::steady_clock::now();
     CoordinateSetPtr in = make_coordinate_set(coords, 1);
     CoordinateManager manager;
     CoordinateSetPtr out = stride == 1 ? in : manager.downsample(in, stride);
@@ -165,7 +165,9 @@ void BM_KernelMapBuild(benchmark::State& state) {
     hash_bytes = in->hash.memory_bytes();
     n_out = out->size();
     benchmark::DoNotOptimize(map.get());
+    best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
   }
+  state.counters["best_ms"] = best * 1e3;
   state.counters["N"] = static_cast<double>(coords.size(0));
   state.counters["N_out"] = static_cast<double>(n_out);
   state.counters["map_MiB"] = bytes / 1048576.0;
@@ -191,19 +193,21 @@ void BM_Scaling(benchmark::State& state) {
   torch::manual_seed(0);
   torch::Tensor coords = plane_stack(n);
   auto f = torch::randn({n, c}), w = torch::randn({27, c, c});
-  double total = 0;
+  double best = 1e30;
   for (auto _ : state) {
     auto t0 = std::chrono::steady_clock::now();
     SparseTensor x = SparseTensor::from_coordinates(coords, f);
     SparseTensor y = conv3d(x, w, {}, ConvOptions(3));
     benchmark::DoNotOptimize(y.features().data_ptr<float>());
-    total += std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    best = std::min(best, s);
+    state.SetIterationTime(s);
   }
   state.counters["N"] = static_cast<double>(n);
-  state.counters["ns_per_voxel"] = total / state.iterations() / n * 1e9;
+  state.counters["best_ms"] = best * 1e3;
+  state.counters["ns_per_voxel"] = best / n * 1e9;
 }
 
-// GEMM of a given shape [m, k] x [k, n] (diagnostic: the fused kernel's block GEMM).
 void BM_GemmShape(benchmark::State& state) {
   const int64_t m = state.range(0), k = state.range(1), n = state.range(2);
   auto a = torch::randn({m, k}), b = torch::randn({k, n});
@@ -226,7 +230,7 @@ BENCHMARK(BM_DenseConv3d256)->Arg(16)->Iterations(1)->Unit(benchmark::kMilliseco
 BENCHMARK(BM_SparseConv3x3)
     ->ArgsProduct({{16, 32}, {0, 1}, {0, 1, 2}})
     ->UseManualTime()
-    ->MinTime(1.0)
+    ->MinTime(2.0)
     ->Unit(benchmark::kMillisecond)
     ->Setup(Setup);
 BENCHMARK(BM_GemmShape)
@@ -237,6 +241,8 @@ BENCHMARK(BM_GemmShape)
 BENCHMARK(BM_KernelMapBuild)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->Setup(Setup);
 BENCHMARK(BM_Scaling)
     ->Arg(10000)->Arg(30000)->Arg(100000)->Arg(300000)->Arg(1000000)
+    ->UseManualTime()
+    ->MinTime(2.0)
     ->Unit(benchmark::kMillisecond)
     ->Setup(Setup);
 

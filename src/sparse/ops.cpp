@@ -84,10 +84,12 @@ void scatter_add_rows(const T* src, int64_t c, const int32_t* idx, int64_t n, T*
   });
 }
 
-// A[r, k*c : (k+1)*c] = src[table[k, j0 + r]] (zeros where -1), for r < rows.
-template <class T>
-void gather_neighbours(const T* src, int64_t c, const int32_t* table, int64_t K, int64_t n,
-                       int64_t j0, int64_t rows, T* A) {
+// A[r, k*c : (k+1)*c] = src[table[k, j0 + r]] (zeros where -1), for r < rows. CC > 0 fixes the
+// row width at compile time so that the row copies are inlined vector moves.
+template <class T, int64_t CC = 0>
+void gather_neighbours_impl(const T* src, int64_t c_runtime, const int32_t* table, int64_t K,
+                            int64_t n, int64_t j0, int64_t rows, T* A) {
+  const int64_t c = CC > 0 ? CC : c_runtime;
   at::parallel_for(0, rows, 256, [&](int64_t b, int64_t e) {
     for (int64_t r = b; r < e; ++r) {
       T* row = A + r * K * c;
@@ -100,6 +102,18 @@ void gather_neighbours(const T* src, int64_t c, const int32_t* table, int64_t K,
       }
     }
   });
+}
+
+template <class T>
+void gather_neighbours(const T* src, int64_t c, const int32_t* table, int64_t K, int64_t n,
+                       int64_t j0, int64_t rows, T* A) {
+  switch (c) {
+    case 8: return gather_neighbours_impl<T, 8>(src, c, table, K, n, j0, rows, A);
+    case 16: return gather_neighbours_impl<T, 16>(src, c, table, K, n, j0, rows, A);
+    case 32: return gather_neighbours_impl<T, 32>(src, c, table, K, n, j0, rows, A);
+    case 64: return gather_neighbours_impl<T, 64>(src, c, table, K, n, j0, rows, A);
+    default: return gather_neighbours_impl<T>(src, c, table, K, n, j0, rows, A);
+  }
 }
 
 // Rows per fused GEMM block: the gathered block stays around 2^19 elements (2 MiB in float).
