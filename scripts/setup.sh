@@ -12,6 +12,8 @@ packages=(
   zlib1g-dev libpng-dev libjpeg-dev libopenexr-dev
   nlohmann-json3-dev libcli11-dev
   libgtest-dev libgmock-dev libbenchmark-dev
+  # Furniture models (OBJ + MTL + textures in .sh3f zips) for `panoptic3d synth`
+  sweethome3d-furniture
   # libFuzzer targets (make fuzz)
   clang libclang-rt-14-dev
 )

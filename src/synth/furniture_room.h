@@ -1,0 +1,104 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+
+#include <array>
+#include <cstdint>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "geometry/camera.h"
+#include "geometry/frustum_grid.h"
+#include "synth/furniture_catalog.h"
+#include "synth/mesh_scene.h"
+
+namespace p3d::synth {
+
+/// Parameters of the furniture-room generator (`panoptic3d synth`). Sizes in metres, angles in
+/// radians.
+struct SynthOptions {
+  std::string furniture_dir = "/usr/share/sweethome3d/furniture";
+  std::string class_table = std::string(P3D_SOURCE_DIR) + "/configs/furniture_classes.txt";
+  int views_per_room = 10;        ///< camera positions tried per room (paper: 10)
+  int min_objects = 3, max_objects = 15;
+  double min_room_size = 2.5, max_room_size = 8.0;    ///< width/depth of the bounding rectangle
+  double min_room_height = 2.5, max_room_height = 3.2;
+  double l_shape_probability = 0.35;
+  double camera_height = 0.75;                         ///< above the floor
+  double min_pitch = -0.05, max_pitch = 0.25;          ///< positive = looking down
+  double central_region = 0.5;  ///< an object must appear in the central fraction of the image
+  double min_object_depth = 1.0, max_object_depth = 7.0;
+  int min_object_pixels = 200;
+  double val_fraction = 0.1, test_fraction = 0.1;  ///< rooms per split
+  geometry::Intrinsics intrinsics = geometry::Intrinsics::front3d();
+  geometry::FrustumGridOptions grid;  ///< its intrinsics are set from `intrinsics` at 160x120
+  VolumeOptions volumes;
+  int threads = 1;
+};
+
+/// A placed furniture model: footprint centre (x, z), yaw about +y (the model's +z front turns to
+/// (sin yaw, cos yaw)), elevation, catalog size.
+struct PlacedObject {
+  size_t entry = 0;
+  int32_t semantic = 0;
+  uint32_t instance = 0;
+  double x = 0, z = 0, yaw = 0, elevation = 0;
+  double width = 0, depth = 0, height = 0;
+};
+
+/// A generated room: floor polygon (counter-clockwise, y = 0), height, objects and the
+/// triangle scene (walls 10, floor 11, ceiling 12, objects with their instance ids 1..K).
+struct FurnitureRoom {
+  std::vector<std::array<double, 2>> polygon;  ///< (x, z) corners
+  std::vector<std::array<double, 4>> cells;    ///< axis-aligned rectangles (x0, z0, x1, z1) whose union is the floor
+  double height = 2.8;
+  std::vector<PlacedObject> objects;
+  TriangleScene scene;
+  bool contains(double x, double z) const;
+};
+
+/// Generates room `room` of the dataset with seed `seed`: all random choices come from
+/// (seed, room), models from `split`'s model sets of `library`. With `with_meshes` false only
+/// the layout is made (room.scene then holds walls, floor and ceiling only).
+FurnitureRoom generate_room(const FurnitureLibrary& library, const SynthOptions& options, uint32_t seed,
+                            int64_t room, ModelSplit split, bool with_meshes = true);
+
+/// Why a view was dropped (or kept).
+enum class ViewVerdict { kKept, kCameraInObject, kNoCentralObject, kNoObjectInRange, kSmallObject };
+const char* view_verdict_name(ViewVerdict v);
+
+/// Applies the paper's view rules to a rendered view (segmap/depth as rendered).
+ViewVerdict judge_view(const BoxView& view, const SynthOptions& options);
+
+/// Room split of room `room`: 0 train, 1 val, 2 test (a function of seed and room only).
+ModelSplit room_split(uint32_t seed, int64_t room, const SynthOptions& options);
+
+/// Per-run statistics.
+struct SynthStats {
+  int64_t rooms = 0, views_kept = 0;
+  std::map<std::string, int64_t> dropped;     ///< by verdict name
+  std::array<int64_t, 13> pixels{};           ///< per class, kept views
+  std::array<int64_t, 13> voxels{};           ///< per class, surface voxels of kept views
+  std::array<int64_t, 13> objects{};          ///< per thing class, placed objects in rooms
+};
+
+/// Scene folder name of room `room` ("synth-<seed>-<room, 5 digits>").
+std::string room_folder(uint32_t seed, int64_t room);
+
+/// Generates rooms [room_begin, room_end) into `root` in the preprocessed 3D-Front format.
+/// A view whose `view_XXXX.json` exists is skipped (resume); that file is written last, after
+/// the view's data files (or alone for a dropped view). Writes root/frustum_mask.npz. Returns
+/// the statistics of the rooms in the range (resumed views included).
+SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& library, const SynthOptions& options,
+                          uint32_t seed, int64_t room_begin, int64_t room_end);
+
+/// Writes train/val/test_list_3d.txt from the view_XXXX.json files of rooms [0, rooms); returns
+/// the number of rooms that are complete (all views judged).
+int64_t write_file_lists(const std::string& root, const SynthOptions& options, uint32_t seed, int64_t rooms);
+
+/// A contact sheet of up to `max_views` kept views, one row each: RGB | depth | semantics |
+/// instances, read back from the files of `names` ("scene/image").
+void write_contact_sheet(const std::string& root, const std::vector<std::string>& names, const std::string& path,
+                         int max_views);
+
+}  // namespace p3d::synth
