@@ -252,9 +252,10 @@ FurnitureMesh load_furniture_mesh(const CatalogEntry& entry) {
   P3D_CHECK_INPUT(zip.contains(entry.model), entry.archive, ": model member '", entry.model, "' is missing");
   const std::string obj_folder = folder_of(entry.model);
   const io::ObjModel obj = io::parse_obj(read_member_text(zip, entry.model), where, [&](const std::string& mtl) {
+    // A few catalog models name an MTL file the archive lacks; their faces keep the default
+    // material (usemtl names without definition) rather than losing the model.
     const std::string member = normalize_member(obj_folder + mtl);
-    P3D_CHECK_INPUT(zip.contains(member), where, ": mtllib member '", member, "' is missing");
-    return read_member_text(zip, member);
+    return zip.contains(member) ? read_member_text(zip, member) : std::string();
   });
   P3D_CHECK_INPUT(!obj.faces.empty(), where, ": model has no faces");
 

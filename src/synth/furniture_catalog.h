@@ -68,7 +68,9 @@ struct FurnitureMesh {
 };
 
 /// Loads entry.model from its archive: OBJ + MTL + PNG/JPEG textures, rotated by
-/// model_rotation and scaled as described above. Throws InputError naming archive and member.
+/// model_rotation and scaled as described above. A missing MTL member or texture leaves the
+/// default material / no texture (some catalog models name files their archive lacks).
+/// Throws InputError naming archive and member on a missing or malformed OBJ.
 FurnitureMesh load_furniture_mesh(const CatalogEntry& entry);
 
 /// The classified catalog with a per-class train/val/test model split and a thread-safe cache

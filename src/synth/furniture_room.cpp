@@ -416,6 +416,7 @@ const char* view_verdict_name(ViewVerdict v) {
     case ViewVerdict::kNoCentralObject: return "no object in the central region";
     case ViewVerdict::kNoObjectInRange: return "no object within the depth range";
     case ViewVerdict::kSmallObject: return "a visible object covers too few pixels";
+    case ViewVerdict::kTooClose: return "too many pixels nearer than the frustum";
   }
   return "?";
 }
@@ -514,6 +515,10 @@ ViewVerdict judge_view(const BoxView& view, const SynthOptions& o) {
   const int w = view.depth.width, h = view.depth.height;
   std::map<uint32_t, int64_t> pixels;
   bool central = false, in_range = false;
+  int64_t near = 0;
+  for (float d : view.depth.data) near += d < o.grid.depth_min;
+  if (static_cast<double>(near) > o.max_near_fraction * static_cast<double>(view.depth.data.size()))
+    return ViewVerdict::kTooClose;
   const double m = (1.0 - o.central_region) / 2;
   for (int v = 0; v < h; ++v)
     for (int u = 0; u < w; ++u) {
@@ -588,24 +593,30 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
       } else {
         ensure_room();
         Rng rng(seed, r, 100 + static_cast<uint32_t>(a));
-        const auto& c0 = room->cells;
-        double total = 0;
-        for (const auto& c : c0) total += (c[2] - c[0]) * (c[3] - c[1]);
-        double pick = rng.uniform(0, total);
-        size_t ci = 0;
-        while (ci + 1 < c0.size() && pick > (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1])) {
-          pick -= (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1]);
-          ++ci;
+        // A random floor position (re-drawn up to 20 times while it lies inside or under an
+        // object), random yaw, small pitch.
+        ViewVerdict verdict = ViewVerdict::kCameraInObject;
+        Vec3 pos{};
+        for (int tries = 0; tries < 20 && verdict == ViewVerdict::kCameraInObject; ++tries) {
+          const auto& c0 = room->cells;
+          double total = 0;
+          for (const auto& c : c0) total += (c[2] - c[0]) * (c[3] - c[1]);
+          double pick = rng.uniform(0, total);
+          size_t ci = 0;
+          while (ci + 1 < c0.size() && pick > (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1])) {
+            pick -= (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1]);
+            ++ci;
+          }
+          const auto& c = c0[ci];
+          const double margin = std::min(0.3, 0.25 * std::min(c[2] - c[0], c[3] - c[1]));
+          pos = {rng.uniform(c[0] + margin, c[2] - margin), options.camera_height, rng.uniform(c[1] + margin, c[3] - margin)};
+          verdict = ViewVerdict::kKept;
+          for (const auto& o : room->objects)
+            if (obb_of(o).contains(pos[0], pos[2], 0.05) && o.elevation < pos[1] + 0.05) verdict = ViewVerdict::kCameraInObject;
         }
-        const auto& c = c0[ci];
-        const double margin = std::min(0.3, 0.25 * std::min(c[2] - c[0], c[3] - c[1]));
-        const Vec3 pos{rng.uniform(c[0] + margin, c[2] - margin), options.camera_height, rng.uniform(c[1] + margin, c[3] - margin)};
         const double yaw = rng.uniform(0, 2 * kPi);
         const double pitch = rng.uniform(options.min_pitch, options.max_pitch);
         const geometry::Mat4 c2w = look_transform(pos, yaw, pitch);
-        ViewVerdict verdict = ViewVerdict::kKept;
-        for (const auto& o : room->objects)
-          if (obb_of(o).contains(pos[0], pos[2], 0.05) && o.elevation < pos[1] + 0.05) verdict = ViewVerdict::kCameraInObject;
         std::array<int64_t, 13> pixels{}, voxels{};
         if (verdict == ViewVerdict::kKept) {
           BoxView view = render_triangle_view(room->scene, *bvh, k, c2w, options.threads);

@@ -24,11 +24,12 @@ struct SynthOptions {
   double min_room_size = 2.5, max_room_size = 8.0;    ///< width/depth of the bounding rectangle
   double min_room_height = 2.5, max_room_height = 3.2;
   double l_shape_probability = 0.35;
-  double camera_height = 0.75;                         ///< above the floor
+  double camera_height = 0.75;  ///< above the floor; positions inside or under objects are re-drawn (20 tries)
   double min_pitch = -0.05, max_pitch = 0.25;          ///< positive = looking down
   double central_region = 0.5;  ///< an object must appear in the central fraction of the image
   double min_object_depth = 1.0, max_object_depth = 7.0;
   int min_object_pixels = 200;
+  double max_near_fraction = 0.02;
   double val_fraction = 0.1, test_fraction = 0.1;  ///< rooms per split
   geometry::Intrinsics intrinsics = geometry::Intrinsics::front3d();
   geometry::FrustumGridOptions grid;  ///< its intrinsics are set from `intrinsics` at 160x120
@@ -64,10 +65,14 @@ FurnitureRoom generate_room(const FurnitureLibrary& library, const SynthOptions&
                             int64_t room, ModelSplit split, bool with_meshes = true);
 
 /// Why a view was dropped (or kept).
-enum class ViewVerdict { kKept, kCameraInObject, kNoCentralObject, kNoObjectInRange, kSmallObject };
+enum class ViewVerdict { kKept, kCameraInObject, kNoCentralObject, kNoObjectInRange, kSmallObject, kTooClose };
 const char* view_verdict_name(ViewVerdict v);
 
-/// Applies the paper's view rules to a rendered view (segmap/depth as rendered).
+/// Applies the paper's view rules to a rendered view (segmap/depth as rendered): an object
+/// pixel in the central region, an object pixel at depth within [min, max]_object_depth, every
+/// visible object >= min_object_pixels. One rule of our own comes first: views where more than
+/// max_near_fraction of the pixels lie nearer than the frustum (grid.depth_min) are dropped
+/// (a camera facing a cabinet from 15 cm; their depth cannot be lifted into the grid).
 ViewVerdict judge_view(const BoxView& view, const SynthOptions& options);
 
 /// Room split of room `room`: 0 train, 1 val, 2 test (a function of seed and room only).

@@ -5,8 +5,13 @@
 #include <cmath>
 #include <limits>
 #include <thread>
+#include <cstdio>
 
+#include "core/error.h"
 #include "core/labels.h"
+#include <map>
+#include <mutex>
+#include <string>
 
 namespace p3d::synth {
 namespace {
@@ -386,13 +391,66 @@ void edt_1d(const float* f, int64_t n, float* out, int32_t* arg, std::vector<int
 
 }  // namespace
 
+
+struct GridMasks {
+  std::vector<uint8_t> frustum;  // grid layout
+  std::vector<uint8_t> needed;   // grown grid layout
+};
+
+std::shared_ptr<const GridMasks> cached_masks(const geometry::FrustumGrid& grid, int64_t M, int threads) {
+  static std::mutex mutex;
+  static std::map<std::string, std::shared_ptr<const GridMasks>> cache;
+  const auto& o = grid.options();
+  const auto& k = o.intrinsics;
+  std::string key;
+  for (double v : {k.fx, k.fy, k.cx, k.cy, static_cast<double>(k.width), static_cast<double>(k.height), o.voxel_size,
+                   o.depth_min, o.depth_max, static_cast<double>(o.grid_dims[0]), static_cast<double>(o.grid_dims[1]),
+                   static_cast<double>(o.grid_dims[2]), static_cast<double>(o.index_offset[0]),
+                   static_cast<double>(o.index_offset[1]), static_cast<double>(o.index_offset[2]), static_cast<double>(M)}) {
+    char buf[40];
+    std::snprintf(buf, sizeof(buf), "%a,", v);
+    key += buf;
+  }
+  std::lock_guard<std::mutex> lock(mutex);
+  auto it = cache.find(key);
+  if (it != cache.end()) return it->second;
+  auto masks = std::make_shared<GridMasks>();
+  masks->frustum = grid.compute_frustum_mask();
+  const auto& dims = grid.grid_dims();
+  const std::array<int64_t, 3> ed{dims[0] + 2 * M, dims[1] + 2 * M, dims[2] + 2 * M};
+  const size_t next = static_cast<size_t>(ed[0] * ed[1] * ed[2]);
+  auto eflat = [&](int64_t x, int64_t y, int64_t z) { return static_cast<size_t>((x * ed[1] + y) * ed[2] + z); };
+  const double s = grid.voxel_size();
+  const double margin = static_cast<double>(M) * s;  // metres
+  masks->needed.assign(next, 0);
+  std::vector<uint8_t>& needed = masks->needed;
+  parallel_for(ed[0], threads, [&](int64_t x0, int64_t x1) {
+    for (int64_t x = x0; x < x1; ++x)
+      for (int64_t y = 0; y < ed[1]; ++y)
+        for (int64_t z = 0; z < ed[2]; ++z) {
+          const Vec3 p = grid.grid_to_camera({static_cast<double>(x - M), static_cast<double>(y - M), static_cast<double>(z - M)});
+          if (p[2] < grid.options().depth_min - margin || p[2] > grid.options().depth_max + margin) continue;
+          // Conservative: a lateral distance `margin` at depth z spans margin * f / z pixels
+          // (plus the slant of the frustum planes, covered by the factor 2).
+          const double zc = std::max(p[2], 0.05);
+          const double mu = 2.0 * margin * k.fx / zc, mv = 2.0 * margin * k.fy / zc;
+          const double u = k.fx * p[0] / zc + k.cx, v = k.fy * p[1] / zc + k.cy;
+          if (u < -mu || u > k.width + mu || v < -mv || v > k.height + mv) continue;
+          needed[eflat(x, y, z)] = 1;
+        }
+  });
+
+  if (cache.size() > 8) cache.clear();
+  cache.emplace(key, masks);
+  return masks;
+}
+
 BoxVolumes compute_triangle_volumes(const TriangleScene& scene, const geometry::FrustumGrid& grid,
                                     const geometry::Mat4& c2w, const VolumeOptions& options) {
   const auto& dims = grid.grid_dims();
   const size_t nvox = static_cast<size_t>(grid.num_voxels());
   const float inf = std::numeric_limits<float>::infinity();
   BoxVolumes out;
-  out.frustum = grid.compute_frustum_mask();
 
   // Triangles in grid coordinates (world -> camera -> grid; the grid is an isotropic scaling of
   // camera space, so grid distances are voxel units).
@@ -415,28 +473,19 @@ BoxVolumes compute_triangle_volumes(const TriangleScene& scene, const geometry::
   const std::array<int64_t, 3> ed{dims[0] + 2 * M, dims[1] + 2 * M, dims[2] + 2 * M};
   const size_t next = static_cast<size_t>(ed[0] * ed[1] * ed[2]);
   auto eflat = [&](int64_t x, int64_t y, int64_t z) { return static_cast<size_t>((x * ed[1] + y) * ed[2] + z); };
-  const geometry::Intrinsics& k = grid.options().intrinsics;
-  const double s = grid.voxel_size();
-  const double margin = static_cast<double>(M) * s;  // metres
-  std::vector<uint8_t> needed(next, 0);
-  parallel_for(ed[0], options.threads, [&](int64_t x0, int64_t x1) {
-    for (int64_t x = x0; x < x1; ++x)
-      for (int64_t y = 0; y < ed[1]; ++y)
-        for (int64_t z = 0; z < ed[2]; ++z) {
-          const Vec3 p = grid.grid_to_camera({static_cast<double>(x - M), static_cast<double>(y - M), static_cast<double>(z - M)});
-          if (p[2] < grid.options().depth_min - margin || p[2] > grid.options().depth_max + margin) continue;
-          // Conservative: a lateral distance `margin` at depth z spans margin * f / z pixels
-          // (plus the slant of the frustum planes, covered by the factor 2).
-          const double zc = std::max(p[2], 0.05);
-          const double mu = 2.0 * margin * k.fx / zc, mv = 2.0 * margin * k.fy / zc;
-          const double u = k.fx * p[0] / zc + k.cx, v = k.fy * p[1] / zc + k.cy;
-          if (u < -mu || u > k.width + mu || v < -mv || v > k.height + mv) continue;
-          needed[eflat(x, y, z)] = 1;
-        }
-  });
-
-  std::vector<float> dist(next, inf);
-  std::vector<int32_t> tri_of(next, -1);
+  // The frustum mask and the grown region depend on the grid only: computed once per grid.
+  const auto masks = cached_masks(grid, M, options.threads);
+  const std::vector<uint8_t>& needed = masks->needed;
+  // Per-thread workspaces, reused across views (these grids are ~90 MB each; reallocating
+  // them per view costs page faults).
+  thread_local std::vector<float> tl_dist, tl_edt;
+  thread_local std::vector<int32_t> tl_tri, tl_src;
+  std::vector<float>& dist = tl_dist;
+  std::vector<float>& edt = tl_edt;
+  std::vector<int32_t>& tri_of = tl_tri;
+  std::vector<int32_t>& src = tl_src;
+  dist.assign(next, inf);
+  tri_of.assign(next, -1);
   // Narrow band: each thread owns a slab of x; every triangle scans the voxels of its bounding
   // box (grown by the band) that lie within the band of its plane.
   parallel_for(ed[0], options.threads, [&](int64_t x_begin, int64_t x_end) {
@@ -495,8 +544,8 @@ BoxVolumes compute_triangle_volumes(const TriangleScene& scene, const geometry::
 
   // Far field: nearest band voxel by a squared Euclidean distance transform (three separable
   // passes carrying the source voxel), then the exact distance to that voxel's triangle.
-  std::vector<float> edt(next);
-  std::vector<int32_t> src(next);
+  edt.resize(next);
+  src.resize(next);
   for (size_t i = 0; i < next; ++i) {
     edt[i] = tri_of[i] >= 0 ? 0.0f : inf;
     src[i] = tri_of[i] >= 0 ? static_cast<int32_t>(i) : -1;
@@ -505,32 +554,51 @@ BoxVolumes compute_triangle_volumes(const TriangleScene& scene, const geometry::
     const int64_t n = ed[static_cast<size_t>(axis)];
     const int64_t stride = axis == 2 ? 1 : axis == 1 ? ed[2] : ed[1] * ed[2];
     const int64_t lines = static_cast<int64_t>(next) / n;
+    // Lines along x and y are gathered 16 at a time from neighbouring z (contiguous memory).
+    constexpr int64_t kChunk = 16;
     parallel_for(lines, options.threads, [&](int64_t l0, int64_t l1) {
-      std::vector<float> f(static_cast<size_t>(n)), o(static_cast<size_t>(n));
-      std::vector<int32_t> arg(static_cast<size_t>(n)), sv(static_cast<size_t>(n)), v;
+      std::vector<float> f(static_cast<size_t>(n * kChunk)), o(static_cast<size_t>(n));
+      std::vector<int32_t> arg(static_cast<size_t>(n)), sv(static_cast<size_t>(n * kChunk)), v;
       std::vector<double> z;
-      for (int64_t l = l0; l < l1; ++l) {
+      for (int64_t l = l0; l < l1;) {
         // Line l enumerates the other two axes in row-major order.
-        int64_t base;
-        if (axis == 2) base = l * n;
-        else if (axis == 1) base = (l / ed[2]) * ed[1] * ed[2] + (l % ed[2]);
-        else base = l;
-        bool any = false;
-        for (int64_t q = 0; q < n; ++q) {
-          f[q] = edt[static_cast<size_t>(base + q * stride)];
-          sv[q] = src[static_cast<size_t>(base + q * stride)];
-          any = any || f[q] < inf;
+        int64_t base, chunk;
+        if (axis == 2) {
+          base = l * n;
+          chunk = 1;
+        } else if (axis == 1) {
+          base = (l / ed[2]) * ed[1] * ed[2] + (l % ed[2]);
+          chunk = std::min({kChunk, ed[2] - l % ed[2], l1 - l});
+        } else {
+          base = l;
+          chunk = std::min(kChunk, l1 - l);
         }
-        if (!any) continue;
-        edt_1d(f.data(), n, o.data(), arg.data(), v, z);
         for (int64_t q = 0; q < n; ++q) {
-          edt[static_cast<size_t>(base + q * stride)] = o[q];
-          src[static_cast<size_t>(base + q * stride)] = arg[q] >= 0 ? sv[static_cast<size_t>(arg[q])] : -1;
+          const size_t at = static_cast<size_t>(base + q * stride);
+          for (int64_t j = 0; j < chunk; ++j) {
+            f[static_cast<size_t>(j * n + q)] = edt[at + static_cast<size_t>(j)];
+            sv[static_cast<size_t>(j * n + q)] = src[at + static_cast<size_t>(j)];
+          }
         }
+        for (int64_t j = 0; j < chunk; ++j) {
+          const float* fj = f.data() + j * n;
+          bool any = false;
+          for (int64_t q = 0; q < n && !any; ++q) any = fj[q] < inf;
+          if (!any) continue;
+          edt_1d(fj, n, o.data(), arg.data(), v, z);
+          const int32_t* sj = sv.data() + j * n;
+          for (int64_t q = 0; q < n; ++q) {
+            const size_t at = static_cast<size_t>(base + q * stride + j);
+            edt[at] = o[q];
+            src[at] = arg[q] >= 0 ? sj[arg[q]] : -1;
+          }
+        }
+        l += chunk;
       }
     });
   }
 
+  out.frustum = masks->frustum;
   const float trunc = static_cast<float>(options.truncation);
   out.distance.assign(nvox, trunc);
   out.semantic.assign(nvox, 0);
