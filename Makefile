@@ -10,7 +10,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample clean
+.PHONY: all setup configure build demo test bench fuzz sample sample-furniture clean
 
 all: build
 
@@ -43,6 +43,12 @@ sample: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	rm -rf $(SAMPLE_ROOT)
 	$(BUILD)/panoptic3d make-sample --out $(SAMPLE_ROOT) --seed 1 --views 1
+
+# Regenerates the shipped furniture sample (panoptic3d synth; deterministic for the seed).
+sample-furniture: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	rm -rf data/samples/front3d-furniture
+	$(BUILD)/panoptic3d synth --out data/samples/front3d-furniture --rooms 1 --seed 4 --views-per-room 2 --threads 2
 
 # libFuzzer targets of every file reader: FUZZ_SECONDS each, seeds from tests/fuzz/<target>/,
 # new interesting inputs collected in $(FUZZ_BUILD)/corpus/<target>/.

@@ -374,3 +374,31 @@ TEST_F(SynthTest, DatasetIsReadableConsistentAndReproducible) {
   EXPECT_EQ(sheet.width, 4 * 320 + 6);
   EXPECT_EQ(sheet.height, static_cast<int>(std::min<size_t>(4, names.size())) * 242);
 }
+
+TEST_F(SynthTest, ShippedFurnitureSampleLandsOnSurfaceVoxels) {
+  const std::string root = std::string(P3D_SOURCE_DIR) + "/data/samples/front3d-furniture";
+  const data::Dataset ds(root, "train_list_3d.txt", data::DatasetOptions{});
+  ASSERT_EQ(ds.size(), 1u);
+  const data::Sample s = ds.load(0);
+  // The view sees a wall 7.7 m away: pixels beyond the frustum's 6 m cannot land in the grid, so
+  // the hit rate is taken over the pixels whose depth lies in the frustum's range.
+  geometry::FrustumGridOptions go = ds.options().grid;
+  go.intrinsics = s.depth_intrinsics;
+  const geometry::FrustumGrid grid(go);
+  const torch::Tensor depth = s.depth.contiguous();
+  const auto pixels = geometry::backproject_depth(grid, depth.data_ptr<float>(), static_cast<int>(depth.size(1)),
+                                                  static_cast<int>(depth.size(0)));
+  const auto dist = s.distance.accessor<float, 3>();
+  int64_t hits = 0, in_range = 0;
+  for (const auto& px : pixels) {
+    if (px.camera[2] < go.depth_min || px.camera[2] > go.depth_max) continue;
+    ++in_range;
+    hits += grid.in_bounds(px.voxel) && std::abs(dist[px.voxel[0]][px.voxel[1]][px.voxel[2]]) < 1.0f;
+  }
+  ASSERT_GT(in_range, 10000);
+  EXPECT_GE(static_cast<double>(hits) / static_cast<double>(in_range), 0.95);
+  EXPECT_GE(s.instances2d.size(), 3u);
+  // Every 2D instance has surface voxels with its id in 3D.
+  for (const auto& inst : s.instances2d)
+    EXPECT_GT((s.instance3d == inst.id).sum().item<int64_t>(), 100) << inst.stored_id;
+}
