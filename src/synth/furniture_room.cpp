@@ -366,15 +366,21 @@ void furnish(FurnitureRoom& room, const FurnitureLibrary& lib, const SynthOption
   }
 }
 
+// Writes v (layout [D0, D1, D2]) flipped along axes 0 and 1 (the stored orientation) into dst.
 template <class T>
-std::vector<T> flip_first_two_axes(const std::vector<T>& v, const std::array<int64_t, 3>& d) {
-  std::vector<T> out(v.size());
+void flip_first_two_axes_into(const std::vector<T>& v, const std::array<int64_t, 3>& d, T* dst) {
   for (int64_t x = 0; x < d[0]; ++x)
     for (int64_t y = 0; y < d[1]; ++y) {
       const T* src = v.data() + ((d[0] - 1 - x) * d[1] + (d[1] - 1 - y)) * d[2];
-      std::copy(src, src + d[2], out.data() + (x * d[1] + y) * d[2]);
+      std::copy(src, src + d[2], dst + (x * d[1] + y) * d[2]);
     }
-  return out;
+}
+
+template <class T>
+io::NdArray flipped_ndarray(const std::vector<T>& v, const std::array<int64_t, 3>& d) {
+  io::NdArray a(io::dtype_of<T>(), {d[0], d[1], d[2]});
+  flip_first_two_axes_into(v, d, reinterpret_cast<T*>(a.data.data()));
+  return a;
 }
 
 template <class T>
@@ -643,19 +649,19 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
                             {{"camera2world", to_ndarray(pose, {4, 4})}, {"intrinsic", to_ndarray(intr, {4, 4})}}, true);
             });
             jobs.push_back([&] {
-              io::write_npz(dir + "geometry_" + id + ".npz",
-                            {{"data", to_ndarray(flip_first_two_axes(vol.distance, dims), {dims[0], dims[1], dims[2]})}}, true);
+              const io::NdArray g = flipped_ndarray(vol.distance, dims);
+              io::write_npz(dir + "geometry_" + id + ".npz", std::vector<io::NpzMember>{{"data", &g}}, true);
             });
             jobs.push_back([&] {
-              std::vector<int32_t> seg = flip_first_two_axes(vol.semantic, dims);
-              const std::vector<int32_t> inst = flip_first_two_axes(vol.instance, dims);
-              seg.insert(seg.end(), inst.begin(), inst.end());
-              io::write_npz(dir + "segmentation_" + id + ".mapped.npz",
-                            {{"data", to_ndarray(seg, {2, dims[0], dims[1], dims[2]})}}, true);
+              io::NdArray seg(io::DType::kInt32, {2, dims[0], dims[1], dims[2]});
+              int32_t* sp = reinterpret_cast<int32_t*>(seg.data.data());
+              flip_first_two_axes_into(vol.semantic, dims, sp);
+              flip_first_two_axes_into(vol.instance, dims, sp + vol.semantic.size());
+              io::write_npz(dir + "segmentation_" + id + ".mapped.npz", std::vector<io::NpzMember>{{"data", &seg}}, true);
             });
             jobs.push_back([&] {
-              io::write_npz(dir + "weighting_" + id + ".npz",
-                            {{"data", to_ndarray(flip_first_two_axes(vol.weighting, dims), {dims[0], dims[1], dims[2]})}}, true);
+              const io::NdArray w = flipped_ndarray(vol.weighting, dims);
+              io::write_npz(dir + "weighting_" + id + ".npz", std::vector<io::NpzMember>{{"data", &w}}, true);
             });
             const int nt = std::max(1, options.threads);
             parallel_for(static_cast<int64_t>(jobs.size()), nt, [&](int64_t j0, int64_t j1) {
