@@ -13,6 +13,7 @@
 
 #include "data/dataset.h"
 #include "eval/panoptic_quality.h"
+#include "eval/prediction.h"
 
 namespace {
 
@@ -79,6 +80,60 @@ void BM_EvaluateImage256(benchmark::State& state) {
   state.counters["prq"] = prq;
 }
 BENCHMARK(BM_EvaluateImage256)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// A denser synthetic image: three 2-voxel-thick walls/floor across the whole grid and 40 box
+// shells (2 voxels thick) as thing instances of 9 classes, ~0.7M surface voxels per volume; the
+// prediction shifts everything by one voxel and drops every 7th object.
+p3d::eval::PanopticVolume dense_volume(int64_t shift, bool drop) {
+  using torch::indexing::Slice;
+  const int64_t n = 256;
+  p3d::eval::PanopticVolume v{torch::full({n, n, n}, 3.0f), torch::zeros({n, n, n}, torch::kInt32),
+                              torch::zeros({n, n, n}, torch::kInt32)};
+  auto fill = [&](std::vector<torch::indexing::TensorIndex> idx, int32_t c, int32_t id) {
+    v.distance.index_put_(idx, 0.0f);
+    v.semantic.index_put_(idx, c);
+    v.instance.index_put_(idx, id);
+  };
+  fill({Slice(), Slice(200 + shift, 202 + shift), Slice()}, 11, 0);
+  fill({Slice(20 + shift, 22 + shift), Slice(), Slice()}, 10, 0);
+  fill({Slice(), Slice(), Slice(220 + shift, 222 + shift)}, 10, 0);
+  for (int k = 0; k < 40; ++k) {
+    if (drop && k % 7 == 0) continue;
+    const int64_t x = 30 + (k % 8) * 26 + shift, y = 40 + (k / 8) * 30, z = 60 + (k % 5) * 30;
+    fill({Slice(x, x + 22), Slice(y, y + 20), Slice(z, z + 22)}, 1 + k % 9, k + 1);
+    const std::vector<torch::indexing::TensorIndex> inner{Slice(x + 2, x + 20), Slice(y + 2, y + 18), Slice(z + 2, z + 20)};
+    v.distance.index_put_(inner, 3.0f);
+  }
+  return v;
+}
+
+void BM_EvaluateDenseImage256(benchmark::State& state) {
+  torch::set_num_threads(2);
+  const p3d::eval::PanopticVolume gt = dense_volume(0, false), pred = dense_volume(1, true);
+  const torch::Tensor mask = torch::ones({256, 256, 256}, torch::kBool);
+  const auto options = p3d::eval::PanopticQualityOptions::for_dataset("front3d");
+  int64_t segments = 0;
+  for (auto _ : state) {
+    const p3d::eval::ImageResult r = p3d::eval::evaluate_image(gt, &pred, mask, options, "dense");
+    segments = r.num_gt_segments + r.num_pred_segments;
+  }
+  state.counters["segments"] = static_cast<double>(segments);
+  state.counters["surface_voxels"] = static_cast<double>(count_surface(gt.distance) + count_surface(pred.distance));
+}
+BENCHMARK(BM_EvaluateDenseImage256)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// Writing and reading one prediction file (compressed: arg 1, stored: arg 0).
+void BM_WriteReadPrediction(benchmark::State& state) {
+  const Fixture& f = fixture();
+  const std::string path = "/tmp/p3d_bench_prediction.npz";
+  for (auto _ : state) {
+    p3d::eval::write_prediction(path, f.pred, state.range(0) != 0);
+    const p3d::eval::PanopticVolume v = p3d::eval::read_prediction(path, {256, 256, 256});
+    benchmark::DoNotOptimize(v.distance.data_ptr());
+  }
+  std::remove(path.c_str());
+}
+BENCHMARK(BM_WriteReadPrediction)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 

@@ -14,6 +14,8 @@
 
 #include "data/dataset.h"
 #include "eval/prediction.h"
+#include "geometry/panoptic_mesh.h"
+#include "io/ply.h"
 
 namespace fs = std::filesystem;
 using namespace p3d;
@@ -83,7 +85,8 @@ TEST_F(CliEvaluate, PredictionFilesAndMissingPredictions) {
   o.grid.intrinsics = geometry::Intrinsics::front3d().rescaled(160, 120);
   const data::Dataset ds(kSampleRoot, "test_list_3d.txt", o);
   const data::Sample s = ds.load(0);
-  eval::write_prediction(eval::prediction_path(dir_ + "/pred", s.name), {s.distance, s.semantic3d, s.instance3d});
+  eval::write_prediction(eval::prediction_path(dir_ + "/pred", s.name), {s.distance, s.semantic3d, s.instance3d},
+                         /*compressed=*/false);
   RunResult r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ +
                         "/pred --list test_list_3d.txt --json " + dir_ + "/r.json");
   ASSERT_EQ(r.exit_code, 0) << r.output;
@@ -106,4 +109,30 @@ TEST_F(CliEvaluate, PredictionFilesAndMissingPredictions) {
   r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ + "/bad --list test_list_3d.txt");
   EXPECT_EQ(r.exit_code, 2) << r.output;
   EXPECT_NE(r.output.find(bad + ": key 'distance'"), std::string::npos) << r.output;
+}
+
+TEST_F(CliEvaluate, MeshProtocolVoxelizesLabelledPly) {
+  data::DatasetOptions o;
+  o.fields = data::kGeometry | data::kSegmentation3d;
+  o.keep_all_instances3d = true;
+  o.grid.intrinsics = geometry::Intrinsics::front3d().rescaled(160, 120);
+  const data::Dataset ds(kSampleRoot, "test_list_3d.txt", o);
+  const data::Sample s = ds.load(0);
+  const geometry::FrustumGrid grid(o.grid);
+  const torch::Tensor sem = s.semantic3d.to(torch::kInt32).contiguous(), ins = s.instance3d.contiguous();
+  const io::Mesh mesh = geometry::extract_panoptic_mesh(s.distance.contiguous().data_ptr<float>(), sem.data_ptr<int32_t>(),
+                                                        ins.data_ptr<int32_t>(), grid, {});
+  const std::string path = eval::mesh_prediction_path(dir_ + "/mesh", s.name);
+  fs::create_directories(fs::path(path).parent_path());
+  io::write_ply(path, mesh);
+  const RunResult r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ +
+                              "/mesh --pred-format ply --list test_list_3d.txt --json " + dir_ + "/p.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json j = read_json(dir_ + "/p.json");
+  EXPECT_TRUE(j["missing_predictions"].empty());
+  // The mesh of an unsigned distance at iso 1 is a double layer one voxel off the surface: every
+  // segment is still found (RRQ 100), with a lower IoU.
+  EXPECT_DOUBLE_EQ(j["rrq"].get<double>(), 100.0);
+  EXPECT_GT(j["rsq"].get<double>(), 30.0);
+  EXPECT_LT(j["rsq"].get<double>(), 100.0);
 }

@@ -21,6 +21,7 @@ Command add_evaluate(CLI::App& app) {
       "evaluate", "Panoptic reconstruction quality (PRQ / RSQ / RRQ) of predictions against the ground truth");
   struct Args {
     std::string gt_root, pred_root, list, dataset = "front3d", config = "paper", json_path, markdown_path;
+    std::string pred_format = "npz";
     bool oracle = false, reference_dilation = false;
   };
   auto args = std::make_shared<Args>();
@@ -35,6 +36,10 @@ Command add_evaluate(CLI::App& app) {
   cmd->add_option("--config", args->config, "Config name (configs/<name>.json) or path")->capture_default_str();
   cmd->add_option("--json", args->json_path, "Write the results (with per-image results) here");
   cmd->add_option("--markdown", args->markdown_path, "Write the tables as markdown here");
+  cmd->add_option("--pred-format", args->pred_format,
+                  "npz: prediction volumes; ply: labelled meshes in camera space, voxelized at the grid's resolution")
+      ->check(CLI::IsMember({"npz", "ply"}))
+      ->capture_default_str();
   cmd->add_flag("--oracle", args->oracle, "Evaluate the ground truth against itself (a self-check: gives 100)");
   cmd->add_flag("--reference-dilation", args->reference_dilation,
                 "Dilate with the reference script's shifted offsets {0,1,2}^3 instead of {-1,0,1}^3");
@@ -60,9 +65,14 @@ Command add_evaluate(CLI::App& app) {
       if (args->oracle) {
         acc.add(eval::evaluate_image(gt, &gt, s.frustum_mask, quality, s.name));
       } else {
-        const std::string path = eval::prediction_path(args->pred_root, s.name);
+        const bool mesh = args->pred_format == "ply";
+        const std::string path = mesh ? eval::mesh_prediction_path(args->pred_root, s.name)
+                                      : eval::prediction_path(args->pred_root, s.name);
         if (std::filesystem::exists(path)) {
-          const eval::PanopticVolume pred = eval::read_prediction(path, dims);
+          geometry::FrustumGridOptions go = options.grid;
+          go.intrinsics = s.depth_intrinsics;
+          const eval::PanopticVolume pred =
+              mesh ? eval::read_mesh_prediction(path, geometry::FrustumGrid(go)) : eval::read_prediction(path, dims);
           acc.add(eval::evaluate_image(gt, &pred, s.frustum_mask, quality, s.name));
         } else {
           log_warning(str_cat(s.name, ": no prediction at ", path, ": evaluated as an empty prediction"));

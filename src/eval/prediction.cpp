@@ -7,7 +7,9 @@
 #include "core/atomic_file.h"
 #include "core/error.h"
 #include "data/tensor_convert.h"
+#include "geometry/voxelize.h"
 #include "io/npz.h"
+#include "io/ply.h"
 
 namespace p3d::eval {
 
@@ -79,6 +81,23 @@ PanopticVolume read_prediction(const std::string& path, const std::array<int64_t
   v.semantic = labels_to_int32(read_key(npz, path, "semantic", dims), path, "semantic");
   v.instance = labels_to_int32(read_key(npz, path, "instance", dims), path, "instance");
   return v;
+}
+
+std::string mesh_prediction_path(const std::string& pred_root, const std::string& sample_name) {
+  std::string p = prediction_path(pred_root, sample_name);
+  return p.substr(0, p.size() - 4) + ".ply";
+}
+
+PanopticVolume read_mesh_prediction(const std::string& path, const geometry::FrustumGrid& grid) {
+  const io::Mesh mesh = io::read_ply(path);
+  P3D_CHECK_INPUT(!mesh.semantic.empty(), path, ": the mesh has no 'semantic' vertex property");
+  geometry::VoxelizedMesh v = geometry::voxelize_mesh(mesh, grid);
+  const auto& d = grid.grid_dims();
+  PanopticVolume out;
+  out.distance = torch::from_blob(v.distance.data(), {d[0], d[1], d[2]}, torch::kFloat32).clone();
+  out.semantic = torch::from_blob(v.semantic.data(), {d[0], d[1], d[2]}, torch::kInt32).clone();
+  out.instance = torch::from_blob(v.instance.data(), {d[0], d[1], d[2]}, torch::kInt32).clone();
+  return out;
 }
 
 }  // namespace p3d::eval

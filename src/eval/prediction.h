@@ -4,6 +4,7 @@
 #include <string>
 
 #include "eval/panoptic_quality.h"
+#include "geometry/frustum_grid.h"
 
 namespace p3d::eval {
 
@@ -27,5 +28,11 @@ void write_prediction(const std::string& path, const PanopticVolume& volume, boo
 /// and key at fault (missing key, wrong shape, NaN distance, id out of int32 range).
 /// `dims`: the expected grid dims.
 PanopticVolume read_prediction(const std::string& path, const std::array<int64_t, 3>& dims);
+
+/// The mesh protocol: `<pred_root>/<scene_id>/prediction_<image_id>.ply`, a triangle mesh in
+/// camera space (metres; x right, y down, z forward) with `semantic` and `instance` vertex
+/// properties, voxelized at `grid`'s resolution (geometry::voxelize_mesh) into a PanopticVolume.
+std::string mesh_prediction_path(const std::string& pred_root, const std::string& sample_name);
+PanopticVolume read_mesh_prediction(const std::string& path, const geometry::FrustumGrid& grid);
 
 }  // namespace p3d::eval
