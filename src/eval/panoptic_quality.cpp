@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <atomic>
 #include <cmath>
+#include <cstring>
 #include <unordered_map>
 
 #include "core/error.h"
@@ -152,10 +153,39 @@ void dispatch_labels(const torch::Tensor& sem, const torch::Tensor& ins, const s
     throw InputError(str_cat(what, ": semantic volume must be uint8 or int32, got ", sem.scalar_type()));
 }
 
-// Dilates `surface` (flat indices) by the box of offsets lo..hi per axis, keeping voxels inside
-// the frustum mask; fills seg.voxels and seg.box. `bits` is all clear on entry and on return.
-void dilate(const std::vector<int32_t>& surface, const std::array<int64_t, 3>& d, const bool* frustum, int lo, int hi,
-            VoxelBits& bits, Segment& seg) {
+// out[i] = OR of in[i - o] for o in lo..hi, along the middle axis of an [outer, n, inner] byte
+// volume (whole rows of `inner` bytes at a time, which the compiler vectorises).
+void dilate_axis(const uint8_t* in, uint8_t* out, int64_t outer, int64_t n, int64_t inner, int lo, int hi) {
+  std::memset(out, 0, static_cast<size_t>(outer * n * inner));
+  for (int64_t a = 0; a < outer; ++a)
+    for (int o = lo; o <= hi; ++o) {
+      const int64_t i0 = std::max<int64_t>(0, o), i1 = std::min<int64_t>(n, n + o);
+      for (int64_t i = i0; i < i1; ++i) {
+        uint8_t* dst = out + (a * n + i) * inner;
+        const uint8_t* src = in + (a * n + i - o) * inner;
+        for (int64_t k = 0; k < inner; ++k) dst[k] |= src[k];
+      }
+    }
+}
+
+// The same along the last (contiguous) axis of [outer, n].
+void dilate_last_axis(const uint8_t* in, uint8_t* out, int64_t outer, int64_t n, int lo, int hi) {
+  std::memset(out, 0, static_cast<size_t>(outer * n));
+  for (int64_t a = 0; a < outer; ++a) {
+    const uint8_t* src = in + a * n;
+    uint8_t* dst = out + a * n;
+    for (int o = lo; o <= hi; ++o) {
+      const int64_t i0 = std::max<int64_t>(0, o), i1 = std::min<int64_t>(n, n + o);
+      for (int64_t i = i0; i < i1; ++i) dst[i] |= src[i - o];
+    }
+  }
+}
+
+// Dilation by look-ups: each surface voxel visits its (hi - lo + 1)^3 neighbours and a bit set
+// keeps each voxel once. Cheaper than the dense passes for segments that fill little of their
+// bounding box (walls spanning the grid). `bits` is all clear on entry and on return.
+void dilate_sparse(const std::vector<int32_t>& surface, const std::array<int64_t, 3>& d, const bool* frustum, int lo,
+                   int hi, VoxelBits& bits, Segment& seg) {
   seg.voxels.clear();
   seg.voxels.reserve(surface.size() * 4);
   std::array<int32_t, 6> box{INT32_MAX, INT32_MAX, INT32_MAX, -1, -1, -1};
@@ -187,6 +217,68 @@ void dilate(const std::vector<int32_t>& surface, const std::array<int64_t, 3>& d
     }
   }
   for (const int32_t n : seg.voxels) bits.clear(n);
+  std::sort(seg.voxels.begin(), seg.voxels.end());
+  seg.box = box;
+}
+
+// Dilates `surface` (flat indices) by the box of offsets lo..hi per axis, keeping voxels inside
+// the frustum mask; fills seg.voxels (ascending) and seg.box. The box is separable, so it is three
+// 1D passes over the segment's bounding box: O(box volume) instead of 27 look-ups per voxel.
+// `a` and `b` are scratch buffers reused across segments.
+void dilate(const std::vector<int32_t>& surface, const std::array<int64_t, 3>& d, const bool* frustum, int lo, int hi,
+            std::vector<uint8_t>& a, std::vector<uint8_t>& b, VoxelBits& bits, Segment& seg) {
+  seg.voxels.clear();
+  const int64_t plane = d[1] * d[2];
+  int64_t s0[3] = {d[0], d[1], d[2]}, s1[3] = {-1, -1, -1};
+  for (const int32_t f : surface) {
+    const int64_t c[3] = {f / plane, (f / d[2]) % d[1], f % d[2]};
+    for (int k = 0; k < 3; ++k) {
+      s0[k] = std::min(s0[k], c[k]);
+      s1[k] = std::max(s1[k], c[k]);
+    }
+  }
+  if (surface.empty()) return;
+  // The dilated box (offsets added to the surface box), clipped to the grid.
+  int64_t b0[3], len[3];
+  for (int k = 0; k < 3; ++k) {
+    b0[k] = std::max<int64_t>(0, s0[k] + lo);
+    len[k] = std::min<int64_t>(d[k] - 1, s1[k] + hi) - b0[k] + 1;
+  }
+  const size_t total = static_cast<size_t>(len[0] * len[1] * len[2]);
+  // Sparse segments (a wall and a floor in one box) are cheaper by look-ups.
+  if (total > 8 * surface.size() * static_cast<size_t>((hi - lo + 1) * (hi - lo + 1) * (hi - lo + 1)) / 27 + 4096) {
+    dilate_sparse(surface, d, frustum, lo, hi, bits, seg);
+    return;
+  }
+  if (a.size() < total) a.resize(total);
+  if (b.size() < total) b.resize(total);
+  std::memset(a.data(), 0, total);
+  for (const int32_t f : surface) {
+    const int64_t x = f / plane - b0[0], y = (f / d[2]) % d[1] - b0[1], z = f % d[2] - b0[2];
+    a[static_cast<size_t>((x * len[1] + y) * len[2] + z)] = 1;
+  }
+  dilate_last_axis(a.data(), b.data(), len[0] * len[1], len[2], lo, hi);
+  dilate_axis(b.data(), a.data(), len[0], len[1], len[2], lo, hi);
+  dilate_axis(a.data(), b.data(), 1, len[0], len[1] * len[2], lo, hi);
+  std::array<int32_t, 6> box{INT32_MAX, INT32_MAX, INT32_MAX, -1, -1, -1};
+  seg.voxels.reserve(surface.size() * 3);
+  for (int64_t x = 0; x < len[0]; ++x)
+    for (int64_t y = 0; y < len[1]; ++y) {
+      const uint8_t* row = b.data() + (x * len[1] + y) * len[2];
+      const int64_t flat_row = ((x + b0[0]) * d[1] + (y + b0[1])) * d[2] + b0[2];
+      for (int64_t z = 0; z < len[2]; ++z) {
+        if (!row[z]) continue;
+        const int32_t n = static_cast<int32_t>(flat_row + z);
+        if (frustum && !frustum[n]) continue;
+        seg.voxels.push_back(n);
+        const int32_t c[3] = {static_cast<int32_t>(x + b0[0]), static_cast<int32_t>(y + b0[1]),
+                              static_cast<int32_t>(z + b0[2])};
+        for (int k = 0; k < 3; ++k) {
+          box[k] = std::min(box[k], c[k]);
+          box[k + 3] = std::max(box[k + 3], c[k]);
+        }
+      }
+    }
   seg.box = box;
 }
 
@@ -309,10 +401,10 @@ std::vector<Segment> extract_segments(const PanopticVolume& volume, const torch:
   const int lo = options.reference_dilation() ? 0 : -r;
   const int hi = options.reference_dilation() ? 2 * r : r;
   const bool* fm = mask.defined() ? mask.data_ptr<bool>() : nullptr;
-  const int64_t n = dist.numel();
   at::parallel_for(0, static_cast<int64_t>(segments.size()), 1, [&](int64_t s0, int64_t s1) {
-    VoxelBits bits(n);
-    for (int64_t s = s0; s < s1; ++s) dilate(*surfaces[s], d, fm, lo, hi, bits, segments[s]);
+    std::vector<uint8_t> a, b;
+    VoxelBits bits(dist.numel());
+    for (int64_t s = s0; s < s1; ++s) dilate(*surfaces[s], d, fm, lo, hi, a, b, bits, segments[s]);
   });
   segments.erase(std::remove_if(segments.begin(), segments.end(), [](const Segment& s) { return s.voxels.empty(); }),
                  segments.end());

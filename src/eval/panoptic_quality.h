@@ -51,7 +51,7 @@ struct Segment {
   int32_t semantic = 0;  // class
   int64_t surface_voxels = 0;  // before dilation
   /// Flat indices (x * D1 + y) * D2 + z of its voxels after dilation, inside the frustum mask;
-  /// each once (in no particular order).
+  /// each once, ascending.
   std::vector<int32_t> voxels;
   std::array<int32_t, 6> box{};  // inclusive min x, y, z, max x, y, z of `voxels`
 };
