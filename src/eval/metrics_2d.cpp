@@ -1,0 +1,172 @@
+// SPDX-License-Identifier: MIT
+#include "eval/metrics_2d.h"
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <map>
+#include <numeric>
+
+#include "core/log.h"
+#include "data/dataset.h"
+#include "model/detection_ops.h"
+#include "model/model2d.h"
+
+namespace p3d::eval {
+
+void DepthMetrics::add(const torch::Tensor& pred_in, const torch::Tensor& gt_in) {
+  TORCH_CHECK(pred_in.sizes() == gt_in.sizes(), "DepthMetrics: prediction ", pred_in.sizes(), " vs GT ", gt_in.sizes());
+  const torch::Tensor valid = gt_in > 0;
+  const torch::Tensor g = gt_in.index({valid}).to(torch::kDouble);
+  const torch::Tensor d = pred_in.detach().index({valid}).to(torch::kDouble).clamp_min(1e-3);
+  abs_rel_sum_ += ((d - g).abs() / g).sum().item<double>();
+  sq_sum_ += (d - g).square().sum().item<double>();
+  delta1_count_ += (torch::max(d / g, g / d) < 1.25).sum().item<int64_t>();
+  count_ += g.numel();
+}
+
+double DepthMetrics::abs_rel() const { return count_ ? abs_rel_sum_ / count_ : std::nan(""); }
+double DepthMetrics::rmse() const { return count_ ? std::sqrt(sq_sum_ / count_) : std::nan(""); }
+double DepthMetrics::delta1() const { return count_ ? static_cast<double>(delta1_count_) / count_ : std::nan(""); }
+
+torch::Tensor mask_iou(const torch::Tensor& a, const torch::Tensor& b) {
+  if (a.size(0) == 0 || b.size(0) == 0) return torch::zeros({a.size(0), b.size(0)});
+  const torch::Tensor fa = a.reshape({a.size(0), -1}).to(torch::kFloat), fb = b.reshape({b.size(0), -1}).to(torch::kFloat);
+  const torch::Tensor inter = torch::mm(fa, fb.t());
+  const torch::Tensor uni = fa.sum(1).unsqueeze(1) + fb.sum(1).unsqueeze(0) - inter;
+  return inter / uni.clamp_min(1);
+}
+
+namespace {
+std::vector<int64_t> to_longs(const torch::Tensor& t) {
+  const torch::Tensor c = t.to(torch::kLong).contiguous().reshape({-1});
+  return {c.data_ptr<int64_t>(), c.data_ptr<int64_t>() + c.numel()};
+}
+}  // namespace
+
+void DetectionAp::add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_labels, const torch::Tensor& gt_masks,
+                      const torch::Tensor& boxes, const torch::Tensor& scores, const torch::Tensor& labels,
+                      const torch::Tensor& masks) {
+  Image im;
+  im.gt_labels = to_longs(gt_labels);
+  im.labels = to_longs(labels);
+  const torch::Tensor s = scores.to(torch::kFloat).contiguous().reshape({-1});
+  im.scores.assign(s.data_ptr<float>(), s.data_ptr<float>() + s.numel());
+  TORCH_CHECK(im.labels.size() == im.scores.size() && boxes.size(0) == s.numel(), "DetectionAp: ", boxes.size(0),
+              " boxes, ", im.scores.size(), " scores, ", im.labels.size(), " labels");
+  im.box_iou = model::box_iou(boxes.to(torch::kFloat).reshape({-1, 4}), gt_boxes.to(torch::kFloat).reshape({-1, 4}));
+  if (masks.defined() && gt_masks.defined()) im.mask_iou = mask_iou(masks, gt_masks);
+  images_.push_back(std::move(im));
+}
+
+double DetectionAp::ap_at(double threshold, bool mask) const {
+  std::map<int64_t, int64_t> num_gt;
+  for (const auto& im : images_)
+    for (int64_t l : im.gt_labels) ++num_gt[l];
+  if (num_gt.empty()) return std::nan("");
+  double sum = 0;
+  for (const auto& [cls, n_gt] : num_gt) {
+    struct Det {
+      float score;
+      size_t image;
+      int64_t index;
+    };
+    std::vector<Det> dets;
+    for (size_t i = 0; i < images_.size(); ++i)
+      for (size_t d = 0; d < images_[i].labels.size(); ++d)
+        if (images_[i].labels[d] == cls) dets.push_back({images_[i].scores[d], i, static_cast<int64_t>(d)});
+    std::stable_sort(dets.begin(), dets.end(), [](const Det& a, const Det& b) { return a.score > b.score; });
+    std::vector<std::vector<char>> used(images_.size());
+    for (size_t i = 0; i < images_.size(); ++i) used[i].assign(images_[i].gt_labels.size(), 0);
+    std::vector<double> precision, recall;
+    int64_t tp = 0, fp = 0;
+    for (const Det& det : dets) {
+      const Image& im = images_[det.image];
+      const torch::Tensor& iou_m = mask ? im.mask_iou : im.box_iou;
+      TORCH_CHECK(iou_m.defined(), "DetectionAp: mask AP requested but masks were not added");
+      const auto row = iou_m[det.index].contiguous();
+      const float* iou = row.data_ptr<float>();
+      int64_t best = -1;
+      double best_iou = threshold;
+      for (size_t g = 0; g < im.gt_labels.size(); ++g) {
+        if (im.gt_labels[g] != cls || used[det.image][g]) continue;
+        if (iou[g] >= best_iou) {
+          best_iou = iou[g];
+          best = static_cast<int64_t>(g);
+        }
+      }
+      if (best >= 0) {
+        used[det.image][static_cast<size_t>(best)] = 1;
+        ++tp;
+      } else {
+        ++fp;
+      }
+      precision.push_back(static_cast<double>(tp) / (tp + fp));
+      recall.push_back(static_cast<double>(tp) / n_gt);
+    }
+    for (size_t i = precision.size(); i-- > 1;) precision[i - 1] = std::max(precision[i - 1], precision[i]);
+    double ap = 0;
+    for (int r = 0; r <= 100; ++r) {
+      const double rt = r / 100.0;
+      const auto it = std::lower_bound(recall.begin(), recall.end(), rt - 1e-12);
+      if (it != recall.end()) ap += precision[static_cast<size_t>(it - recall.begin())];
+    }
+    sum += ap / 101.0;
+  }
+  return sum / static_cast<double>(num_gt.size());
+}
+
+double DetectionAp::ap(bool mask) const {
+  double s = 0;
+  for (int i = 0; i < 10; ++i) s += ap_at(0.5 + 0.05 * i, mask);
+  return s / 10;
+}
+
+namespace {
+nlohmann::json number_or_null(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); }
+}  // namespace
+
+nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images,
+                                 bool progress) {
+  const bool was_training = model.is_training();
+  model.eval();
+  const auto n = static_cast<int64_t>(max_images > 0 ? std::min<size_t>(dataset.size(), max_images) : dataset.size());
+  DepthMetrics depth;
+  DetectionAp ap;
+  Progress bar("evaluate-2d", n);
+  int64_t evaluated = 0;
+  for (int64_t i = 0; i < n; ++i) {
+    const auto sample = dataset.try_load(static_cast<size_t>(i));
+    if (progress) bar.advance();
+    if (!sample) continue;
+    const auto pred = model.predict(sample->color.unsqueeze(0)).at(0);
+    torch::Tensor d = pred.depth;
+    if (d.sizes() != sample->depth.sizes())  // a model whose depth size differs from the data's
+      d = torch::upsample_bilinear2d(d.unsqueeze(0).unsqueeze(0), sample->depth.sizes(), false).squeeze(0).squeeze(0);
+    depth.add(d, sample->depth);
+    const auto K = static_cast<int64_t>(sample->instances2d.size());
+    torch::Tensor gt_boxes = torch::zeros({K, 4}), gt_labels = torch::zeros({K}, torch::kLong);
+    for (int64_t k = 0; k < K; ++k) {
+      const auto& b = sample->instances2d[k].box;
+      gt_boxes[k] = torch::tensor({b[0], b[1], b[2] + 1, b[3] + 1});
+      gt_labels[k] = sample->instances2d[k].semantic;
+    }
+    const torch::Tensor gt_masks = K > 0 ? sample->instance_masks2d
+                                         : torch::zeros({0, sample->color.size(1), sample->color.size(2)}, torch::kBool);
+    ap.add(gt_boxes, gt_labels, gt_masks, pred.detections.boxes, pred.detections.scores, pred.detections.labels,
+           pred.masks >= 0.5);
+    ++evaluated;
+  }
+  if (progress) bar.finish();
+  if (was_training) model.train();
+  return {{"depth_abs_rel", number_or_null(depth.abs_rel())},
+          {"depth_rmse", number_or_null(depth.rmse())},
+          {"depth_delta1", number_or_null(depth.delta1())},
+          {"box_ap", number_or_null(ap.ap(false))},
+          {"box_ap50", number_or_null(ap.ap_at(0.5, false))},
+          {"mask_ap", number_or_null(ap.ap(true))},
+          {"mask_ap50", number_or_null(ap.ap_at(0.5, true))},
+          {"num_images", evaluated}};
+}
+
+}  // namespace p3d::eval

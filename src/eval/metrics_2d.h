@@ -1,0 +1,70 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <torch/types.h>
+
+#include <cstdint>
+#include <vector>
+
+namespace p3d::data {
+class Dataset;
+}
+namespace p3d::model {
+class Model2dImpl;
+}
+
+/// 2D metrics: depth error statistics and COCO-style box / mask average precision.
+namespace p3d::eval {
+
+/// Depth metrics accumulated over all valid pixels (GT > 0) of all images added (pixel-weighted,
+/// not a mean of per-image values). Predictions are clamped to >= 1e-3 m for the ratio.
+class DepthMetrics {
+ public:
+  /// pred, gt: [h, w] float metres.
+  void add(const torch::Tensor& pred, const torch::Tensor& gt);
+  int64_t pixels() const { return count_; }
+  double abs_rel() const;  // mean |d - g| / g
+  double rmse() const;     // sqrt(mean (d - g)^2)
+  double delta1() const;   // fraction with max(d / g, g / d) < 1.25
+
+ private:
+  double abs_rel_sum_ = 0, sq_sum_ = 0;
+  int64_t delta1_count_ = 0, count_ = 0;
+};
+
+/// COCO-style AP: per class and IoU threshold, detections of all images sorted by score are
+/// greedily matched to the unmatched GT of the same class with the highest IoU (>= threshold);
+/// precision is made monotone and sampled at the 101 recall points 0, 0.01, ..., 1; AP is the
+/// mean over classes that have GT. `ap()` averages the thresholds 0.50:0.05:0.95.
+class DetectionAp {
+ public:
+  /// One image: GT boxes [G, 4], labels [G] int64, masks [G, H, W] bool; predicted boxes [D, 4],
+  /// scores [D], labels [D], masks [D, H, W] bool (masks may be undefined for box-only use).
+  void add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_labels, const torch::Tensor& gt_masks,
+           const torch::Tensor& boxes, const torch::Tensor& scores, const torch::Tensor& labels,
+           const torch::Tensor& masks);
+  /// AP at one IoU threshold, on boxes (mask = false) or masks; NaN when no image has GT.
+  double ap_at(double iou_threshold, bool mask) const;
+  double ap(bool mask) const;
+  int64_t images() const { return static_cast<int64_t>(images_.size()); }
+
+ private:
+  struct Image {
+    std::vector<int64_t> gt_labels, labels;
+    std::vector<float> scores;
+    torch::Tensor box_iou, mask_iou;  // [D, G] float
+  };
+  std::vector<Image> images_;
+};
+
+/// Pairwise IoU of binary masks a [N, H, W] and b [M, H, W] -> [N, M] float.
+torch::Tensor mask_iou(const torch::Tensor& a, const torch::Tensor& b);
+
+/// Runs the model on every sample of `dataset` (at most max_images, <= 0: all) and returns
+/// {depth_abs_rel, depth_rmse, depth_delta1, box_ap, box_ap50, mask_ap, mask_ap50, num_images};
+/// AP values are null when the data has no GT instances. Predicted masks binarised at 0.5.
+nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images = 0,
+                                 bool progress = true);
+
+}  // namespace p3d::eval

@@ -1,0 +1,251 @@
+// SPDX-License-Identifier: MIT
+#include "model/model2d.h"
+
+#include <torch/nn/functional/conv.h>
+#include <torch/nn/functional/padding.h>
+#include <torch/nn/functional/upsampling.h>
+#include <torch/serialize/archive.h>
+
+#include <cmath>
+#include <filesystem>
+#include <unistd.h>
+
+#include "core/error.h"
+
+namespace p3d::model {
+
+namespace F = torch::nn::functional;
+
+Model2dOptions Model2dOptions::from_config(const Config& c) {
+  Model2dOptions o;
+  const auto in = c.get_int_list("model2d.input_size", 2), ds = c.get_int_list("model2d.depth_size", 2);
+  o.input_width = in[0];
+  o.input_height = in[1];
+  o.depth_width = ds[0];
+  o.depth_height = ds[1];
+  o.theta_channels = c.get_int("model2d.theta_channels");
+  o.depth_alpha = c.get_double("model2d.depth_alpha");
+  o.resnet.base_width(c.get_int("model2d.resnet_base_width"));
+  o.decoder_bottleneck = c.get_int("model2d.decoder.bottleneck");
+  o.decoder_up_channels = c.get_int_list("model2d.decoder.up_channels", 4);
+  o.mff_channels = c.get_int("model2d.decoder.mff_channels");
+  const int64_t theta = o.decoder_up_channels.back() + 4 * o.mff_channels;
+  P3D_CHECK_INPUT(theta == o.theta_channels, c.source(), ": model2d.theta_channels = ", o.theta_channels,
+                  " but the decoder gives up_channels[3] + 4 * mff_channels = ", theta);
+  P3D_CHECK_INPUT(o.input_width > 0 && o.input_height > 0 && o.depth_width > 0 && o.depth_height > 0, c.source(),
+                  ": model2d.input_size / depth_size must be positive");
+  auto& d = o.detection;
+  const std::string p = "model2d.detection.";
+  d.in_channels = 4 * o.resnet.base_width();
+  d.num_classes = c.get_int(p + "num_classes");
+  d.feature_stride = c.get_double(p + "feature_stride");
+  d.anchor_sizes = c.get_double_list(p + "anchor_sizes");
+  d.anchor_ratios = c.get_double_list(p + "anchor_ratios");
+  const auto rpn_iou = c.get_double_list(p + "rpn_iou", 2);
+  d.rpn_positive_iou = rpn_iou[0];
+  d.rpn_negative_iou = rpn_iou[1];
+  d.rpn_batch = c.get_int(p + "rpn_batch");
+  d.rpn_positive_fraction = c.get_double(p + "rpn_positive_fraction");
+  d.rpn_pre_nms_train = c.get_int(p + "rpn_pre_nms_train");
+  d.rpn_post_nms_train = c.get_int(p + "rpn_post_nms_train");
+  d.rpn_pre_nms_test = c.get_int(p + "rpn_pre_nms_test");
+  d.rpn_post_nms_test = c.get_int(p + "rpn_post_nms_test");
+  d.rpn_nms = c.get_double(p + "rpn_nms");
+  d.roi_size = c.get_int(p + "roi_size");
+  d.sampling_ratio = c.get_int(p + "sampling_ratio");
+  d.head_bottleneck = c.get_int(p + "head_bottleneck");
+  d.head_channels = c.get_int(p + "head_channels");
+  d.head_blocks = c.get_int(p + "head_blocks");
+  d.roi_positive_iou = c.get_double(p + "roi_positive_iou");
+  d.roi_batch = c.get_int(p + "roi_batch");
+  d.roi_positive_fraction = c.get_double(p + "roi_positive_fraction");
+  const auto bw = c.get_double_list(p + "box_weights", 4);
+  d.box_weights = {bw[0], bw[1], bw[2], bw[3]};
+  d.mask_stage_stride = c.get_int(p + "mask_stage_stride");
+  P3D_CHECK_INPUT(d.mask_stage_stride == 1 || d.mask_stage_stride == 2, c.source(), ": ", p,
+                  "mask_stage_stride must be 1 or 2, got ", d.mask_stage_stride);
+  P3D_CHECK_INPUT(d.num_classes >= 2 && !d.anchor_sizes.empty() && !d.anchor_ratios.empty(), c.source(), ": ", p,
+                  "needs num_classes >= 2 and anchors");
+  d.score_threshold = c.get_double(p + "score_threshold");
+  d.detection_nms = c.get_double(p + "detection_nms");
+  d.max_detections = c.get_int(p + "max_detections");
+  const std::string w = "model2d.loss_weights.";
+  auto& lw = o.weights;
+  lw.depth = c.get_double(w + "depth");
+  lw.depth_gradient = c.get_double(w + "depth_gradient");
+  lw.depth_normal = c.get_double(w + "depth_normal");
+  lw.rpn_objectness = c.get_double(w + "rpn_objectness");
+  lw.rpn_box = c.get_double(w + "rpn_box");
+  lw.roi_class = c.get_double(w + "roi_class");
+  lw.roi_box = c.get_double(w + "roi_box");
+  lw.mask = c.get_double(w + "mask");
+  return o;
+}
+
+// ---- depth losses ----
+
+namespace {
+
+torch::Tensor masked_mean(const torch::Tensor& values, const torch::Tensor& mask) {
+  const torch::Tensor m = mask.to(values.scalar_type());
+  return (values * m).sum() / m.sum().clamp_min(1);
+}
+
+torch::Tensor gradient_valid(const torch::Tensor& gt) {
+  // A pixel's Sobel response is trustworthy when its whole 3x3 neighbourhood has GT depth.
+  const torch::Tensor invalid = (gt <= 0).to(torch::kFloat).unsqueeze(1);
+  const torch::Tensor any_invalid = F::max_pool2d(F::pad(invalid, F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReplicate)),
+                                                  F::MaxPool2dFuncOptions(3).stride(1));
+  return any_invalid.squeeze(1) == 0;
+}
+
+}  // namespace
+
+torch::Tensor depth_log_l1_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha) {
+  return masked_mean(torch::log((pred - gt).abs() + alpha) - std::log(alpha), gt > 0);
+}
+
+std::pair<torch::Tensor, torch::Tensor> sobel(const torch::Tensor& depth) {
+  TORCH_CHECK(depth.dim() == 3, "sobel: expected [B, h, w], got ", depth.sizes());
+  const auto opts = depth.options();
+  const torch::Tensor kx = torch::tensor({-1, 0, 1, -2, 0, 2, -1, 0, 1}, opts).view({1, 1, 3, 3});
+  const torch::Tensor ky = torch::tensor({-1, -2, -1, 0, 0, 0, 1, 2, 1}, opts).view({1, 1, 3, 3});
+  const torch::Tensor x = F::pad(depth.unsqueeze(1), F::PadFuncOptions({1, 1, 1, 1}).mode(torch::kReplicate));
+  return {F::conv2d(x, kx).squeeze(1), F::conv2d(x, ky).squeeze(1)};
+}
+
+torch::Tensor depth_gradient_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha) {
+  const auto [px, py] = sobel(pred);
+  const auto [gx, gy] = sobel(gt);
+  const torch::Tensor v = gradient_valid(gt);
+  const double la = std::log(alpha);
+  return masked_mean(torch::log((px - gx).abs() + alpha) - la, v) + masked_mean(torch::log((py - gy).abs() + alpha) - la, v);
+}
+
+torch::Tensor depth_normal_loss(const torch::Tensor& pred, const torch::Tensor& gt) {
+  const auto [px, py] = sobel(pred);
+  const auto [gx, gy] = sobel(gt);
+  const torch::Tensor dot = px * gx + py * gy + 1;
+  const torch::Tensor np = torch::sqrt(px * px + py * py + 1), ng = torch::sqrt(gx * gx + gy * gy + 1);
+  return masked_mean(1 - dot / (np * ng), gradient_valid(gt));
+}
+
+// ---- model ----
+
+Model2dImpl::Model2dImpl(Model2dOptions options_) : options(std::move(options_)) { reset(); }
+
+void Model2dImpl::reset() {
+  encoder = register_module("encoder", ResNet18(options.resnet));
+  DepthDecoderOptions d(encoder->channels(), options.depth_width, options.depth_height);
+  d.bottleneck_channels(options.decoder_bottleneck).up_channels(options.decoder_up_channels).mff_channels(options.mff_channels);
+  depth = register_module("depth", DepthDecoder(d));
+  TORCH_CHECK(depth->theta_channels() == options.theta_channels, "Model2d: theta_channels ", options.theta_channels,
+              " != decoder output ", depth->theta_channels());
+  MaskRcnnOptions m = options.detection;
+  m.in_channels = encoder->channels()[2];
+  detection = register_module("detection", MaskRcnn(m));
+}
+
+torch::Tensor Model2dImpl::to_input(const torch::Tensor& images) const {
+  TORCH_CHECK(images.dim() == 4 && images.size(1) == 3, "Model2d: images must be [B, 3, H, W], got ", images.sizes());
+  if (images.size(2) == options.input_height && images.size(3) == options.input_width) return images;
+  return F::interpolate(images, F::InterpolateFuncOptions()
+                                    .size(std::vector<int64_t>{options.input_height, options.input_width})
+                                    .mode(torch::kBilinear)
+                                    .align_corners(false)
+                                    .antialias(true));
+}
+
+Model2dOutput Model2dImpl::forward(const torch::Tensor& images) {
+  const EncoderFeatures f = encoder->forward(to_input(images));
+  DepthOutput d = depth->forward(f);
+  return {d.depth.squeeze(1), d.theta, f.layer3};
+}
+
+std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch) {
+  const Model2dOutput out = forward(batch.images);
+  const double alpha = options.depth_alpha;
+  TORCH_CHECK(batch.depth.dim() == 3 && batch.depth.size(0) == out.depth.size(0), "Model2d::losses: GT depth ",
+              batch.depth.sizes(), " vs prediction ", out.depth.sizes());
+  // GT depth at another size than the model's output is resampled (nearest: no mixing of valid
+  // and invalid pixels).
+  const torch::Tensor gt_depth =
+      batch.depth.sizes() == out.depth.sizes()
+          ? batch.depth
+          : F::interpolate(batch.depth.unsqueeze(1), F::InterpolateFuncOptions()
+                                                         .size(std::vector<int64_t>{out.depth.size(1), out.depth.size(2)})
+                                                         .mode(torch::kNearest))
+                .squeeze(1);
+  std::map<std::string, torch::Tensor> l;
+  l["depth"] = depth_log_l1_loss(out.depth, gt_depth, alpha);
+  l["depth_gradient"] = depth_gradient_loss(out.depth, gt_depth, alpha);
+  l["depth_normal"] = depth_normal_loss(out.depth, gt_depth);
+  // Boxes to model-input pixels; masks stay at image resolution (mask_scale maps back).
+  const double sx = static_cast<double>(options.input_width) / batch.images.size(3);
+  const double sy = static_cast<double>(options.input_height) / batch.images.size(2);
+  std::vector<InstanceTargets> targets = batch.instances;
+  const torch::Tensor scale = torch::tensor({sx, sy, sx, sy}, torch::kFloat);
+  for (auto& t : targets) {
+    t.boxes = t.boxes.to(torch::kFloat).reshape({-1, 4}) * scale;
+    t.mask_scale = 1.0 / sx;
+  }
+  for (auto& [k, v] : detection->losses(out.c4, {options.input_height, options.input_width}, targets)) l[k] = v;
+  const auto& w = options.weights;
+  l["total"] = w.depth * l["depth"] + w.depth_gradient * l["depth_gradient"] + w.depth_normal * l["depth_normal"] +
+               w.rpn_objectness * l["rpn_objectness"] + w.rpn_box * l["rpn_box"] + w.roi_class * l["roi_class"] +
+               w.roi_box * l["roi_box"] + w.mask * l["mask"];
+  return l;
+}
+
+std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images) {
+  torch::NoGradGuard no_grad;
+  const Model2dOutput out = forward(images);
+  std::vector<Detections> dets = detection->detect(out.c4, {options.input_height, options.input_width});
+  const double s = static_cast<double>(images.size(3)) / options.input_width;
+  const double sy = static_cast<double>(images.size(2)) / options.input_height;
+  const torch::Tensor scale = torch::tensor({s, sy, s, sy}, torch::kFloat);
+  std::vector<Prediction2d> preds;
+  for (int64_t b = 0; b < images.size(0); ++b) {
+    Prediction2d p;
+    p.depth = out.depth[b];
+    p.theta = out.theta[b];
+    p.detections = dets[static_cast<size_t>(b)];
+    p.masks = paste_masks(p.detections.mask_probs, p.detections.boxes, images.size(2), images.size(3), s);
+    p.detections.boxes = p.detections.boxes * scale;
+    preds.push_back(std::move(p));
+  }
+  return preds;
+}
+
+void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path) {
+  torch::serialize::OutputArchive archive;
+  model->save(archive);
+  archive.write("config_json", c10::IValue(config.dump()));
+  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  archive.save_to(tmp);
+  std::filesystem::rename(tmp, path);
+}
+
+Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
+  P3D_CHECK_INPUT(std::filesystem::is_regular_file(path), path, ": no such model file");
+  torch::serialize::InputArchive archive;
+  try {
+    archive.load_from(path);
+  } catch (const c10::Error& e) {
+    throw InputError(path + ": not a LibTorch archive (" + std::string(e.what_without_backtrace()).substr(0, 200) + ")");
+  }
+  c10::IValue v;
+  P3D_CHECK_INPUT(archive.try_read("config_json", v) && v.isString(), path, ": no config_json entry (not a 2D model file)");
+  const nlohmann::json json = nlohmann::json::parse(v.toStringRef());
+  Model2d model(Model2dOptions::from_config(Config::from_json(json, path + ":config_json")));
+  try {
+    model->load(archive);
+  } catch (const c10::Error& e) {
+    throw InputError(path + ": weights do not fit the stored config (" +
+                     std::string(e.what_without_backtrace()).substr(0, 200) + ")");
+  }
+  if (config_out) *config_out = json;
+  return model;
+}
+
+}  // namespace p3d::model

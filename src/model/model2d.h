@@ -1,0 +1,104 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+
+#include <torch/types.h>
+
+#include <array>
+#include <map>
+#include <string>
+#include <vector>
+
+#include "core/config.h"
+#include "model/backbone2d.h"
+#include "model/mask_rcnn.h"
+
+namespace p3d::model {
+
+/// Weights of the 2D losses (config `model2d.loss_weights`).
+struct Loss2dWeights {
+  double depth = 1, depth_gradient = 1, depth_normal = 1;
+  double rpn_objectness = 1, rpn_box = 1, roi_class = 1, roi_box = 1, mask = 1;
+};
+
+struct Model2dOptions {
+  int64_t input_width = 320, input_height = 240;  // the model's input; images are resized to it
+  int64_t depth_width = 160, depth_height = 120;  // depth and θ resolution
+  int64_t theta_channels = 80;                    // must equal the decoder's concat(D, MFF) width
+  double depth_alpha = 0.5;                       // α of ln(|d - g| + α)
+  ResNet18Options resnet;
+  int64_t decoder_bottleneck = 256;
+  std::vector<int64_t> decoder_up_channels{128, 64, 32, 16};
+  int64_t mff_channels = 16;
+  MaskRcnnOptions detection;
+  Loss2dWeights weights;
+
+  /// Reads the `model2d` section of a config (every key required, so a config states its model).
+  static Model2dOptions from_config(const Config& config);
+};
+
+/// Depth losses on [B, h, w] predicted / GT depth (metres), over pixels with GT > 0. Each is
+/// shifted by -ln α so that it is 0 at the perfect prediction (same gradient as the paper's).
+/// log-ℓ1: mean ln(|d - g| + α) - ln α.
+torch::Tensor depth_log_l1_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha);
+/// Sobel gradients of [B, h, w] maps (unnormalised 3x3 kernels, replicate padding): (∂x, ∂y).
+std::pair<torch::Tensor, torch::Tensor> sobel(const torch::Tensor& depth);
+/// The log-ℓ1 of the Sobel x and y gradients (summed), on pixels whose 3x3 neighbourhood is valid.
+torch::Tensor depth_gradient_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha);
+/// mean (1 - cos) between normals (-∂x, -∂y, 1) of pred and GT, same pixels as the gradient loss.
+torch::Tensor depth_normal_loss(const torch::Tensor& pred, const torch::Tensor& gt);
+
+/// A training batch at the data reader's resolution (images are resized to the model input).
+struct Batch2d {
+  torch::Tensor images;  // [B, 3, H, W] float32 normalised
+  torch::Tensor depth;   // [B, h, w] float32 metres, 0 = invalid (nearest-resampled to the model's depth size)
+  /// Per image: boxes in image pixels (continuous x1, y1, x2, y2), labels, masks [K, H, W].
+  std::vector<InstanceTargets> instances;
+};
+
+struct Model2dOutput {
+  torch::Tensor depth;  // [B, h, w] metres
+  torch::Tensor theta;  // [B, theta_channels, h, w]
+  torch::Tensor c4;     // [B, C4, H/16, W/16] detector features
+};
+
+/// One image's inference result.
+struct Prediction2d {
+  torch::Tensor depth;   // [h, w] metres
+  torch::Tensor theta;   // [theta_channels, h, w]
+  Detections detections;  // boxes in image (reader) pixels
+  torch::Tensor masks;   // [D, H, W] float32 mask probabilities pasted at image resolution
+};
+
+/// The 2D stage: ResNet-18 encoder, Hu et al. depth decoder (θ), Mask R-CNN C4 heads.
+/// Submodules: `encoder` (torchvision names below it), `depth`, `detection`.
+class Model2dImpl : public torch::nn::Cloneable<Model2dImpl> {
+ public:
+  explicit Model2dImpl(Model2dOptions options);
+  void reset() override;
+
+  /// images [B, 3, H, W] (any size; bilinearly resized to the model input when different).
+  Model2dOutput forward(const torch::Tensor& images);
+  /// Weighted losses of a batch; keys: depth, depth_gradient, depth_normal, rpn_objectness,
+  /// rpn_box, roi_class, roi_box, mask and total (the weighted sum).
+  std::map<std::string, torch::Tensor> losses(const Batch2d& batch);
+  /// Inference (no grad), one Prediction2d per image; masks pasted at the images' resolution.
+  std::vector<Prediction2d> predict(const torch::Tensor& images);
+
+  Model2dOptions options;
+  ResNet18 encoder = nullptr;
+  DepthDecoder depth = nullptr;
+  MaskRcnn detection = nullptr;
+
+ private:
+  torch::Tensor to_input(const torch::Tensor& images) const;
+};
+TORCH_MODULE(Model2d);
+
+/// Saves the model's parameters and buffers with the config it was built from (JSON text), so
+/// that a checkpoint is self-describing. Written atomically.
+void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path);
+/// Loads a file written by save_model2d (or a training checkpoint): builds the model from the
+/// stored config and loads its weights. Throws InputError naming the path when unreadable.
+Model2d load_model2d(const std::string& path, nlohmann::json* config = nullptr);
+
+}  // namespace p3d::model

@@ -1,0 +1,264 @@
+// SPDX-License-Identifier: MIT
+#include "train/trainer2d.h"
+
+#include <torch/optim/adam.h>
+#include <torch/serialize/archive.h>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <optional>
+#include <sstream>
+#include <unistd.h>
+
+#include "core/atomic_file.h"
+#include "core/error.h"
+#include "core/log.h"
+#include "eval/metrics_2d.h"
+
+namespace p3d::train {
+
+namespace fs = std::filesystem;
+
+Train2dOptions Train2dOptions::from_config(const Config& c) {
+  Train2dOptions o;
+  const std::string p = "train2d.";
+  o.batch_size = c.get_int(p + "batch_size");
+  o.learning_rate = c.get_double(p + "learning_rate");
+  o.iterations = c.get_int(p + "iterations");
+  o.lr_steps = c.get_int_list(p + "lr_steps");
+  o.lr_gamma = c.get_double(p + "lr_gamma");
+  o.checkpoint_every = c.get_int(p + "checkpoint_every");
+  o.log_every = c.get_int(p + "log_every");
+  o.validate_every = c.get_int(p + "validate_every");
+  o.validation_images = c.get_int(p + "validation_images");
+  o.train_list = c.get_string(p + "train_list");
+  o.val_list = c.get_string(p + "val_list");
+  o.brightness = c.get_double(p + "augment.brightness");
+  o.contrast = c.get_double(p + "augment.contrast");
+  o.saturation = c.get_double(p + "augment.saturation");
+  o.flip_probability = c.get_double(p + "augment.flip_probability");
+  o.seed = static_cast<uint64_t>(c.get_int(p + "seed"));
+  P3D_CHECK_INPUT(o.batch_size > 0 && o.iterations > 0 && o.checkpoint_every > 0 && o.log_every > 0 &&
+                      o.validate_every > 0 && o.learning_rate > 0,
+                  c.source(), ": train2d: batch_size, iterations, checkpoint_every, log_every, validate_every and "
+                              "learning_rate must be positive");
+  return o;
+}
+
+double Train2dOptions::lr_at(int64_t iteration) const {
+  double lr = learning_rate;
+  for (int64_t s : lr_steps)
+    if (iteration >= s) lr *= lr_gamma;
+  return lr;
+}
+
+namespace {
+const torch::Tensor& imagenet_mean() {
+  static const torch::Tensor m = torch::tensor({0.485f, 0.456f, 0.406f}).view({3, 1, 1});
+  return m;
+}
+const torch::Tensor& imagenet_std() {
+  static const torch::Tensor s = torch::tensor({0.229f, 0.224f, 0.225f}).view({3, 1, 1});
+  return s;
+}
+}  // namespace
+
+torch::Tensor color_jitter(const torch::Tensor& color, double brightness, double contrast, double saturation,
+                           std::mt19937& rng) {
+  auto factor = [&rng](double x) { return std::uniform_real_distribution<double>(1 - x, 1 + x)(rng); };
+  const double fb = factor(brightness), fc = factor(contrast), fs = factor(saturation);
+  torch::Tensor x = color * imagenet_std() + imagenet_mean();
+  x = (x * fb).clamp(0, 1);
+  const torch::Tensor w = torch::tensor({0.299f, 0.587f, 0.114f}).view({3, 1, 1});
+  const torch::Tensor mean_grey = (x * w).sum(0).mean();
+  x = ((x - mean_grey) * fc + mean_grey).clamp(0, 1);
+  const torch::Tensor grey = (x * w).sum(0, /*keepdim=*/true);
+  x = ((x - grey) * fs + grey).clamp(0, 1);
+  return (x - imagenet_mean()) / imagenet_std();
+}
+
+model::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const std::vector<bool>& flip) {
+  model::Batch2d batch;
+  std::vector<torch::Tensor> images, depths;
+  for (size_t b = 0; b < samples.size(); ++b) {
+    const data::Sample& s = *samples[b];
+    TORCH_CHECK(s.color.defined() && s.depth.defined(), "make_batch: sample ", s.name, " lacks color or depth");
+    const bool f = !flip.empty() && flip[b];
+    const int64_t W = s.color.size(2), H = s.color.size(1);
+    images.push_back(f ? s.color.flip({2}) : s.color);
+    depths.push_back(f ? s.depth.flip({1}) : s.depth);
+    model::InstanceTargets t;
+    const auto K = static_cast<int64_t>(s.instances2d.size());
+    t.boxes = torch::zeros({K, 4});
+    t.labels = torch::zeros({K}, torch::kLong);
+    auto bx = t.boxes.accessor<float, 2>();
+    for (int64_t k = 0; k < K; ++k) {
+      const auto& box = s.instances2d[k].box;
+      const float x1 = box[0], x2 = box[2] + 1;
+      bx[k][0] = f ? static_cast<float>(W) - x2 : x1;
+      bx[k][2] = f ? static_cast<float>(W) - x1 : x2;
+      bx[k][1] = box[1];
+      bx[k][3] = box[3] + 1;
+      t.labels[k] = s.instances2d[k].semantic;
+    }
+    t.masks = K > 0 ? s.instance_masks2d.to(torch::kFloat) : torch::zeros({0, H, W});
+    if (f) t.masks = t.masks.flip({2});
+    batch.instances.push_back(t);
+  }
+  batch.images = torch::stack(images);
+  batch.depth = torch::stack(depths);
+  return batch;
+}
+
+namespace {
+
+const std::vector<std::string> kLossKeys = {"total",         "depth",   "depth_gradient", "depth_normal", "rpn_objectness",
+                                            "rpn_box",       "roi_class", "roi_box",      "mask"};
+
+void save_checkpoint(model::Model2d& model, torch::optim::Adam& optimizer, const nlohmann::json& config,
+                     int64_t iteration, const std::string& path) {
+  torch::serialize::OutputArchive archive;
+  model->save(archive);
+  archive.write("config_json", c10::IValue(config.dump()));
+  torch::serialize::OutputArchive opt;
+  optimizer.save(opt);
+  archive.write("optimizer", opt);
+  archive.write("iteration", torch::tensor(iteration, torch::kLong));
+  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  archive.save_to(tmp);
+  fs::rename(tmp, path);
+}
+
+/// Keeps the header and the rows of iterations <= `iteration` (rows written after the
+/// checkpoint that is resumed from would otherwise appear twice).
+void truncate_csv(const std::string& path, int64_t iteration) {
+  std::ifstream in(path);
+  if (!in) return;
+  std::ostringstream kept;
+  std::string line;
+  bool header = true;
+  while (std::getline(in, line)) {
+    if (header || std::stoll(line.substr(0, line.find(','))) <= iteration) kept << line << "\n";
+    header = false;
+  }
+  in.close();
+  write_file_atomic(path, kept.str());
+}
+
+std::string fmt(double v) {
+  std::ostringstream s;
+  s.precision(6);
+  s << v;
+  return s.str();
+}
+
+}  // namespace
+
+Train2dResult train_2d(const Config& config, const std::string& data_root, const std::string& out_dir, bool resume,
+                       int64_t iterations) {
+  const Train2dOptions to = Train2dOptions::from_config(config);
+  const int64_t total_iterations = iterations > 0 ? iterations : to.iterations;
+  data::DatasetOptions dopts = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+  dopts.fields = data::kAll2d;
+  const data::Dataset train_set(data_root, to.train_list, dopts);
+  P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");
+  std::optional<data::Dataset> val_set;
+  if (fs::exists(fs::path(data_root) / to.val_list)) val_set.emplace(data_root, to.val_list, dopts);
+  make_directories(out_dir);
+  const std::string ckpt = (fs::path(out_dir) / "checkpoint.pt").string();
+  const std::string csv = (fs::path(out_dir) / "losses.csv").string();
+  const std::string val_log = (fs::path(out_dir) / "validation.jsonl").string();
+
+  torch::manual_seed(to.seed);
+  nlohmann::json config_json = config.json();
+  model::Model2d model(model::Model2dOptions::from_config(config));
+  torch::optim::Adam optimizer(model->parameters(), torch::optim::AdamOptions(to.learning_rate));
+  int64_t start = 0;
+  if (resume) {
+    P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
+    torch::serialize::InputArchive archive;
+    archive.load_from(ckpt);
+    model->load(archive);
+    torch::serialize::InputArchive opt;
+    archive.read("optimizer", opt);
+    optimizer.load(opt);
+    torch::Tensor it;
+    archive.read("iteration", it);
+    start = it.item<int64_t>();
+    truncate_csv(csv, start);
+    log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
+  } else {
+    write_file_atomic(csv, [](std::ostream& o) {
+      o << "iteration,lr";
+      for (const auto& k : kLossKeys) o << "," << k;
+      o << ",seconds_per_iteration\n";
+    });
+  }
+  write_file_atomic((fs::path(out_dir) / "config.json").string(), config_json.dump(2) + "\n");
+  model->train();
+
+  Train2dResult result;
+  result.iterations_done = start;
+  std::map<std::string, double> sums;
+  int64_t in_interval = 0;
+  auto interval_start = std::chrono::steady_clock::now();
+  Progress bar("train-2d", total_iterations - start);
+  for (int64_t it = start; it < total_iterations; ++it) {
+    // Every random choice of an iteration derives from (seed, iteration): resuming replays it.
+    std::mt19937 rng(static_cast<uint32_t>(to.seed * 1000003u + static_cast<uint64_t>(it)));
+    torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
+    std::vector<data::Sample> samples;
+    std::uniform_int_distribution<size_t> pick(0, train_set.size() - 1);
+    for (int tries = 0; static_cast<int64_t>(samples.size()) < to.batch_size && tries < 4 * to.batch_size; ++tries)
+      if (auto s = train_set.try_load(pick(rng), &rng)) samples.push_back(std::move(*s));
+    P3D_CHECK_INPUT(!samples.empty(), data_root, ": no training sample could be loaded");
+    std::vector<const data::Sample*> ptrs;
+    std::vector<bool> flip;
+    std::bernoulli_distribution coin(to.flip_probability);
+    for (auto& s : samples) {
+      s.color = color_jitter(s.color, to.brightness, to.contrast, to.saturation, rng);
+      ptrs.push_back(&s);
+      flip.push_back(coin(rng));
+    }
+    const model::Batch2d batch = make_batch(ptrs, flip);
+    const double lr = to.lr_at(it);
+    for (auto& g : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
+    optimizer.zero_grad();
+    auto losses = model->losses(batch);
+    const torch::Tensor total = losses["total"];
+    P3D_CHECK_INPUT(std::isfinite(total.item<double>()), "train-2d: loss is not finite at iteration ", it);
+    total.backward();
+    optimizer.step();
+    for (const auto& k : kLossKeys) sums[k] += losses[k].item<double>();
+    ++in_interval;
+    const int64_t done = it + 1;
+    result.iterations_done = done;
+    bar.advance();
+    if (done % to.log_every == 0 || done == total_iterations) {
+      const double secs =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - interval_start).count() / in_interval;
+      std::ostringstream row;
+      row << done << "," << fmt(lr);
+      for (const auto& k : kLossKeys) row << "," << fmt(sums[k] / in_interval);
+      row << "," << fmt(secs) << "\n";
+      std::ofstream(csv, std::ios::app) << row.str();
+      result.logged_totals.push_back(sums["total"] / in_interval);
+      sums.clear();
+      in_interval = 0;
+      interval_start = std::chrono::steady_clock::now();
+    }
+    if (done % to.checkpoint_every == 0 || done == total_iterations)
+      save_checkpoint(model, optimizer, config_json, done, ckpt);
+    if (val_set && (done % to.validate_every == 0 || done == total_iterations)) {
+      nlohmann::json m = eval::evaluate_model_2d(*model, *val_set, to.validation_images, /*progress=*/false);
+      m["iteration"] = done;
+      std::ofstream(val_log, std::ios::app) << m.dump() << "\n";
+      log_info("validation @" + std::to_string(done) + ": " + m.dump());
+    }
+  }
+  bar.finish();
+  return result;
+}
+
+}  // namespace p3d::train

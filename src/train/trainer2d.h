@@ -1,0 +1,60 @@
+// SPDX-License-Identifier: MIT
+#pragma once
+
+#include <torch/types.h>
+
+#include <random>
+#include <string>
+#include <vector>
+
+#include "core/config.h"
+#include "data/dataset.h"
+#include "model/model2d.h"
+
+/// Training of the 2D stage (`panoptic3d train --stage 2d`).
+namespace p3d::train {
+
+struct Train2dOptions {
+  int64_t batch_size = 8;
+  double learning_rate = 1e-4;
+  int64_t iterations = 500000;
+  std::vector<int64_t> lr_steps{250000, 350000};  // learning rate *= lr_gamma at each
+  double lr_gamma = 0.1;
+  int64_t checkpoint_every = 2000, log_every = 20, validate_every = 10000, validation_images = 200;
+  std::string train_list = "train_list_3d.txt", val_list = "val_list_3d.txt";
+  double brightness = 0.2, contrast = 0.2, saturation = 0.2, flip_probability = 0.5;
+  uint64_t seed = 0;
+
+  /// Reads the `train2d` section of a config (every key required).
+  static Train2dOptions from_config(const Config& config);
+  /// Learning rate at an iteration (step decay).
+  double lr_at(int64_t iteration) const;
+};
+
+/// Colour jitter on a [3, H, W] ImageNet-normalised image, in place of a copy: brightness,
+/// contrast (around the mean grey) and saturation factors drawn uniformly from [1 - x, 1 + x],
+/// values clamped to [0, 1] before re-normalising.
+torch::Tensor color_jitter(const torch::Tensor& color, double brightness, double contrast, double saturation,
+                           std::mt19937& rng);
+
+/// A training batch from samples (fields kAll2d): boxes become continuous pixel boxes
+/// (x_min, y_min, x_max + 1, y_max + 1), labels the instances' semantic classes. With `flip`
+/// [B] (may be empty: no flip) image b is mirrored horizontally together with its depth,
+/// masks and boxes.
+model::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const std::vector<bool>& flip = {});
+
+struct Train2dResult {
+  int64_t iterations_done = 0;          // iteration reached (including resumed ones)
+  std::vector<double> logged_totals;    // the total loss of each log row written in this run
+};
+
+/// Trains on `<data_root>/<train_list>` and writes into `out_dir`: checkpoint.pt (model +
+/// optimizer + iteration, self-describing, loadable by load_model2d; written atomically every
+/// checkpoint_every iterations and at the end), losses.csv (one row per log_every iterations,
+/// means over the interval), validation.jsonl (every validate_every iterations, on
+/// `<val_list>` when it exists), config.json. `resume` continues from out_dir/checkpoint.pt;
+/// `iterations` > 0 overrides the config's iteration count.
+Train2dResult train_2d(const Config& config, const std::string& data_root, const std::string& out_dir, bool resume,
+                       int64_t iterations = 0);
+
+}  // namespace p3d::train

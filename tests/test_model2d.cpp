@@ -1,0 +1,502 @@
+// SPDX-License-Identifier: MIT
+// The 2D stage: detection ops against hand-computed values, losses on hand-made inputs, the model's
+// shapes/determinism/checkpoints, one optimisation step, metrics and the trainer on a tiny model.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <unistd.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+
+#include "core/config.h"
+#include "core/error.h"
+#include "data/dataset.h"
+#include "eval/metrics_2d.h"
+#include "model/detection_ops.h"
+#include "model/model2d.h"
+#include "test_util.h"
+#include "train/trainer2d.h"
+
+using namespace p3d;
+using namespace p3d::model;
+namespace fs = std::filesystem;
+
+namespace {
+
+class Model2dTest : public ::testing::Test {
+ protected:
+  void SetUp() override { torch::manual_seed(0); }
+};
+
+/// A tiny model (64x48 input, 32x24 depth) so that every test runs in well under a second.
+nlohmann::json tiny_config() {
+  nlohmann::json c = Config::load("cpu").json();
+  c["model2d"] = {
+      {"input_size", {64, 48}},
+      {"depth_size", {32, 24}},
+      {"theta_channels", 24},
+      {"resnet_base_width", 8},
+      {"depth_alpha", 0.5},
+      {"decoder", {{"bottleneck", 16}, {"up_channels", {16, 8, 8, 8}}, {"mff_channels", 4}}},
+      {"detection",
+       {{"num_classes", 10}, {"feature_stride", 16}, {"anchor_sizes", {16, 32}}, {"anchor_ratios", {0.5, 1.0, 2.0}},
+        {"rpn_iou", {0.7, 0.3}}, {"rpn_batch", 32}, {"rpn_positive_fraction", 0.5}, {"rpn_pre_nms_train", 40},
+        {"rpn_post_nms_train", 20}, {"rpn_pre_nms_test", 40}, {"rpn_post_nms_test", 20}, {"rpn_nms", 0.7},
+        {"roi_size", 8}, {"sampling_ratio", 2}, {"head_bottleneck", 8}, {"head_channels", 16}, {"head_blocks", 1},
+        {"roi_positive_iou", 0.5}, {"roi_batch", 16}, {"roi_positive_fraction", 0.25}, {"box_weights", {10, 10, 5, 5}},
+        {"mask_stage_stride", 2}, {"score_threshold", 0.0}, {"detection_nms", 0.5}, {"max_detections", 7}}},
+      {"loss_weights",
+       {{"depth", 1}, {"depth_gradient", 1}, {"depth_normal", 1}, {"rpn_objectness", 1}, {"rpn_box", 1},
+        {"roi_class", 1}, {"roi_box", 1}, {"mask", 1}}}};
+  c["train2d"]["batch_size"] = 1;
+  c["train2d"]["checkpoint_every"] = 2;
+  c["train2d"]["log_every"] = 1;
+  c["train2d"]["validate_every"] = 3;
+  c["train2d"]["validation_images"] = 1;
+  return c;
+}
+
+Model2dOptions tiny_options() { return Model2dOptions::from_config(Config::from_json(tiny_config(), "tiny")); }
+
+/// A fixed batch at 128x96: two images with one box instance each and a smooth depth map.
+Batch2d tiny_batch() {
+  torch::manual_seed(1);
+  Batch2d b;
+  b.images = torch::randn({2, 3, 96, 128});
+  b.depth = 1.0 + torch::rand({2, 24, 32});
+  for (int i = 0; i < 2; ++i) {
+    InstanceTargets t;
+    const float x1 = 20.0f + 30 * i, y1 = 16, x2 = x1 + 48, y2 = 70;
+    t.boxes = torch::tensor({x1, y1, x2, y2}).view({1, 4});
+    t.labels = torch::tensor({int64_t{3 + i}});
+    t.masks = torch::zeros({1, 96, 128});
+    t.masks.index_put_({0, torch::indexing::Slice(16, 70), torch::indexing::Slice(int64_t(x1), int64_t(x2))}, 1.0f);
+    b.instances.push_back(t);
+  }
+  return b;
+}
+
+std::string temp_dir(const std::string& name) {
+  const fs::path p = fs::temp_directory_path() / ("p3d_model2d_" + name + "_" + std::to_string(::getpid()));
+  fs::remove_all(p);
+  fs::create_directories(p);
+  return p.string();
+}
+
+}  // namespace
+
+// ---------------- ops ----------------
+
+TEST_F(Model2dTest, BoxIouHandValues) {
+  const auto a = torch::tensor({0.f, 0.f, 10.f, 10.f}).view({1, 4});
+  const auto b = torch::tensor({1.f, 1.f, 11.f, 11.f, 20.f, 20.f, 30.f, 30.f, 0.f, 0.f, 10.f, 5.f}).view({3, 4});
+  const auto iou = box_iou(a, b);
+  EXPECT_NEAR(iou[0][0].item<float>(), 81.0 / 119.0, 1e-6);
+  EXPECT_EQ(iou[0][1].item<float>(), 0.0f);
+  EXPECT_NEAR(iou[0][2].item<float>(), 0.5, 1e-6);
+}
+
+TEST_F(Model2dTest, NmsHandValues) {
+  const auto boxes = torch::tensor({0.f, 0.f, 10.f, 10.f, 1.f, 1.f, 11.f, 11.f, 20.f, 20.f, 30.f, 30.f, 0.f, 0.f, 10.f, 10.5f})
+                         .view({4, 4});
+  const auto scores = torch::tensor({0.9f, 0.8f, 0.7f, 0.95f});
+  // IoU(3, 0) = 100 / 105 = 0.952, IoU(3, 1) = 85.5 / 119.5 = 0.715, IoU(0, 1) = 0.681.
+  auto keep = nms(boxes, scores, 0.5);
+  EXPECT_TRUE(torch::equal(keep, torch::tensor({int64_t{3}, int64_t{2}})));
+  keep = nms(boxes, scores, 0.96);
+  EXPECT_TRUE(torch::equal(keep, torch::tensor({int64_t{3}, int64_t{0}, int64_t{1}, int64_t{2}})));
+  keep = nms(boxes, scores, 0.7);  // 0 is removed by 3 (0.952); 1 by 3 (0.715 > 0.7)
+  EXPECT_TRUE(torch::equal(keep, torch::tensor({int64_t{3}, int64_t{2}})));
+  keep = nms(boxes, scores, 0.72);  // 1 survives 3 (0.715) and 0 is gone, so 1 stays
+  EXPECT_TRUE(torch::equal(keep, torch::tensor({int64_t{3}, int64_t{1}, int64_t{2}})));
+  // Different labels never suppress each other.
+  const auto labels = torch::tensor({int64_t{1}, int64_t{1}, int64_t{1}, int64_t{2}});
+  keep = batched_nms(boxes, scores, labels, 0.5);
+  EXPECT_TRUE(torch::equal(keep, torch::tensor({int64_t{3}, int64_t{0}, int64_t{2}})));
+  EXPECT_EQ(nms(torch::zeros({0, 4}), torch::zeros({0}), 0.5).numel(), 0);
+}
+
+TEST_F(Model2dTest, RoiAlignIsExactOnLinearFunctions) {
+  // Bilinear interpolation reproduces a linear function, so each bin's average is the function
+  // at the bin centre; with aligned=True the RoI is shifted by -0.5 pixel.
+  const int64_t H = 10, W = 12;
+  const auto ys = torch::arange(H, torch::kDouble).view({H, 1}), xs = torch::arange(W, torch::kDouble).view({1, W});
+  const auto f0 = 2 * xs + 3 * ys + 1, f1 = -xs + 0.5 * ys;
+  const auto input = torch::stack({f0.expand({H, W}), f1.expand({H, W})}).unsqueeze(0);  // [1, 2, H, W]
+  for (const double scale : {1.0, 0.5}) {
+    const double x1 = 2 / scale, y1 = 3 / scale, x2 = 8 / scale, y2 = 9 / scale;
+    const auto rois = torch::tensor({0.0, x1, y1, x2, y2}).view({1, 5});
+    const auto out = roi_align(input, rois, 3, scale, 2);
+    ASSERT_EQ(out.sizes(), (std::vector<int64_t>{1, 2, 3, 3}));
+    for (int ph = 0; ph < 3; ++ph)
+      for (int pw = 0; pw < 3; ++pw) {
+        const double cx = x1 * scale - 0.5 + (pw + 0.5) * 2, cy = y1 * scale - 0.5 + (ph + 0.5) * 2;
+        EXPECT_NEAR(out[0][0][ph][pw].item<double>(), 2 * cx + 3 * cy + 1, 1e-12);
+        EXPECT_NEAR(out[0][1][ph][pw].item<double>(), -cx + 0.5 * cy, 1e-12);
+      }
+  }
+}
+
+TEST_F(Model2dTest, RoiAlignBorderRules) {
+  // One row [5, 1, 2, 3]; one sample per bin at the RoI centre - 0.5.
+  const auto input = torch::tensor({5.0, 1.0, 2.0, 3.0}).view({1, 1, 1, 4});
+  auto sample_at = [&](double x1) {
+    return roi_align(input, torch::tensor({0.0, x1, 0.0, x1 + 1, 1.0}).view({1, 5}), 1, 1.0, 1).item<double>();
+  };
+  EXPECT_DOUBLE_EQ(sample_at(1.75), 1.75);  // x = 1.75: 0.25 * 1 + 0.75 * 2
+  EXPECT_DOUBLE_EQ(sample_at(3.0), 3.0);    // x = 3 = W - 1
+  EXPECT_DOUBLE_EQ(sample_at(3.5), 3.0);    // x = 3.5 in (W - 1, W]: clamped to the last column
+  EXPECT_DOUBLE_EQ(sample_at(4.6), 0.0);    // x = 4.6 > W: outside, contributes 0
+  EXPECT_DOUBLE_EQ(sample_at(-1.0), 5.0);   // x = -1: not outside, clamped to column 0
+  EXPECT_DOUBLE_EQ(sample_at(-1.2), 0.0);   // x = -1.2 < -1: outside
+  EXPECT_DOUBLE_EQ(sample_at(-0.2), 5.0);   // x = -0.2 in [-1, 0): clamped to column 0
+  const auto two = torch::tensor({0.0, 1.0, 2.0, 3.0, 10.0, 11.0, 12.0, 13.0}).view({2, 1, 1, 4});
+  EXPECT_DOUBLE_EQ(roi_align(two, torch::tensor({1.0, 1.75, 0.0, 2.75, 1.0}).view({1, 5}), 1, 1.0, 1).item<double>(), 11.75);
+}
+
+TEST_F(Model2dTest, RoiAlignBackwardMatchesFiniteDifferences) {
+  const auto input = torch::randn({2, 3, 6, 7}, torch::kDouble).requires_grad_(true);
+  const auto rois = torch::tensor({0.0, 0.3, 1.1, 5.2, 4.9, 1.0, -0.7, 0.2, 6.9, 5.5, 0.0, 2.0, 2.0, 3.0, 3.5}).view({3, 5});
+  const auto weights = torch::randn({3, 3, 4, 4}, torch::kDouble);
+  auto f = [&](const torch::Tensor& x) { return (roi_align(x, rois, 4, 1.0, 2) * weights).sum(); };
+  f(input).backward();
+  const auto analytic = input.grad().clone();
+  // roi_align is linear in its input: central differences are exact up to rounding.
+  torch::NoGradGuard no_grad;
+  const auto x = input.detach().clone();
+  auto flat = x.view({-1});
+  for (int64_t i = 0; i < flat.numel(); i += 5) {
+    const double v = flat[i].item<double>();
+    flat[i] = v + 1e-3;
+    const double up = f(x).item<double>();
+    flat[i] = v - 1e-3;
+    const double down = f(x).item<double>();
+    flat[i] = v;
+    EXPECT_NEAR(analytic.view({-1})[i].item<double>(), (up - down) / 2e-3, 1e-8) << "element " << i;
+  }
+}
+
+TEST_F(Model2dTest, BoxCoderHandValuesAndRoundTrip) {
+  BoxCoder coder;
+  coder.weights = {10, 10, 5, 5};
+  const auto ref = torch::tensor({0.f, 0.f, 10.f, 10.f}).view({1, 4});
+  const auto target = torch::tensor({5.f, 0.f, 15.f, 20.f}).view({1, 4});
+  const auto d = coder.encode(target, ref);
+  EXPECT_NEAR(d[0][0].item<float>(), 5.0, 1e-6);  // 10 * (10 - 5) / 10
+  EXPECT_NEAR(d[0][1].item<float>(), 5.0, 1e-6);  // 10 * (10 - 5) / 10
+  EXPECT_NEAR(d[0][2].item<float>(), 0.0, 1e-6);
+  EXPECT_NEAR(d[0][3].item<float>(), 5 * std::log(2.0), 1e-6);
+  EXPECT_TRUE(torch::allclose(coder.decode(d, ref), target, 1e-5, 1e-5));
+}
+
+TEST_F(Model2dTest, AnchorsLayout) {
+  const auto a = make_anchors(2, 3, 16, {32, 64}, {0.5, 1.0, 2.0});
+  ASSERT_EQ(a.sizes(), (std::vector<int64_t>{2 * 3 * 6, 4}));
+  // First location (y = 0, x = 0): centre (8, 8); anchor 1 = size 32, ratio 1.
+  EXPECT_TRUE(torch::allclose(a[1], torch::tensor({-8.f, -8.f, 24.f, 24.f})));
+  // Location (y = 1, x = 2) is row 5; anchor 5 = size 64, ratio 2 (h / w = 2, area 64^2).
+  const auto b = a[5 * 6 + 5];
+  const float w = (b[2] - b[0]).item<float>(), h = (b[3] - b[1]).item<float>();
+  EXPECT_NEAR(h / w, 2.0, 1e-5);
+  EXPECT_NEAR(w * h, 64.0 * 64.0, 1e-2);
+  EXPECT_NEAR((b[0] + b[2]).item<float>() / 2, 40.0, 1e-5);
+  EXPECT_NEAR((b[1] + b[3]).item<float>() / 2, 24.0, 1e-5);
+}
+
+TEST_F(Model2dTest, MatchBoxesThresholdsAndLowQuality) {
+  const auto iou = torch::tensor({0.8f, 0.5f, 0.1f, 0.0f, 0.2f, 0.6f, 0.25f, 0.0f}).view({2, 4});
+  EXPECT_TRUE(torch::equal(match_boxes(iou, 4, 0.7, 0.3, false),
+                           torch::tensor({int64_t{0}, int64_t{-2}, int64_t{-1}, int64_t{-1}})));
+  // Row 1's best column is 1 (0.6): kept although below 0.7, matched to its argmax row 1.
+  EXPECT_TRUE(torch::equal(match_boxes(iou, 4, 0.7, 0.3, true),
+                           torch::tensor({int64_t{0}, int64_t{1}, int64_t{-1}, int64_t{-1}})));
+  EXPECT_TRUE(torch::equal(match_boxes(torch::zeros({0, 3}), 3, 0.7, 0.3, true), torch::full({3}, -1, torch::kLong)));
+}
+
+TEST_F(Model2dTest, SampleLabelsRespectsFractions) {
+  const auto labels = torch::cat({torch::ones({10}), torch::zeros({100}), torch::full({5}, -1)}).to(torch::kLong);
+  const auto [pos, neg] = sample_labels(labels, 16, 0.25);
+  EXPECT_EQ(pos.numel(), 4);
+  EXPECT_EQ(neg.numel(), 12);
+  EXPECT_TRUE((labels.index({pos}) == 1).all().item<bool>());
+  EXPECT_TRUE((labels.index({neg}) == 0).all().item<bool>());
+}
+
+TEST_F(Model2dTest, PasteMasksFillsExactlyTheBox) {
+  const auto probs = torch::ones({1, 4, 4});
+  const auto out = paste_masks(probs, torch::tensor({2.f, 2.f, 6.f, 6.f}).view({1, 4}), 10, 10, 1.0);
+  EXPECT_NEAR(out.sum().item<float>(), 16.0, 1e-5);
+  EXPECT_NEAR(out.slice(1, 2, 6).slice(2, 2, 6).min().item<float>(), 1.0, 1e-6);
+  // A left/right split mask at scale 2: the left half of the 8x8 pasted box is 1.
+  auto split = torch::zeros({1, 4, 4});
+  split.slice(2, 0, 2).fill_(1);
+  const auto out2 = paste_masks(split, torch::tensor({1.f, 1.f, 5.f, 5.f}).view({1, 4}), 12, 12, 2.0);
+  EXPECT_NEAR(out2[0].slice(0, 2, 10).slice(1, 2, 5).min().item<float>(), 1.0, 1e-6);
+  EXPECT_NEAR(out2[0].slice(0, 2, 10).slice(1, 7, 10).max().item<float>(), 0.0, 1e-6);
+}
+
+// ---------------- losses ----------------
+
+TEST_F(Model2dTest, DepthLogL1HandValues) {
+  const auto gt = 1.0 + torch::rand({2, 6, 8});
+  EXPECT_NEAR(depth_log_l1_loss(gt, gt, 0.5).item<float>(), 0.0, 1e-7);
+  EXPECT_NEAR(depth_log_l1_loss(gt + 0.3, gt, 0.5).item<float>(), std::log(0.8 / 0.5), 1e-5);
+  // Invalid pixels (GT 0) do not count, whatever the prediction there.
+  auto gt2 = gt.clone();
+  gt2.slice(2, 0, 4).zero_();
+  auto pred = gt2 + 0.3;
+  pred.slice(2, 0, 4).fill_(100);
+  EXPECT_NEAR(depth_log_l1_loss(pred, gt2, 0.5).item<float>(), std::log(0.8 / 0.5), 1e-5);
+}
+
+TEST_F(Model2dTest, DepthGradientAndNormalLossHandValues) {
+  // GT: constant 2 with an invalid (0) border ring; prediction: a ramp a * x. On pixels whose
+  // 3x3 neighbourhood is valid, Sobel x of the ramp = 8a and of the GT = 0; both y = 0.
+  const double a = 0.1;
+  auto gt = torch::full({1, 10, 12}, 2.0f);
+  gt.select(1, 0).zero_();
+  gt.select(1, 9).zero_();
+  gt.select(2, 0).zero_();
+  gt.select(2, 11).zero_();
+  const auto pred = 2 + a * torch::arange(12, torch::kFloat).view({1, 1, 12}).expand({1, 10, 12});
+  EXPECT_NEAR(depth_gradient_loss(gt, gt, 0.5).item<float>(), 0.0, 1e-7);
+  EXPECT_NEAR(depth_normal_loss(gt, gt).item<float>(), 0.0, 1e-7);
+  EXPECT_NEAR(depth_gradient_loss(pred, gt, 0.5).item<float>(), std::log(1 + 8 * a / 0.5), 1e-5);
+  EXPECT_NEAR(depth_normal_loss(pred, gt).item<float>(), 1 - 1 / std::sqrt(64 * a * a + 1), 1e-6);
+  // A constant offset changes neither.
+  EXPECT_NEAR(depth_gradient_loss(gt + 1.5, gt, 0.5).item<float>(), 0.0, 1e-6);
+  const auto [sx, sy] = sobel(pred);
+  EXPECT_NEAR(sx[0][5][5].item<float>(), 8 * a, 1e-6);
+  EXPECT_NEAR(sy[0][5][5].item<float>(), 0.0, 1e-6);
+}
+
+TEST_F(Model2dTest, DetectionLossesHandValues) {
+  EXPECT_NEAR(rpn_loss_objectness(torch::zeros({2}), torch::tensor({1.f, 0.f})).item<float>(), std::log(2.0), 1e-6);
+  EXPECT_NEAR(rpn_loss_objectness(torch::tensor({30.f, -30.f}), torch::tensor({1.f, 0.f})).item<float>(), 0.0, 1e-6);
+  // smooth-l1 with beta 1/9: |0.5| > beta -> 0.5 - beta / 2; |0.05| < beta -> 0.5 * 0.05^2 / beta.
+  const auto deltas = torch::tensor({0.5f, 0.05f, 0.f, 0.f}).view({1, 4});
+  const double beta = 1.0 / 9;
+  EXPECT_NEAR(box_regression_loss(deltas, torch::zeros({1, 4}), 2, beta).item<float>(),
+              (0.5 - beta / 2 + 0.5 * 0.05 * 0.05 / beta) / 2, 1e-6);
+  EXPECT_NEAR(box_regression_loss(deltas, deltas, 2, beta).item<float>(), 0.0, 1e-7);
+  EXPECT_NEAR(roi_classification_loss(torch::zeros({3, 4}), torch::tensor({int64_t{0}, int64_t{2}, int64_t{3}})).item<float>(),
+              std::log(4.0), 1e-6);
+  // Mask loss reads only the GT class channel.
+  auto logits = torch::zeros({1, 3, 2, 2});
+  logits[0][2] = torch::tensor({20.f, -20.f, 20.f, -20.f}).view({2, 2});
+  logits[0][1].fill_(-50);  // a wrong class channel, ignored
+  const auto target = torch::tensor({1.f, 0.f, 1.f, 0.f}).view({1, 2, 2});
+  EXPECT_NEAR(mask_loss(logits, torch::tensor({int64_t{2}}), target).item<float>(), 0.0, 1e-6);
+  EXPECT_NEAR(mask_loss(torch::zeros({1, 3, 2, 2}), torch::tensor({int64_t{1}}), target).item<float>(), std::log(2.0), 1e-6);
+  // Empty inputs give a zero that keeps the graph.
+  const auto empty = torch::zeros({0, 3, 2, 2}, torch::requires_grad());
+  const auto z = mask_loss(empty, torch::zeros({0}, torch::kLong), torch::zeros({0, 2, 2}));
+  EXPECT_EQ(z.item<float>(), 0.0f);
+  EXPECT_TRUE(z.requires_grad());
+}
+
+// ---------------- model ----------------
+
+TEST_F(Model2dTest, ResNetHasTorchvisionNames) {
+  ResNet18 net;
+  const auto params = net->named_parameters();
+  for (const char* name : {"conv1.weight", "bn1.weight", "bn1.bias", "layer1.0.conv1.weight", "layer1.1.bn2.bias",
+                           "layer2.0.downsample.0.weight", "layer2.0.downsample.1.weight", "layer4.1.conv2.weight"})
+    EXPECT_TRUE(params.contains(name)) << name;
+  EXPECT_EQ(params["layer3.0.conv1.weight"].sizes(), (std::vector<int64_t>{256, 128, 3, 3}));
+  int convs = 0;
+  for (const auto& p : params.pairs())
+    if (p.second.dim() == 4) ++convs;
+  EXPECT_EQ(convs, 20);  // 1 stem + 16 block convs + 3 downsample convs
+  const auto f = net->forward(torch::randn({1, 3, 240, 320}));
+  EXPECT_EQ(f.layer3.sizes(), (std::vector<int64_t>{1, 256, 15, 20}));
+  EXPECT_EQ(f.layer4.sizes(), (std::vector<int64_t>{1, 512, 8, 10}));
+}
+
+TEST_F(Model2dTest, ShapesAndDeterminism) {
+  torch::manual_seed(0);
+  Model2d a(tiny_options());
+  torch::manual_seed(0);
+  Model2d b(tiny_options());
+  const auto images = torch::randn({2, 3, 48, 64});
+  const auto oa = a->forward(images), ob = b->forward(images), oa2 = a->forward(images);
+  EXPECT_EQ(oa.depth.sizes(), (std::vector<int64_t>{2, 24, 32}));
+  EXPECT_EQ(oa.theta.sizes(), (std::vector<int64_t>{2, 24, 24, 32}));
+  EXPECT_EQ(oa.c4.sizes(), (std::vector<int64_t>{2, 32, 3, 4}));
+  EXPECT_TRUE(torch::equal(oa.depth, ob.depth));
+  EXPECT_TRUE(torch::equal(oa.theta, ob.theta));
+  EXPECT_TRUE(torch::equal(oa.depth, oa2.depth));
+  // Larger images are resized to the model input: same output sizes.
+  EXPECT_EQ(a->forward(torch::randn({1, 3, 96, 128})).depth.sizes(), (std::vector<int64_t>{1, 24, 32}));
+  const auto preds = a->predict(torch::randn({2, 3, 96, 128}));
+  ASSERT_EQ(preds.size(), 2u);
+  for (const auto& p : preds) {
+    const int64_t D = p.detections.boxes.size(0);
+    EXPECT_LE(D, 7);
+    EXPECT_EQ(p.masks.sizes(), (std::vector<int64_t>{D, 96, 128}));
+    EXPECT_EQ(p.detections.mask_probs.sizes(), (std::vector<int64_t>{D, 8, 8}));
+    if (D > 0) {
+      EXPECT_GE(p.detections.boxes.min().item<float>(), 0.0f);
+      EXPECT_LE(p.detections.boxes.max().item<float>(), 128.0f);
+      EXPECT_TRUE((p.detections.scores.slice(0, 0, D - 1) >= p.detections.scores.slice(0, 1, D)).all().item<bool>());
+    }
+  }
+}
+
+TEST_F(Model2dTest, ConfigChecksThetaChannels) {
+  auto c = tiny_config();
+  c["model2d"]["theta_channels"] = 80;
+  const std::string msg = test::input_error_of([&] { Model2dOptions::from_config(Config::from_json(c, "bad.json")); });
+  EXPECT_NE(msg.find("bad.json"), std::string::npos) << msg;
+  EXPECT_NE(msg.find("theta_channels"), std::string::npos) << msg;
+  EXPECT_NO_THROW(Model2dOptions::from_config(Config::load("paper")));
+  EXPECT_NO_THROW(Model2dOptions::from_config(Config::load("cpu")));
+}
+
+TEST_F(Model2dTest, TrainingStepsReduceLossOnAFixedBatch) {
+  Model2d model(tiny_options());
+  const Batch2d batch = tiny_batch();
+  auto total_at = [&] {
+    torch::manual_seed(5);  // the same anchor / RoI samples every time
+    return model->losses(batch);
+  };
+  const auto first = total_at();
+  for (const char* k : {"depth", "depth_gradient", "depth_normal", "rpn_objectness", "rpn_box", "roi_class", "roi_box", "mask"})
+    EXPECT_TRUE(std::isfinite(first.at(k).item<double>())) << k;
+  EXPECT_GT(first.at("mask").item<double>(), 0.0);  // the GT boxes are RoIs, so masks are trained
+  const double before = first.at("total").item<double>();
+  torch::optim::Adam opt(model->parameters(), torch::optim::AdamOptions(1e-3));
+  for (int i = 0; i < 3; ++i) {
+    opt.zero_grad();
+    total_at()["total"].backward();
+    opt.step();
+  }
+  const double after = total_at()["total"].item<double>();
+  EXPECT_LT(after, before * 0.95) << before << " -> " << after;
+}
+
+TEST_F(Model2dTest, CheckpointRoundTripGivesIdenticalOutputs) {
+  const std::string dir = temp_dir("ckpt");
+  Model2d model(tiny_options());
+  {  // perturb the weights so that zero-initialised parameters are not all that is checked
+    torch::NoGradGuard no_grad;
+    for (auto& p : model->parameters()) p.add_(0.01 * torch::randn_like(p));
+  }
+  const std::string path = dir + "/m.pt";
+  save_model2d(model, tiny_config(), path);
+  nlohmann::json cfg;
+  Model2d loaded = load_model2d(path, &cfg);
+  EXPECT_EQ(cfg["model2d"]["theta_channels"], 24);
+  const auto images = torch::randn({1, 3, 48, 64});
+  const auto a = model->forward(images), b = loaded->forward(images);
+  EXPECT_TRUE(torch::equal(a.depth, b.depth));
+  EXPECT_TRUE(torch::equal(a.theta, b.theta));
+  const auto pa = model->predict(images), pb = loaded->predict(images);
+  EXPECT_TRUE(torch::equal(pa[0].detections.scores, pb[0].detections.scores));
+  EXPECT_TRUE(torch::equal(pa[0].masks, pb[0].masks));
+  std::ofstream(dir + "/junk.pt") << "not an archive";
+  EXPECT_NE(test::input_error_of([&] { load_model2d(dir + "/junk.pt"); }).find("junk.pt"), std::string::npos);
+  EXPECT_NE(test::input_error_of([&] { load_model2d(dir + "/missing.pt"); }).find("missing.pt"), std::string::npos);
+  fs::remove_all(dir);
+}
+
+// ---------------- metrics ----------------
+
+TEST_F(Model2dTest, DepthMetricsHandValues) {
+  eval::DepthMetrics m;
+  const auto gt = torch::tensor({1.f, 2.f, 0.f, 4.f}).view({2, 2});
+  m.add(torch::tensor({1.f, 3.f, 9.f, 4.f}).view({2, 2}), gt);  // errors 0, 1, (invalid), 0
+  EXPECT_EQ(m.pixels(), 3);
+  EXPECT_NEAR(m.abs_rel(), 0.5 / 3, 1e-9);
+  EXPECT_NEAR(m.rmse(), std::sqrt(1.0 / 3), 1e-9);
+  EXPECT_NEAR(m.delta1(), 2.0 / 3, 1e-9);  // 3 / 2 = 1.5 >= 1.25
+}
+
+TEST_F(Model2dTest, DetectionApHandValues) {
+  eval::DetectionAp ap;
+  const auto gt = torch::tensor({0.f, 0.f, 10.f, 10.f, 20.f, 0.f, 30.f, 10.f}).view({2, 4});
+  const auto gl = torch::tensor({int64_t{1}, int64_t{1}});
+  // Perfect (0.9), false positive (0.8), IoU 0.6 with the second GT (0.7): 6 x 10 inside 10 x 10.
+  const auto boxes = torch::tensor({0.f, 0.f, 10.f, 10.f, 50.f, 50.f, 60.f, 60.f, 20.f, 0.f, 30.f, 6.f}).view({3, 4});
+  const auto scores = torch::tensor({0.9f, 0.8f, 0.7f});
+  const auto labels = torch::tensor({int64_t{1}, int64_t{1}, int64_t{1}});
+  auto gm = torch::zeros({2, 12, 32}, torch::kBool);
+  gm[0].slice(0, 0, 10).slice(1, 0, 10).fill_(true);
+  gm[1].slice(0, 0, 10).slice(1, 20, 30).fill_(true);
+  auto pm = torch::zeros({3, 12, 32}, torch::kBool);
+  pm[0] = gm[0];
+  pm[2].slice(0, 0, 6).slice(1, 20, 30).fill_(true);
+  ap.add(gt, gl, gm, boxes, scores, labels, pm);
+  // IoU 0.5: precision (1, .5, .667) at recall (.5, .5, 1): 51 points at 1, 50 at 2/3.
+  EXPECT_NEAR(ap.ap_at(0.5, false), (51 + 50 * 2.0 / 3) / 101, 1e-9);
+  EXPECT_NEAR(ap.ap_at(0.5, true), (51 + 50 * 2.0 / 3) / 101, 1e-9);
+  EXPECT_NEAR(ap.ap_at(0.75, false), 51.0 / 101, 1e-9);  // the IoU-0.6 detection no longer matches
+  // Thresholds 0.50, 0.55, 0.60 reach 0.835, the seven above 0.6 give 0.505.
+  EXPECT_NEAR(ap.ap(false), (3 * (51 + 50 * 2.0 / 3) / 101 + 7 * 51.0 / 101) / 10, 1e-6);
+  eval::DetectionAp none;
+  none.add(torch::zeros({0, 4}), torch::zeros({0}, torch::kLong), torch::Tensor(), boxes, scores, labels, torch::Tensor());
+  EXPECT_TRUE(std::isnan(none.ap_at(0.5, false)));
+}
+
+// ---------------- trainer ----------------
+
+TEST_F(Model2dTest, FlipKeepsImageDepthAndInstancesConsistent) {
+  data::Sample s;
+  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({3, 1, 1});
+  const auto std = torch::tensor({0.229f, 0.224f, 0.225f}).view({3, 1, 1});
+  s.color = (torch::rand({3, 6, 10}) - mean) / std;  // a normalised image with values in [0, 1]
+  s.depth = torch::rand({3, 5});
+  data::Instance2d inst;
+  inst.semantic = 4;
+  inst.box = {1, 2, 3, 4};  // inclusive pixels: x 1..3
+  s.instances2d.push_back(inst);
+  s.instance_masks2d = torch::zeros({1, 6, 10}, torch::kBool);
+  s.instance_masks2d[0].slice(0, 2, 5).slice(1, 1, 4).fill_(true);
+  const auto b = train::make_batch({&s}, {true});
+  EXPECT_TRUE(torch::equal(b.images[0], s.color.flip({2})));
+  EXPECT_TRUE(torch::equal(b.depth[0], s.depth.flip({1})));
+  EXPECT_TRUE(torch::allclose(b.instances[0].boxes, torch::tensor({6.f, 2.f, 9.f, 5.f}).view({1, 4})));
+  // The flipped mask lies exactly in the flipped box (columns 6..8).
+  const auto cols = b.instances[0].masks[0].sum(0).nonzero().view({-1});
+  EXPECT_EQ(cols.min().item<int64_t>(), 6);
+  EXPECT_EQ(cols.max().item<int64_t>(), 8);
+  EXPECT_EQ(b.instances[0].labels[0].item<int64_t>(), 4);
+  const auto nb = train::make_batch({&s});
+  EXPECT_TRUE(torch::allclose(nb.instances[0].boxes, torch::tensor({1.f, 2.f, 4.f, 5.f}).view({1, 4})));
+  std::mt19937 rng(0);
+  EXPECT_TRUE(torch::allclose(train::color_jitter(s.color, 0, 0, 0, rng), s.color, 1e-5, 1e-5));
+}
+
+TEST_F(Model2dTest, TrainerWritesCheckpointsAndResumes) {
+  const std::string dir = temp_dir("train");
+  const Config config = Config::from_json(tiny_config(), "tiny");
+  const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
+  const auto r = train::train_2d(config, root, dir, false, 2);
+  EXPECT_EQ(r.iterations_done, 2);
+  ASSERT_EQ(r.logged_totals.size(), 2u);
+  ASSERT_TRUE(fs::exists(dir + "/checkpoint.pt"));
+  const auto r2 = train::train_2d(config, root, dir, true, 3);
+  EXPECT_EQ(r2.iterations_done, 3);
+  ASSERT_EQ(r2.logged_totals.size(), 1u);
+  std::ifstream csv(dir + "/losses.csv");
+  std::string line;
+  int rows = 0;
+  while (std::getline(csv, line)) ++rows;
+  EXPECT_EQ(rows, 4);  // header + iterations 1, 2, 3
+  // Validated at the end of each run (iterations 2 and 3).
+  std::ifstream val(dir + "/validation.jsonl");
+  std::vector<std::string> val_lines;
+  while (std::getline(val, line)) val_lines.push_back(line);
+  ASSERT_EQ(val_lines.size(), 2u);
+  const auto m = nlohmann::json::parse(val_lines.back());
+  for (const char* k : {"depth_abs_rel", "depth_rmse", "depth_delta1", "box_ap", "box_ap50", "mask_ap", "mask_ap50"})
+    EXPECT_TRUE(m.contains(k)) << k;
+  EXPECT_EQ(m["iteration"], 3);
+  EXPECT_EQ(m["num_images"], 1);
+  // The checkpoint is a self-describing model file.
+  Model2d model = load_model2d(dir + "/checkpoint.pt");
+  EXPECT_EQ(model->options.theta_channels, 24);
+  fs::remove_all(dir);
+}
