@@ -39,7 +39,9 @@ nlohmann::json tiny_config() {
       {"theta_channels", 24},
       {"resnet_base_width", 8},
       {"depth_alpha", 0.5},
-      {"decoder", {{"bottleneck", 16}, {"up_channels", {16, 8, 8, 8}}, {"mff_channels", 4}}},
+      {"decoder",
+       {{"bottleneck", 16}, {"up_channels", {16, 8, 8, 8}}, {"mff_channels", 4}, {"refine_kernel", 3},
+        {"mff_at_block_resolution", true}}},
       {"detection",
        {{"num_classes", 10}, {"feature_stride", 16}, {"anchor_sizes", {16, 32}}, {"anchor_ratios", {0.5, 1.0, 2.0}},
         {"rpn_iou", {0.7, 0.3}}, {"rpn_batch", 32}, {"rpn_positive_fraction", 0.5}, {"rpn_pre_nms_train", 40},
@@ -328,6 +330,13 @@ TEST_F(Model2dTest, ShapesAndDeterminism) {
   EXPECT_TRUE(torch::equal(oa.depth, ob.depth));
   EXPECT_TRUE(torch::equal(oa.theta, ob.theta));
   EXPECT_TRUE(torch::equal(oa.depth, oa2.depth));
+  // The paper's MFF (convolutions after resizing to the output size) gives the same shapes.
+  auto full = tiny_options();
+  full.mff_at_block_resolution = false;
+  full.refine_kernel = 5;
+  const auto of = Model2d(full)->forward(images);
+  EXPECT_EQ(of.theta.sizes(), oa.theta.sizes());
+  EXPECT_FALSE(torch::equal(of.depth, oa.depth));
   // Larger images are resized to the model input: same output sizes.
   EXPECT_EQ(a->forward(torch::randn({1, 3, 96, 128})).depth.sizes(), (std::vector<int64_t>{1, 24, 32}));
   const auto preds = a->predict(torch::randn({2, 3, 96, 128}));

@@ -137,14 +137,16 @@ void DepthDecoderImpl::reset() {
   }
   mff_up = register_module("mff_up", torch::nn::ModuleList());
   for (int64_t c : enc) mff_up->push_back(UpProjection(c, m));
-  mff_conv = register_module("mff_conv", conv(4 * m, 4 * m, 5));
+  const int64_t k = options.refine_kernel();
+  TORCH_CHECK(k % 2 == 1 && k > 0, "DepthDecoder: refine_kernel must be odd and positive, got ", k);
+  mff_conv = register_module("mff_conv", conv(4 * m, 4 * m, k));
   mff_norm = register_module("mff_norm", make_norm(4 * m));
   const int64_t t = theta_channels();
-  r_conv1 = register_module("r_conv1", conv(t, t, 5));
+  r_conv1 = register_module("r_conv1", conv(t, t, k));
   r_norm1 = register_module("r_norm1", make_norm(t));
-  r_conv2 = register_module("r_conv2", conv(t, t, 5));
+  r_conv2 = register_module("r_conv2", conv(t, t, k));
   r_norm2 = register_module("r_norm2", make_norm(t));
-  r_out = register_module("r_out", conv(t, 1, 5, 1, /*bias=*/true));
+  r_out = register_module("r_out", conv(t, 1, k, 1, /*bias=*/true));
 }
 
 int64_t DepthDecoderImpl::theta_channels() const {
@@ -161,7 +163,12 @@ DepthOutput DepthDecoderImpl::forward(const EncoderFeatures& f) {
   d = resize_to(d, {H, W});
   const torch::Tensor* blocks[4] = {&f.layer1, &f.layer2, &f.layer3, &f.layer4};
   std::vector<torch::Tensor> parts;
-  for (size_t i = 0; i < 4; ++i) parts.push_back(mff_up[i]->as<UpProjectionImpl>()->forward(*blocks[i], {H, W}));
+  for (size_t i = 0; i < 4; ++i) {
+    const torch::Tensor& x = *blocks[i];
+    auto* up = mff_up[i]->as<UpProjectionImpl>();
+    parts.push_back(options.mff_at_block_resolution() ? resize_to(up->forward(x, {x.size(2), x.size(3)}), {H, W})
+                                                      : up->forward(x, {H, W}));
+  }
   const torch::Tensor mff = torch::relu(mff_norm(mff_conv(torch::cat(parts, 1))));
   DepthOutput out;
   out.theta = torch::cat({d, mff}, 1);

@@ -95,6 +95,13 @@ struct DepthDecoderOptions {
   TORCH_ARG(std::vector<int64_t>, up_channels) = std::vector<int64_t>{128, 64, 32, 16};
   /// MFF: channels each encoder block is up-projected to.
   TORCH_ARG(int64_t, mff_channels) = 16;
+  /// Kernel of the MFF fusion conv and of the two R convs (Hu et al.: 5).
+  TORCH_ARG(int64_t, refine_kernel) = 5;
+  /// false (Hu et al.): each MFF up-projection resizes its block to the output size first and
+  /// convolves there; true: it convolves at the block's own resolution and the 16-channel result
+  /// is resized — the same layers at 1/4..1/64 of the cost (the full-resolution 5x5 convs of
+  /// 512/256/128/64 input channels are ~15 GMAC at 160x120, more than the rest of the stage).
+  TORCH_ARG(bool, mff_at_block_resolution) = false;
 };
 
 struct DepthOutput {

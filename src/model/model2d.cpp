@@ -29,6 +29,10 @@ Model2dOptions Model2dOptions::from_config(const Config& c) {
   o.decoder_bottleneck = c.get_int("model2d.decoder.bottleneck");
   o.decoder_up_channels = c.get_int_list("model2d.decoder.up_channels", 4);
   o.mff_channels = c.get_int("model2d.decoder.mff_channels");
+  o.refine_kernel = c.get_int("model2d.decoder.refine_kernel");
+  o.mff_at_block_resolution = c.get_bool("model2d.decoder.mff_at_block_resolution");
+  P3D_CHECK_INPUT(o.refine_kernel > 0 && o.refine_kernel % 2 == 1, c.source(),
+                  ": model2d.decoder.refine_kernel must be odd and positive, got ", o.refine_kernel);
   const int64_t theta = o.decoder_up_channels.back() + 4 * o.mff_channels;
   P3D_CHECK_INPUT(theta == o.theta_channels, c.source(), ": model2d.theta_channels = ", o.theta_channels,
                   " but the decoder gives up_channels[3] + 4 * mff_channels = ", theta);
@@ -138,6 +142,7 @@ void Model2dImpl::reset() {
   encoder = register_module("encoder", ResNet18(options.resnet));
   DepthDecoderOptions d(encoder->channels(), options.depth_width, options.depth_height);
   d.bottleneck_channels(options.decoder_bottleneck).up_channels(options.decoder_up_channels).mff_channels(options.mff_channels);
+  d.refine_kernel(options.refine_kernel).mff_at_block_resolution(options.mff_at_block_resolution);
   depth = register_module("depth", DepthDecoder(d));
   TORCH_CHECK(depth->theta_channels() == options.theta_channels, "Model2d: theta_channels ", options.theta_channels,
               " != decoder output ", depth->theta_channels());
