@@ -10,7 +10,7 @@
 #include <random>
 
 #include "core/error.h"
-#include "eval/depth_metrics.h"
+#include "eval/metrics_2d.h"
 #include "eval/panoptic_quality.h"
 #include "eval/prediction.h"
 #include "eval/report.h"
@@ -312,13 +312,15 @@ TEST(DepthMetrics, HandComputedValues) {
   // Valid pixels: g = 2, 4, 1 (0 and NaN ground truth skipped).
   const float gt[5] = {2.0f, 4.0f, 0.0f, 1.0f, NAN};
   const float pred[5] = {2.2f, 3.0f, 9.0f, 1.3f, 1.0f};
+  const torch::Tensor p = torch::from_blob(const_cast<float*>(pred), {1, 5}, torch::kFloat32);
+  const torch::Tensor g = torch::from_blob(const_cast<float*>(gt), {1, 5}, torch::kFloat32);
   DepthMetrics m;
-  m.add(pred, gt, 5);
+  m.add(p, g);
   EXPECT_EQ(m.pixels(), 3);
   EXPECT_NEAR(m.abs_rel(), (0.1 + 0.25 + 0.3) / 3, 1e-6);
   EXPECT_NEAR(m.rmse(), std::sqrt((0.04 + 1.0 + 0.09) / 3), 1e-6);
   EXPECT_NEAR(m.delta1(), 1.0 / 3, 1e-12);  // 1.1 yes; 4/3 and 1.3 no
-  m.add(gt, gt, 5);  // a perfect map: per-pixel accumulation over both
+  m.add(g, g);  // a perfect map: per-pixel accumulation over both
   EXPECT_EQ(m.pixels(), 6);
   EXPECT_NEAR(m.delta1(), 4.0 / 6, 1e-12);
   EXPECT_NEAR(m.abs_rel(), (0.1 + 0.25 + 0.3) / 6, 1e-6);
