@@ -2,6 +2,8 @@
 // `panoptic3d evaluate` on the shipped sample: the oracle scores 100, a prediction file written
 // with write_prediction from the ground truth scores 100, a missing one counts as empty.
 #include <gtest/gtest.h>
+
+#include "test_util.h"
 #include <torch/torch.h>
 
 #include <unistd.h>
@@ -22,23 +24,8 @@ using namespace p3d;
 
 namespace {
 
-struct RunResult {
-  int exit_code = -1;
-  std::string output;
-};
-
-RunResult run_cli(const std::string& args) {
-  const std::string cmd = std::string(P3D_CLI_PATH) + " " + args + " 2>&1";
-  RunResult r;
-  FILE* pipe = ::popen(cmd.c_str(), "r");
-  if (!pipe) return r;
-  std::array<char, 4096> buf;
-  size_t n;
-  while ((n = std::fread(buf.data(), 1, buf.size(), pipe)) > 0) r.output.append(buf.data(), n);
-  const int status = ::pclose(pipe);
-  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
-  return r;
-}
+using p3d::test::RunResult;
+using p3d::test::run_cli;
 
 nlohmann::json read_json(const std::string& path) {
   std::ifstream in(path);

@@ -4,6 +4,10 @@
 
 #include <gtest/gtest.h>
 
+#include <sys/wait.h>
+
+#include <array>
+#include <cstdio>
 #include <random>
 #include <string>
 #include <utility>
@@ -33,6 +37,26 @@ inline io::NdArray random_array(io::DType dtype, std::vector<int64_t> shape, std
   if (dtype == io::DType::kBool)
     for (uint8_t& b : a.data) b &= 1;
   return a;
+}
+
+/// Exit code and combined stdout + stderr of one run of the panoptic3d executable.
+struct RunResult {
+  int exit_code = -1;
+  std::string output;
+};
+
+/// Runs `panoptic3d <args>` (the binary CMake built, P3D_CLI_PATH) through the shell.
+inline RunResult run_cli(const std::string& args) {
+  const std::string cmd = std::string(P3D_CLI_PATH) + " " + args + " 2>&1";
+  RunResult r;
+  FILE* pipe = ::popen(cmd.c_str(), "r");
+  if (!pipe) return r;
+  std::array<char, 4096> buf;
+  size_t n;
+  while ((n = std::fread(buf.data(), 1, buf.size(), pipe)) > 0) r.output.append(buf.data(), n);
+  const int status = ::pclose(pipe);
+  r.exit_code = WIFEXITED(status) ? WEXITSTATUS(status) : -1;
+  return r;
 }
 
 }  // namespace p3d::test
