@@ -22,6 +22,12 @@ struct MapView {
   std::vector<int64_t> begin;
   std::vector<int64_t> identity;
   int64_t pairs() const { return begin.back(); }
+  // Pairs of the busiest kernel offset: the size of the per-offset gather buffers.
+  int64_t max_pairs() const {
+    int64_t m = 0;
+    for (int64_t k = 0; k < K; ++k) m = std::max(m, begin[k + 1] - begin[k]);
+    return m;
+  }
 };
 
 MapView view_of(const KernelMap& m) {
@@ -155,8 +161,7 @@ at::Tensor apply_map(const at::Tensor& src, const at::Tensor& wflat, int64_t c_o
     return out;
   }
   out = at::zeros({n_dst, c_out}, src.options());
-  int64_t max_pairs = 0;
-  for (int64_t k = 0; k < K; ++k) max_pairs = std::max(max_pairs, v.begin[k + 1] - v.begin[k]);
+  const int64_t max_pairs = v.max_pairs();
   at::Tensor g = at::empty({max_pairs, c_in}, src.options());
   at::Tensor p = at::empty({max_pairs, c_out}, src.options());
   for (int64_t k = 0; k < K; ++k) {
@@ -198,8 +203,7 @@ at::Tensor weight_grad(const at::Tensor& x, const at::Tensor& g, const MapView& 
     }
     return dw.view({K, c_in, c_out});
   }
-  int64_t max_pairs = 0;
-  for (int64_t k = 0; k < K; ++k) max_pairs = std::max(max_pairs, v.begin[k + 1] - v.begin[k]);
+  const int64_t max_pairs = v.max_pairs();
   at::Tensor gx = at::empty({max_pairs, c_in}, x.options());
   at::Tensor gg = at::empty({max_pairs, c_out}, x.options());
   for (int64_t k = 0; k < K; ++k) {
