@@ -9,6 +9,7 @@
 
 #include "cli/commands.h"
 #include "core/error.h"
+#include "core/runtime.h"
 
 namespace {
 std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
@@ -43,6 +44,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   try {
+    p3d::configure_tensor_runtime();
     for (const auto& command : commands)
       if (command.app->parsed()) return command.run();
     return 2;

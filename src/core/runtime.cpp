@@ -1,0 +1,153 @@
+// SPDX-License-Identifier: MIT
+#include "core/runtime.h"
+
+#include <ATen/Parallel.h>
+#include <c10/core/CPUAllocator.h>
+#include <c10/core/impl/alloc_cpu.h>
+#include <malloc.h>
+#include <sched.h>
+
+#include <cctype>
+#include <cstdlib>
+#include <map>
+#include <mutex>
+#include <string>
+
+#include "core/error.h"
+
+namespace p3d {
+
+namespace {
+
+// ---- caching CPU allocator ----
+
+/// Blocks below this size come straight from malloc (its bins serve them without page faults).
+constexpr size_t kMinCachedBytes = size_t{64} << 10;
+/// At most this many bytes of freed blocks are kept; a block freed beyond it goes back to malloc.
+constexpr size_t kMaxCachedBytes = size_t{2} << 30;
+
+/// Size class of n >= kMinCachedBytes: n rounded up to 1/8 of its power of two (<= 12.5% slack).
+size_t size_class(size_t n) {
+  size_t step = 1;
+  while ((step << 4) <= n) step <<= 1;  // step = 2^(floor(log2 n) - 3)
+  return (n + step - 1) / step * step;
+}
+
+/// Keeps freed tensor buffers for reuse. Freshly mapped memory costs a page fault per 4 KiB page
+/// on first touch (measured ~12 us each on this VM: a 30 MB buffer, 90 ms), and glibc 2.36
+/// serves LibTorch's 64-byte-aligned large requests from new memory even when an equal block was
+/// just freed, so without this cache one cpu training iteration took ~15k-70k page faults.
+class CachingCpuAllocator final : public c10::Allocator {
+ public:
+  c10::DataPtr allocate(size_t n) const override {
+    const bool cached = n >= kMinCachedBytes;
+    const size_t size = cached ? size_class(n) : n;
+    char* base = nullptr;
+    if (cached) {
+      // Best fit among the kept blocks, up to 1.5x the request: the sizes of the RoI heads'
+      // tensors change from one iteration to the next with the number of RoIs.
+      std::lock_guard<std::mutex> lock(mutex_);
+      const auto it = free_.lower_bound(size);
+      if (it != free_.end() && it->first <= size + size / 2) {
+        base = it->second;
+        cached_ -= it->first;
+        free_.erase(it);
+      }
+    }
+    if (base == nullptr) {
+      base = static_cast<char*>(c10::alloc_cpu(size + kHeaderBytes));
+      *reinterpret_cast<Header*>(base) = {size, cached};
+    }
+    char* data = base + kHeaderBytes;
+    return {data, data, &release, c10::Device(c10::DeviceType::CPU)};
+  }
+
+  // oneDNN (ideep) allocates through raw_allocate / raw_deallocate, which need a deleter of the
+  // data pointer alone: the block's size lives in a header in front of the data.
+  c10::DeleterFnPtr raw_deleter() const override { return &release; }
+
+  static CachingCpuAllocator& instance() {
+    static auto* a = new CachingCpuAllocator;  // never destroyed: tensors may outlive static destructors
+    return *a;
+  }
+
+  size_t cached_bytes() const {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return cached_;
+  }
+
+ private:
+  struct Header {
+    size_t size;
+    bool cached;
+  };
+  static constexpr size_t kHeaderBytes = 64;  // keeps the data 64-byte aligned, as LibTorch's allocator does
+
+  static void release(void* data) {
+    char* base = static_cast<char*>(data) - kHeaderBytes;
+    const Header h = *reinterpret_cast<const Header*>(base);
+    if (h.cached) {
+      CachingCpuAllocator& a = instance();
+      std::lock_guard<std::mutex> lock(a.mutex_);
+      if (a.cached_ + h.size <= kMaxCachedBytes) {
+        a.free_.emplace(h.size, base);
+        a.cached_ += h.size;
+        return;
+      }
+    }
+    c10::free_cpu(base);
+  }
+
+  mutable std::mutex mutex_;
+  mutable std::multimap<size_t, char*> free_;  // kept blocks by size
+  mutable size_t cached_ = 0;
+};
+
+/// OMP_WAIT_POLICY=PASSIVE in the environment (libgomp reads it once, when it is loaded: it
+/// cannot be chosen from inside the program). With the default policy, idle OpenMP workers spin
+/// for ~300k iterations after every parallel region; on 2 CPUs shared with other processes they
+/// burn the time slices the busy threads need. Measured at load average ~5 (cpu 2D stage per
+/// image / training iteration): 1 thread 0.29 s / 2.6 s; 2 threads spinning 1.6 s / 6.0 s;
+/// 2 threads passive 0.19-0.34 s / 1.5 s.
+bool openmp_waits_passively() {
+  const char* v = std::getenv("OMP_WAIT_POLICY");
+  if (v == nullptr) return false;
+  std::string s(v);
+  for (char& c : s) c = static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return s == "passive";
+}
+
+int available_cpus() {
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  if (sched_getaffinity(0, sizeof(set), &set) != 0) return 1;
+  return std::max(1, CPU_COUNT(&set));
+}
+
+}  // namespace
+
+void configure_tensor_runtime(int threads) {
+  static std::once_flag once;
+  std::call_once(once, [] {
+    // Trimming would hand freed heap back to the kernel, to be faulted in again.
+    mallopt(M_TRIM_THRESHOLD, -1);  // as a size_t: never trim
+    c10::SetCPUAllocator(&CachingCpuAllocator::instance(), /*priority=*/1);
+  });
+  if (threads <= 0) {
+    if (const char* env = std::getenv("P3D_THREADS")) {
+      char* end = nullptr;
+      const long v = std::strtol(env, &end, 10);
+      P3D_CHECK_INPUT(end != env && *end == '\0' && v > 0, "P3D_THREADS must be a positive integer, got '", env, "'");
+      threads = static_cast<int>(v);
+    } else if (std::getenv("OMP_NUM_THREADS") == nullptr) {
+      threads = openmp_waits_passively() ? available_cpus() : 1;
+    }
+  }
+  if (threads > 0) at::set_num_threads(threads);
+}
+
+int tensor_threads() { return at::get_num_threads(); }
+
+size_t cached_tensor_bytes() { return CachingCpuAllocator::instance().cached_bytes(); }
+
+}  // namespace p3d
