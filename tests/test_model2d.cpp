@@ -15,6 +15,7 @@
 #include "data/dataset.h"
 #include "eval/metrics_2d.h"
 #include "model/detection_ops.h"
+#include "model/group_norm.h"
 #include "model/model2d.h"
 #include "test_util.h"
 #include "train/trainer2d.h"
@@ -78,6 +79,37 @@ Batch2d tiny_batch() {
     b.instances.push_back(t);
   }
   return b;
+}
+
+/// paste_masks as it was first written (a grid_sample over the whole image, zero outside the
+/// box): the reference the direct kernel must match.
+torch::Tensor paste_masks_by_grid_sample(const torch::Tensor& mask_probs, const torch::Tensor& boxes, int64_t out_h,
+                                         int64_t out_w, double scale) {
+  namespace F = torch::nn::functional;
+  const int64_t D = mask_probs.size(0);
+  const torch::Tensor b = boxes.to(torch::kFloat) * scale;
+  const torch::Tensor xs = torch::arange(out_w, torch::kFloat) + 0.5, ys = torch::arange(out_h, torch::kFloat) + 0.5;
+  const torch::Tensor w = (b.select(1, 2) - b.select(1, 0)).clamp_min(1e-6).unsqueeze(1);
+  const torch::Tensor h = (b.select(1, 3) - b.select(1, 1)).clamp_min(1e-6).unsqueeze(1);
+  const torch::Tensor u = (xs.unsqueeze(0) - b.select(1, 0).unsqueeze(1)) / w * 2 - 1;
+  const torch::Tensor v = (ys.unsqueeze(0) - b.select(1, 1).unsqueeze(1)) / h * 2 - 1;
+  const torch::Tensor grid =
+      torch::stack({u.unsqueeze(1).expand({D, out_h, out_w}), v.unsqueeze(2).expand({D, out_h, out_w})}, 3);
+  const torch::Tensor out = F::grid_sample(mask_probs.unsqueeze(1), grid,
+                                           F::GridSampleFuncOptions().mode(torch::kBilinear).padding_mode(torch::kBorder).align_corners(false))
+                                .squeeze(1);
+  return out * ((u.abs() <= 1).unsqueeze(1) & (v.abs() <= 1).unsqueeze(2));
+}
+
+/// Gradients of sum(f(inputs) * probe) w.r.t. each input (a fixed random linear functional).
+std::vector<torch::Tensor> gradients(const std::function<torch::Tensor(const std::vector<torch::Tensor>&)>& f,
+                                     const std::vector<torch::Tensor>& inputs, const torch::Tensor& probe) {
+  std::vector<torch::Tensor> leaves;
+  for (const auto& x : inputs) leaves.push_back(x.detach().clone().requires_grad_(true));
+  (f(leaves) * probe).sum().backward();
+  std::vector<torch::Tensor> g;
+  for (const auto& l : leaves) g.push_back(l.grad());
+  return g;
 }
 
 std::string temp_dir(const std::string& name) {
@@ -237,6 +269,140 @@ TEST_F(Model2dTest, PasteMasksFillsExactlyTheBox) {
   const auto out2 = paste_masks(split, torch::tensor({1.f, 1.f, 5.f, 5.f}).view({1, 4}), 12, 12, 2.0);
   EXPECT_NEAR(out2[0].slice(0, 2, 10).slice(1, 2, 5).min().item<float>(), 1.0, 1e-6);
   EXPECT_NEAR(out2[0].slice(0, 2, 10).slice(1, 7, 10).max().item<float>(), 0.0, 1e-6);
+}
+
+TEST_F(Model2dTest, PasteMasksMatchesGridSampleReference) {
+  // Boxes inside, crossing the border, sub-pixel and degenerate; output at 2x the box scale.
+  const auto probs = torch::rand({5, 7, 7});
+  const auto boxes = torch::tensor({3.2f, 4.7f, 40.1f, 30.3f, -5.f, 10.f, 20.f, 50.f, 50.5f, 2.f, 70.f, 33.f, 10.2f, 10.2f,
+                                    10.6f, 10.9f, 12.f, 12.f, 12.f, 18.f})
+                         .view({5, 4});
+  for (const double scale : {1.0, 2.0}) {
+    const auto out = paste_masks(probs, boxes, 80, 130, scale);
+    const auto ref = paste_masks_by_grid_sample(probs, boxes, 80, 130, scale);
+    ASSERT_EQ(out.sizes(), ref.sizes());
+    EXPECT_LT((out - ref).abs().max().item<float>(), 1e-6) << "scale " << scale;
+    EXPECT_TRUE(torch::equal(out != 0, ref != 0)) << "scale " << scale;  // same support
+  }
+  EXPECT_EQ(paste_masks(torch::zeros({0, 7, 7}), torch::zeros({0, 4}), 8, 9, 1.0).sizes(),
+            (std::vector<int64_t>{0, 8, 9}));
+}
+
+TEST_F(Model2dTest, RoiAlignIsTheSameForAnyInputLayout) {
+  const auto input = torch::randn({2, 5, 9, 11});
+  const auto rois = torch::tensor({1.f, 0.5f, 1.f, 8.f, 7.f, 0.f, -2.f, 3.f, 12.f, 9.5f}).view({2, 5});
+  const auto a = roi_align(input, rois, 3, 0.75, 2);
+  const auto b = roi_align(input.contiguous(torch::MemoryFormat::ChannelsLast), rois, 3, 0.75, 2);
+  EXPECT_TRUE(torch::equal(a, b));
+  EXPECT_TRUE(a.is_contiguous(torch::MemoryFormat::ChannelsLast));
+  // Each RoI reads its own image: RoI 0 of image 1 equals the same RoI on image 1 alone.
+  const auto single = roi_align(input.slice(0, 1, 2), torch::tensor({0.f, 0.5f, 1.f, 8.f, 7.f}).view({1, 5}), 3, 0.75, 2);
+  EXPECT_TRUE(torch::equal(a.slice(0, 0, 1), single));
+}
+
+TEST_F(Model2dTest, GroupNormMatchesTorchGroupNorm) {
+  struct Case {
+    std::vector<int64_t> shape;
+    int64_t groups;
+  };
+  // One group per channel, several channels per group, and maps larger than one 16384-element
+  // statistics block (partial sums combined).
+  for (const auto& c : std::vector<Case>{{{2, 8, 5, 7}, 4}, {{3, 6, 4, 4}, 6}, {{1, 16, 40, 40}, 8}, {{2, 12, 1, 3}, 1}}) {
+    const int64_t C = c.shape[1];
+    const auto x = torch::randn(c.shape) * 3 + 2;  // non-zero mean: the variance formula is exercised
+    const auto w = torch::randn({C}), b = torch::randn({C});
+    const auto ref = torch::group_norm(x, c.groups, w, b, 1e-5);
+    const auto y = group_norm(x, c.groups, w, b);
+    EXPECT_LT((y - ref).abs().max().item<float>(), 1e-5) << c10::str(c.shape);
+    EXPECT_TRUE(y.is_contiguous(torch::MemoryFormat::ChannelsLast));
+    EXPECT_TRUE(torch::equal(y, group_norm(x.contiguous(torch::MemoryFormat::ChannelsLast), c.groups, w, b)));
+    // Gradients w.r.t. input, weight and bias equal torch's.
+    const auto probe = torch::randn(c.shape);
+    const auto mine = gradients([&](const auto& v) { return group_norm(v[0], c.groups, v[1], v[2]); }, {x, w, b}, probe);
+    const auto theirs =
+        gradients([&](const auto& v) { return torch::group_norm(v[0], c.groups, v[1], v[2], 1e-5); }, {x, w, b}, probe);
+    for (int i = 0; i < 3; ++i)
+      EXPECT_LT((mine[i] - theirs[i]).abs().max().item<float>(), 2e-4 * (1 + theirs[i].abs().max().item<float>()))
+          << c10::str(c.shape) << " gradient " << i;
+  }
+}
+
+TEST_F(Model2dTest, GroupNormBackwardMatchesFiniteDifferences) {
+  const auto x = torch::randn({2, 6, 3, 4}, torch::kDouble) + 1;
+  const auto w = torch::randn({6}, torch::kDouble), b = torch::randn({6}, torch::kDouble);
+  const auto probe = torch::randn({2, 6, 3, 4}, torch::kDouble);
+  auto f = [&](const std::vector<torch::Tensor>& v) { return group_norm(v[0], 3, v[1], v[2]); };
+  const auto g = gradients(f, {x, w, b}, probe);
+  torch::NoGradGuard no_grad;
+  for (int which = 0; which < 3; ++which) {
+    std::vector<torch::Tensor> v{x.clone(), w.clone(), b.clone()};
+    auto flat = v[which].view({-1});
+    for (int64_t i = 0; i < flat.numel(); i += 3) {
+      const double old = flat[i].item<double>();
+      flat[i] = old + 1e-5;
+      const double up = (f(v) * probe).sum().item<double>();
+      flat[i] = old - 1e-5;
+      const double down = (f(v) * probe).sum().item<double>();
+      flat[i] = old;
+      EXPECT_NEAR(g[which].reshape({-1})[i].item<double>(), (up - down) / 2e-5, 1e-7) << "input " << which << " element " << i;
+    }
+  }
+}
+
+TEST_F(Model2dTest, GroupNormIsIndependentOfTheThreadCount) {
+  const auto x = torch::randn({2, 16, 48, 40});  // 2 statistics blocks per sample
+  const auto w = torch::randn({16}), b = torch::randn({16}), probe = torch::randn({2, 16, 48, 40});
+  const int threads = at::get_num_threads();
+  std::vector<std::vector<torch::Tensor>> runs;
+  for (const int t : {1, 2}) {
+    at::set_num_threads(t);
+    auto g = gradients([&](const auto& v) { return group_norm(v[0], 4, v[1], v[2]); }, {x, w, b}, probe);
+    g.push_back(group_norm(x, 4, w, b));
+    runs.push_back(g);
+  }
+  at::set_num_threads(threads);
+  for (size_t i = 0; i < runs[0].size(); ++i) EXPECT_TRUE(torch::equal(runs[0][i], runs[1][i])) << i;
+}
+
+TEST_F(Model2dTest, GroupNormModuleKeepsTorchNamesAndChecksShapes) {
+  GroupNorm gn(torch::nn::GroupNormOptions(4, 8));
+  const auto params = gn->named_parameters();
+  ASSERT_EQ(params.size(), 2u);
+  EXPECT_TRUE(params.contains("weight") && params.contains("bias"));
+  torch::nn::GroupNorm theirs(torch::nn::GroupNormOptions(4, 8));
+  {
+    torch::NoGradGuard no_grad;
+    theirs->weight.copy_(torch::randn({8}));
+    theirs->bias.copy_(torch::randn({8}));
+    gn->weight.copy_(theirs->weight);
+    gn->bias.copy_(theirs->bias);
+  }
+  const auto x = torch::randn({3, 8, 5, 5});
+  EXPECT_LT((gn(x) - theirs(x)).abs().max().item<float>(), 1e-5);
+  EXPECT_THROW(gn(torch::randn({3, 6, 5, 5})), c10::Error);
+  EXPECT_THROW(group_norm(x, 3, gn->weight, gn->bias), c10::Error);  // 8 channels, 3 groups
+}
+
+TEST_F(Model2dTest, Deconv2x2MatchesConvTranspose2d) {
+  torch::nn::ConvTranspose2d deconv(torch::nn::ConvTranspose2dOptions(6, 4, 2).stride(2));
+  const auto x = torch::randn({3, 6, 5, 7});
+  const auto ref = deconv(x);
+  for (const auto& in : {x, x.contiguous(torch::MemoryFormat::ChannelsLast)}) {
+    const auto y = deconv_2x2(in, *deconv);
+    ASSERT_EQ(y.sizes(), ref.sizes());
+    EXPECT_LT((y - ref).abs().max().item<float>(), 1e-5);
+  }
+  // Gradients w.r.t. the input and the module's weight and bias equal those of the module.
+  const auto probe = torch::randn(ref.sizes());
+  const auto gx_ref = gradients([&](const auto& v) { return deconv(v[0]); }, {x}, probe)[0];
+  const auto w_ref = deconv->weight.grad().clone(), b_ref = deconv->bias.grad().clone();
+  deconv->zero_grad();
+  const auto gx = gradients([&](const auto& v) { return deconv_2x2(v[0], *deconv); }, {x}, probe)[0];
+  EXPECT_LT((gx - gx_ref).abs().max().item<float>(), 1e-4);
+  EXPECT_LT((deconv->weight.grad() - w_ref).abs().max().item<float>(), 1e-4);
+  EXPECT_LT((deconv->bias.grad() - b_ref).abs().max().item<float>(), 1e-4);
+  torch::nn::ConvTranspose2d other(torch::nn::ConvTranspose2dOptions(6, 4, 3).stride(2));
+  EXPECT_THROW(deconv_2x2(x, *other), c10::Error);
 }
 
 // ---------------- losses ----------------

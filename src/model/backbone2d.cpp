@@ -31,10 +31,10 @@ torch::Tensor resize_to(const torch::Tensor& x, std::array<int64_t, 2> size) {
 
 }  // namespace
 
-torch::nn::GroupNorm make_norm(int64_t channels, int64_t max_groups) {
+GroupNorm make_norm(int64_t channels, int64_t max_groups) {
   int64_t groups = std::min(channels, max_groups);
   while (channels % groups != 0) --groups;
-  return torch::nn::GroupNorm(torch::nn::GroupNormOptions(groups, channels));
+  return GroupNorm(torch::nn::GroupNormOptions(groups, channels));
 }
 
 BasicBlockImpl::BasicBlockImpl(int64_t in_channels_, int64_t out_channels_, int64_t stride_)
@@ -60,10 +60,10 @@ void BasicBlockImpl::reset() {
 }
 
 torch::Tensor BasicBlockImpl::forward(const torch::Tensor& x) {
-  torch::Tensor y = torch::relu(bn1(conv1(x)));
+  // In-place relu/add on fresh norm outputs: GroupNorm's backward needs its input, not its output.
+  torch::Tensor y = bn1(conv1(x)).relu_();
   y = bn2(conv2(y));
-  const torch::Tensor shortcut = downsample ? downsample->forward(x) : x;
-  return torch::relu(y + shortcut);
+  return y.add_(downsample ? downsample->forward(x) : x).relu_();
 }
 
 ResNet18Impl::ResNet18Impl(ResNet18Options options_) : options(options_) { reset(); }
@@ -89,7 +89,10 @@ std::array<int64_t, 4> ResNet18Impl::channels() const {
 
 EncoderFeatures ResNet18Impl::forward(const torch::Tensor& image) {
   TORCH_CHECK(image.dim() == 4 && image.size(1) == 3, "ResNet18: expected [B, 3, H, W], got ", image.sizes());
-  torch::Tensor x = torch::relu(bn1(conv1(image)));
+  // Channels-last (NHWC) activations from here on, through the decoder and the detection heads:
+  // oneDNN then convolves without reordering every input and output, and LibTorch 1.13's
+  // max-pool and bilinear resize are 10-30x faster in it than in NCHW (GroupNorm: group_norm.h).
+  torch::Tensor x = bn1(conv1(image.contiguous(at::MemoryFormat::ChannelsLast))).relu_();
   x = F::max_pool2d(x, F::MaxPool2dFuncOptions(3).stride(2).padding(1));
   EncoderFeatures f;
   f.layer1 = layer1->forward(x);
@@ -115,9 +118,8 @@ void UpProjectionImpl::reset() {
 
 torch::Tensor UpProjectionImpl::forward(const torch::Tensor& x, std::array<int64_t, 2> size) {
   const torch::Tensor up = resize_to(x, size);
-  const torch::Tensor a = norm2(conv2(torch::relu(norm1(conv1(up)))));
-  const torch::Tensor b = norm_skip(conv_skip(up));
-  return torch::relu(a + b);
+  torch::Tensor a = norm2(conv2(norm1(conv1(up)).relu_()));
+  return a.add_(norm_skip(conv_skip(up))).relu_();
 }
 
 DepthDecoderImpl::DepthDecoderImpl(DepthDecoderOptions options_) : options(std::move(options_)) { reset(); }
@@ -155,7 +157,7 @@ int64_t DepthDecoderImpl::theta_channels() const {
 
 DepthOutput DepthDecoderImpl::forward(const EncoderFeatures& f) {
   const int64_t H = options.out_height(), W = options.out_width();
-  torch::Tensor d = torch::relu(d_norm(d_conv(f.layer4)));
+  torch::Tensor d = d_norm(d_conv(f.layer4)).relu_();
   for (size_t i = 0; i < d_up->size(); ++i) {
     const int64_t div = int64_t{1} << (d_up->size() - 1 - i);  // out/8, out/4, out/2, out
     d = d_up[i]->as<UpProjectionImpl>()->forward(d, {(H + div - 1) / div, (W + div - 1) / div});
@@ -169,11 +171,11 @@ DepthOutput DepthDecoderImpl::forward(const EncoderFeatures& f) {
     parts.push_back(options.mff_at_block_resolution() ? resize_to(up->forward(x, {x.size(2), x.size(3)}), {H, W})
                                                       : up->forward(x, {H, W}));
   }
-  const torch::Tensor mff = torch::relu(mff_norm(mff_conv(torch::cat(parts, 1))));
+  const torch::Tensor mff = mff_norm(mff_conv(torch::cat(parts, 1))).relu_();
   DepthOutput out;
   out.theta = torch::cat({d, mff}, 1);
-  torch::Tensor r = torch::relu(r_norm1(r_conv1(out.theta)));
-  r = torch::relu(r_norm2(r_conv2(r)));
+  torch::Tensor r = r_norm1(r_conv1(out.theta)).relu_();
+  r = r_norm2(r_conv2(r)).relu_();
   out.depth = r_out(r);
   return out;
 }

@@ -7,7 +7,7 @@
 #include <torch/nn/modules/container/modulelist.h>
 #include <torch/nn/modules/container/sequential.h>
 #include <torch/nn/modules/conv.h>
-#include <torch/nn/modules/normalization.h>
+#include "model/group_norm.h"
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
@@ -21,8 +21,9 @@ namespace p3d::model {
 /// differ between training and inference; GroupNorm has neither problem. The number of groups is
 /// the largest divisor of `channels` that is <= `max_groups`. Parameter names stay those of
 /// BatchNorm in torchvision (`bn1.weight`, `bn1.bias`): a torchvision checkpoint maps onto it
-/// except for the running statistics, which GroupNorm has none of.
-torch::nn::GroupNorm make_norm(int64_t channels, int64_t max_groups = 32);
+/// except for the running statistics, which GroupNorm has none of. The module is model::GroupNorm
+/// (group_norm.h: the same function, fast in the channels-last layout the network runs in).
+GroupNorm make_norm(int64_t channels, int64_t max_groups = 32);
 
 /// torchvision's BasicBlock: conv3x3(stride) - norm - relu - conv3x3 - norm, + shortcut
 /// (`downsample.0` 1x1 conv, `downsample.1` norm when the shape changes), relu.
@@ -34,7 +35,7 @@ class BasicBlockImpl : public torch::nn::Cloneable<BasicBlockImpl> {
 
   int64_t in_channels, out_channels, stride;
   torch::nn::Conv2d conv1 = nullptr, conv2 = nullptr;
-  torch::nn::GroupNorm bn1 = nullptr, bn2 = nullptr;
+  GroupNorm bn1 = nullptr, bn2 = nullptr;
   torch::nn::Sequential downsample = nullptr;
 };
 TORCH_MODULE(BasicBlock);
@@ -62,7 +63,7 @@ class ResNet18Impl : public torch::nn::Cloneable<ResNet18Impl> {
 
   ResNet18Options options;
   torch::nn::Conv2d conv1 = nullptr;
-  torch::nn::GroupNorm bn1 = nullptr;
+  GroupNorm bn1 = nullptr;
   torch::nn::Sequential layer1 = nullptr, layer2 = nullptr, layer3 = nullptr, layer4 = nullptr;
 };
 TORCH_MODULE(ResNet18);
@@ -78,7 +79,7 @@ class UpProjectionImpl : public torch::nn::Cloneable<UpProjectionImpl> {
 
   int64_t in_channels, out_channels;
   torch::nn::Conv2d conv1 = nullptr, conv2 = nullptr, conv_skip = nullptr;
-  torch::nn::GroupNorm norm1 = nullptr, norm2 = nullptr, norm_skip = nullptr;
+  GroupNorm norm1 = nullptr, norm2 = nullptr, norm_skip = nullptr;
 };
 TORCH_MODULE(UpProjection);
 
@@ -122,10 +123,10 @@ class DepthDecoderImpl : public torch::nn::Cloneable<DepthDecoderImpl> {
 
   DepthDecoderOptions options;
   torch::nn::Conv2d d_conv = nullptr;
-  torch::nn::GroupNorm d_norm = nullptr;
+  GroupNorm d_norm = nullptr;
   torch::nn::ModuleList d_up = nullptr, mff_up = nullptr;
   torch::nn::Conv2d mff_conv = nullptr, r_conv1 = nullptr, r_conv2 = nullptr, r_out = nullptr;
-  torch::nn::GroupNorm mff_norm = nullptr, r_norm1 = nullptr, r_norm2 = nullptr;
+  GroupNorm mff_norm = nullptr, r_norm1 = nullptr, r_norm2 = nullptr;
 };
 TORCH_MODULE(DepthDecoder);
 

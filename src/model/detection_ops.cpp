@@ -77,12 +77,58 @@ torch::Tensor batched_nms(const torch::Tensor& boxes, const torch::Tensor& score
 
 namespace {
 
+/// One coordinate of a sample point: its two neighbouring rows (or columns) and their bilinear
+/// weights; invalid when the point lies outside [-1, size].
+struct AxisTap {
+  int64_t lo = 0, hi = 0;
+  double w_lo = 0, w_hi = 0;
+  bool valid = false;
+};
+
+AxisTap axis_tap(double v, int64_t size) {
+  AxisTap t;
+  if (v < -1.0 || v > static_cast<double>(size)) return t;
+  v = std::max(v, 0.0);
+  t.lo = static_cast<int64_t>(v);
+  if (t.lo >= size - 1) {
+    t.lo = t.hi = size - 1;
+    v = static_cast<double>(t.lo);
+  } else {
+    t.hi = t.lo + 1;
+  }
+  t.w_hi = v - static_cast<double>(t.lo);
+  t.w_lo = 1 - t.w_hi;
+  t.valid = true;
+  return t;
+}
+
+/// The sample points of all RoIs. Bilinear sampling is separable: sample (iy, ix) of bin
+/// (ph, pw) has its y from bin row ph and its x from bin column pw alone, so the table stores
+/// P * sr taps per axis and RoI (not P^2 * sr^2 * 4 offsets and weights, which for 256 RoIs
+/// would be a fresh 13 MB on every call).
 struct SampleTable {
-  // Per (roi, bin, sample): 4 flat offsets into one H*W plane and 4 weights.
-  std::vector<int64_t> offset;
-  std::vector<double> weight;
-  std::vector<int64_t> batch;  // per roi
-  int64_t samples_per_bin = 0;
+  std::vector<AxisTap> y, x;   // [R, P, sr]
+  std::vector<int64_t> batch;  // [R]
+  int64_t P = 0, sr = 0;
+
+  /// Calls f(pixel offset in the H*W plane, weight) for the taps of bin (ph, pw) of RoI k, in
+  /// the order sample (iy, ix), then (lo, lo), (lo, hi), (hi, lo), (hi, hi); samples outside
+  /// the map and zero weights are skipped (they add nothing).
+  template <typename F>
+  void for_each_tap(int64_t k, int64_t ph, int64_t pw, int64_t W, F&& f) const {
+    for (int64_t iy = 0; iy < sr; ++iy) {
+      const AxisTap& ty = y[(k * P + ph) * sr + iy];
+      if (!ty.valid) continue;
+      for (int64_t ix = 0; ix < sr; ++ix) {
+        const AxisTap& tx = x[(k * P + pw) * sr + ix];
+        if (!tx.valid) continue;
+        const double w[4] = {ty.w_lo * tx.w_lo, ty.w_lo * tx.w_hi, ty.w_hi * tx.w_lo, ty.w_hi * tx.w_hi};
+        const int64_t o[4] = {ty.lo * W + tx.lo, ty.lo * W + tx.hi, ty.hi * W + tx.lo, ty.hi * W + tx.hi};
+        for (int i = 0; i < 4; ++i)
+          if (w[i] != 0) f(o[i], w[i]);
+      }
+    }
+  }
 };
 
 SampleTable make_table(const torch::Tensor& rois, int64_t H, int64_t W, int64_t P, double scale, int64_t sr) {
@@ -90,92 +136,70 @@ SampleTable make_table(const torch::Tensor& rois, int64_t H, int64_t W, int64_t 
   const double* rp = r.data_ptr<double>();
   const int64_t R = rois.size(0);
   SampleTable t;
-  t.samples_per_bin = sr * sr;
-  const int64_t per_roi = P * P * sr * sr * 4;
-  t.offset.assign(static_cast<size_t>(R * per_roi), 0);
-  t.weight.assign(static_cast<size_t>(R * per_roi), 0.0);
+  t.P = P;
+  t.sr = sr;
+  t.y.resize(static_cast<size_t>(R * P * sr));
+  t.x.resize(t.y.size());
   t.batch.resize(static_cast<size_t>(R));
   for (int64_t k = 0; k < R; ++k) {
     const double* q = rp + 5 * k;
     t.batch[k] = static_cast<int64_t>(q[0]);
     const double x0 = q[1] * scale - 0.5, y0 = q[2] * scale - 0.5;
     const double bw = (q[3] - q[1]) * scale / P, bh = (q[4] - q[2]) * scale / P;
-    int64_t e = k * per_roi;
-    for (int64_t ph = 0; ph < P; ++ph)
-      for (int64_t pw = 0; pw < P; ++pw)
-        for (int64_t iy = 0; iy < sr; ++iy)
-          for (int64_t ix = 0; ix < sr; ++ix, e += 4) {
-            double y = y0 + ph * bh + (iy + 0.5) * bh / sr;
-            double x = x0 + pw * bw + (ix + 0.5) * bw / sr;
-            if (y < -1.0 || y > H || x < -1.0 || x > W) continue;  // weights stay 0
-            y = std::max(y, 0.0);
-            x = std::max(x, 0.0);
-            int64_t yl = static_cast<int64_t>(y), xl = static_cast<int64_t>(x), yh, xh;
-            if (yl >= H - 1) {
-              yl = yh = H - 1;
-              y = static_cast<double>(yl);
-            } else {
-              yh = yl + 1;
-            }
-            if (xl >= W - 1) {
-              xl = xh = W - 1;
-              x = static_cast<double>(xl);
-            } else {
-              xh = xl + 1;
-            }
-            const double ly = y - yl, lx = x - xl, hy = 1 - ly, hx = 1 - lx;
-            t.offset[e] = yl * W + xl;
-            t.offset[e + 1] = yl * W + xh;
-            t.offset[e + 2] = yh * W + xl;
-            t.offset[e + 3] = yh * W + xh;
-            t.weight[e] = hy * hx;
-            t.weight[e + 1] = hy * lx;
-            t.weight[e + 2] = ly * hx;
-            t.weight[e + 3] = ly * lx;
-          }
+    for (int64_t p = 0; p < P; ++p)
+      for (int64_t i = 0; i < sr; ++i) {
+        t.y[(k * P + p) * sr + i] = axis_tap(y0 + p * bh + (i + 0.5) * bh / sr, H);
+        t.x[(k * P + p) * sr + i] = axis_tap(x0 + p * bw + (i + 0.5) * bw / sr, W);
+      }
   }
   return t;
 }
 
+// Both kernels work on channels-last (NHWC) maps: every bilinear tap is then one axpy over the
+// C contiguous channels of a pixel, and the RoI features come out in the layout the heads'
+// convolutions run fastest in. Per channel, taps are accumulated in double in a fixed order.
+
 template <typename T>
-void roi_align_forward_kernel(const T* in, T* out, const SampleTable& t, int64_t R, int64_t C, int64_t HW, int64_t P) {
-  const int64_t bins = P * P, per_bin = t.samples_per_bin * 4;
-  const double norm = 1.0 / static_cast<double>(t.samples_per_bin);
-  at::parallel_for(0, R * C, 1, [&](int64_t begin, int64_t end) {
-    for (int64_t rc = begin; rc < end; ++rc) {
-      const int64_t k = rc / C, c = rc % C;
-      const T* plane = in + (t.batch[k] * C + c) * HW;
-      T* o = out + rc * bins;
-      const int64_t base = k * bins * per_bin;
-      for (int64_t bin = 0; bin < bins; ++bin) {
-        double acc = 0;
-        for (int64_t e = base + bin * per_bin, end_e = e + per_bin; e < end_e; ++e)
-          acc += t.weight[e] * static_cast<double>(plane[t.offset[e]]);
-        o[bin] = static_cast<T>(acc * norm);
-      }
+void roi_align_forward_kernel(const T* in, T* out, const SampleTable& t, int64_t R, int64_t C, int64_t H, int64_t W) {
+  const int64_t P = t.P, bins = P * P;
+  const double norm = 1.0 / static_cast<double>(t.sr * t.sr);
+  at::parallel_for(0, R * bins, 1, [&](int64_t begin, int64_t end) {
+    std::vector<double> acc(static_cast<size_t>(C));
+    for (int64_t kb = begin; kb < end; ++kb) {
+      const int64_t k = kb / bins, bin = kb % bins;
+      const T* image = in + t.batch[k] * H * W * C;
+      std::fill(acc.begin(), acc.end(), 0.0);
+      t.for_each_tap(k, bin / P, bin % P, W, [&](int64_t offset, double w) {
+        const T* pixel = image + offset * C;
+        for (int64_t c = 0; c < C; ++c) acc[c] += w * static_cast<double>(pixel[c]);
+      });
+      T* o = out + kb * C;
+      for (int64_t c = 0; c < C; ++c) o[c] = static_cast<T>(acc[c] * norm);
     }
   });
 }
 
 template <typename T>
-void roi_align_backward_kernel(const T* grad_out, T* grad_in, const SampleTable& t, int64_t R, int64_t C, int64_t HW,
-                               int64_t P) {
-  const int64_t bins = P * P, per_bin = t.samples_per_bin * 4;
-  const double norm = 1.0 / static_cast<double>(t.samples_per_bin);
-  // Parallel over channels: each thread owns whole planes, so the scatter needs no atomics.
-  at::parallel_for(0, C, 1, [&](int64_t begin, int64_t end) {
-    for (int64_t c = begin; c < end; ++c)
-      for (int64_t k = 0; k < R; ++k) {
-        T* plane = grad_in + (t.batch[k] * C + c) * HW;
-        const T* g = grad_out + (k * C + c) * bins;
-        const int64_t base = k * bins * per_bin;
-        for (int64_t bin = 0; bin < bins; ++bin) {
-          const double gb = static_cast<double>(g[bin]) * norm;
-          if (gb == 0) continue;
-          for (int64_t e = base + bin * per_bin, end_e = e + per_bin; e < end_e; ++e)
-            plane[t.offset[e]] += static_cast<T>(t.weight[e] * gb);
-        }
-      }
+void roi_align_backward_kernel(const T* grad_out, T* grad_in, const SampleTable& t, int64_t R, int64_t C, int64_t H,
+                               int64_t W) {
+  const int64_t P = t.P, bins = P * P;
+  const double norm = 1.0 / static_cast<double>(t.sr * t.sr);
+  // Parallel over channel ranges: each thread owns its channels of every pixel, so the scatter
+  // needs no atomics.
+  at::parallel_for(0, C, 16, [&](int64_t c0, int64_t c1) {
+    std::vector<double> gb(static_cast<size_t>(c1 - c0));
+    for (int64_t kb = 0; kb < R * bins; ++kb) {
+      const int64_t k = kb / bins, bin = kb % bins;
+      T* image = grad_in + t.batch[k] * H * W * C;
+      const T* g = grad_out + kb * C;
+      bool any = false;
+      for (int64_t c = c0; c < c1; ++c) any |= (gb[c - c0] = static_cast<double>(g[c]) * norm) != 0;
+      if (!any) continue;
+      t.for_each_tap(k, bin / P, bin % P, W, [&](int64_t offset, double w) {
+        T* pixel = image + offset * C;
+        for (int64_t c = c0; c < c1; ++c) pixel[c] += static_cast<T>(w * gb[c - c0]);
+      });
+    }
   });
 }
 
@@ -183,13 +207,14 @@ class RoIAlignFunction : public torch::autograd::Function<RoIAlignFunction> {
  public:
   static torch::Tensor forward(torch::autograd::AutogradContext* ctx, const torch::Tensor& input, const torch::Tensor& rois,
                                int64_t P, double scale, int64_t sr) {
-    const torch::Tensor x = input.contiguous();
+    const torch::Tensor x = input.contiguous(at::MemoryFormat::ChannelsLast);
     const int64_t N = x.size(0), C = x.size(1), H = x.size(2), W = x.size(3), R = rois.size(0);
-    auto table = std::make_shared<SampleTable>(make_table(rois, H, W, P, scale, sr));
-    for (int64_t b : table->batch) TORCH_CHECK(b >= 0 && b < N, "roi_align: batch index ", b, " outside [0, ", N, ")");
-    torch::Tensor out = torch::zeros({R, C, P, P}, x.options());
+    const SampleTable table = make_table(rois, H, W, P, scale, sr);
+    for (int64_t b : table.batch) TORCH_CHECK(b >= 0 && b < N, "roi_align: batch index ", b, " outside [0, ", N, ")");
+    // [R, C, P, P] in channels-last memory (a permuted view of [R, P, P, C]).
+    torch::Tensor out = torch::empty({R, P, P, C}, x.options()).permute({0, 3, 1, 2});
     AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "roi_align_forward", [&] {
-      roi_align_forward_kernel<scalar_t>(x.data_ptr<scalar_t>(), out.data_ptr<scalar_t>(), *table, R, C, H * W, P);
+      roi_align_forward_kernel<scalar_t>(x.data_ptr<scalar_t>(), out.data_ptr<scalar_t>(), table, R, C, H, W);
     });
     ctx->saved_data["sizes"] = x.sizes().vec();
     ctx->saved_data["P"] = P;
@@ -206,12 +231,12 @@ class RoIAlignFunction : public torch::autograd::Function<RoIAlignFunction> {
     const int64_t P = ctx->saved_data["P"].toInt(), sr = ctx->saved_data["sr"].toInt();
     const double scale = ctx->saved_data["scale"].toDouble();
     const torch::Tensor rois = ctx->get_saved_variables()[0];
-    const torch::Tensor g = grads[0].contiguous();
+    const torch::Tensor g = grads[0].contiguous(at::MemoryFormat::ChannelsLast);
     const int64_t C = sizes[1], H = sizes[2], W = sizes[3], R = rois.size(0);
     const SampleTable table = make_table(rois, H, W, P, scale, sr);
-    torch::Tensor grad_in = torch::zeros(sizes, g.options());
+    torch::Tensor grad_in = torch::zeros({sizes[0], H, W, C}, g.options()).permute({0, 3, 1, 2});
     AT_DISPATCH_FLOATING_TYPES(g.scalar_type(), "roi_align_backward", [&] {
-      roi_align_backward_kernel<scalar_t>(g.data_ptr<scalar_t>(), grad_in.data_ptr<scalar_t>(), table, R, C, H * W, P);
+      roi_align_backward_kernel<scalar_t>(g.data_ptr<scalar_t>(), grad_in.data_ptr<scalar_t>(), table, R, C, H, W);
     });
     return {grad_in, torch::Tensor(), torch::Tensor(), torch::Tensor(), torch::Tensor()};
   }

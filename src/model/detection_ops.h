@@ -30,8 +30,9 @@ torch::Tensor batched_nms(const torch::Tensor& boxes, const torch::Tensor& score
 /// torchvision's `aligned=True`: the RoI (x1, y1, x2, y2) * spatial_scale - 0.5 is split into
 /// output_size x output_size bins; each bin averages sampling_ratio^2 regularly spaced bilinear
 /// samples. Samples outside [-1, H] x [-1, W] contribute 0; others are clamped to the border.
-/// input: [N, C, H, W] float/double; rois: [R, 5] (batch index, x1, y1, x2, y2).
-/// Returns [R, C, output_size, output_size]; differentiable w.r.t. input (own backward).
+/// input: [N, C, H, W] float/double (any memory layout; channels-last is read without a copy);
+/// rois: [R, 5] (batch index, x1, y1, x2, y2). Returns [R, C, output_size, output_size] in
+/// channels-last memory; differentiable w.r.t. input (own backward).
 torch::Tensor roi_align(const torch::Tensor& input, const torch::Tensor& rois, int64_t output_size,
                         double spatial_scale, int64_t sampling_ratio);
 

@@ -2,8 +2,12 @@
 #include "model/mask_rcnn.h"
 
 #include <torch/nn/functional/loss.h>
-#include <torch/nn/functional/vision.h>
 #include <torch/nn/init.h>
+
+#include <ATen/Parallel.h>
+
+#include <algorithm>
+#include <cmath>
 
 #include "model/backbone2d.h"
 #include "model/detection_ops.h"
@@ -62,10 +66,29 @@ void BottleneckImpl::reset() {
 }
 
 torch::Tensor BottleneckImpl::forward(const torch::Tensor& x) {
-  torch::Tensor y = torch::relu(bn1(conv1(x)));
-  y = torch::relu(bn2(conv2(y)));
+  // In-place relu/add on fresh norm outputs: GroupNorm's backward needs its input, not its output.
+  torch::Tensor y = bn1(conv1(x)).relu_();
+  y = bn2(conv2(y)).relu_();
   y = bn3(conv3(y));
-  return torch::relu(y + (downsample ? downsample->forward(x) : x));
+  return y.add_(downsample ? downsample->forward(x) : x).relu_();
+}
+
+torch::Tensor deconv_2x2(const torch::Tensor& x, const torch::nn::ConvTranspose2dImpl& deconv) {
+  const auto& o = deconv.options;
+  auto all = [](const torch::ExpandingArray<2>& a, int64_t v) { return (*a)[0] == v && (*a)[1] == v; };
+  const auto* padding = c10::get_if<torch::ExpandingArray<2>>(&o.padding());
+  TORCH_CHECK(all(o.kernel_size(), 2) && all(o.stride(), 2) && padding && all(*padding, 0) && all(o.output_padding(), 0) &&
+                  all(o.dilation(), 1) && o.groups() == 1 && o.bias(),
+              "deconv_2x2: needs a 2x2 stride-2 transposed conv with bias, no padding, groups or dilation");
+  TORCH_CHECK(x.dim() == 4 && x.size(1) == o.in_channels(), "deconv_2x2: expected [R, ", o.in_channels(), ", h, w], got ",
+              x.sizes());
+  const int64_t R = x.size(0), h = x.size(2), w = x.size(3), ci = o.in_channels(), co = o.out_channels();
+  // Each input pixel writes its own 2x2 output block: out[r, :, 2y + i, 2x + j] = W[:, :, i, j]^T x[r, :, y, x] + b.
+  // As one GEMM over channels-last rows: [R*h*w, ci] x [ci, (i, j, co)].
+  const torch::Tensor rows = x.permute({0, 2, 3, 1}).reshape({R * h * w, ci});
+  const torch::Tensor weight = deconv.weight.permute({0, 2, 3, 1}).reshape({ci, 4 * co});
+  const torch::Tensor y = torch::addmm(deconv.bias.repeat({4}), rows, weight);  // [R*h*w, (i, j, co)]
+  return y.view({R, h, w, 2, 2, co}).permute({0, 1, 3, 2, 4, 5}).reshape({R, 2 * h, 2 * w, co}).permute({0, 3, 1, 2});
 }
 
 torch::Tensor rpn_loss_objectness(const torch::Tensor& logits, const torch::Tensor& labels) {
@@ -93,23 +116,63 @@ torch::Tensor mask_loss(const torch::Tensor& mask_logits, const torch::Tensor& l
 
 torch::Tensor paste_masks(const torch::Tensor& mask_probs, const torch::Tensor& boxes, int64_t out_h, int64_t out_w,
                           double scale) {
-  const int64_t D = mask_probs.size(0);
-  if (D == 0) return torch::zeros({0, out_h, out_w});
-  const torch::Tensor b = boxes.to(torch::kFloat) * scale;                      // output pixels
-  const torch::Tensor xs = torch::arange(out_w, torch::kFloat) + 0.5;            // pixel centres
-  const torch::Tensor ys = torch::arange(out_h, torch::kFloat) + 0.5;
-  const torch::Tensor w = (b.select(1, 2) - b.select(1, 0)).clamp_min(1e-6).unsqueeze(1);
-  const torch::Tensor h = (b.select(1, 3) - b.select(1, 1)).clamp_min(1e-6).unsqueeze(1);
-  const torch::Tensor u = (xs.unsqueeze(0) - b.select(1, 0).unsqueeze(1)) / w * 2 - 1;  // [D, W]
-  const torch::Tensor v = (ys.unsqueeze(0) - b.select(1, 1).unsqueeze(1)) / h * 2 - 1;  // [D, H]
-  const torch::Tensor grid = torch::stack({u.unsqueeze(1).expand({D, out_h, out_w}), v.unsqueeze(2).expand({D, out_h, out_w})}, 3);
-  torch::Tensor out = F::grid_sample(mask_probs.unsqueeze(1).to(torch::kFloat), grid,
-                                     F::GridSampleFuncOptions().mode(torch::kBilinear).padding_mode(torch::kBorder).align_corners(false))
-                          .squeeze(1);
-  // Only pixels whose centre lies inside the box belong to the mask; inside it, border padding
-  // keeps the mask's edge values (zero padding would dim the outer half-cell).
-  const torch::Tensor inside = (u.abs() <= 1).unsqueeze(1) & (v.abs() <= 1).unsqueeze(2);
-  return out * inside;
+  TORCH_CHECK(mask_probs.dim() == 3 && mask_probs.size(1) == mask_probs.size(2) && boxes.dim() == 2 &&
+                  boxes.size(0) == mask_probs.size(0) && boxes.size(1) == 4,
+              "paste_masks: expected masks [D, M, M] and boxes [D, 4], got ", mask_probs.sizes(), " and ", boxes.sizes());
+  const int64_t D = mask_probs.size(0), M = mask_probs.size(1);
+  torch::Tensor out = torch::zeros({D, out_h, out_w});
+  if (D == 0) return out;
+  const torch::Tensor masks = mask_probs.detach().to(torch::kFloat).contiguous();
+  const torch::Tensor b = (boxes.detach().to(torch::kFloat) * scale).contiguous();  // output pixels
+  const float* mp = masks.data_ptr<float>();
+  const float* bp = b.data_ptr<float>();
+  float* op = out.data_ptr<float>();
+  // Per axis: the box coordinate u in [-1, 1] of each pixel centre, and from it the mask cell
+  // (align_corners = false, clamped to the edge cells). Pixels whose centre lies outside the box
+  // stay 0 and are never visited, so the cost is the boxes' area, not D * out_h * out_w.
+  struct Tap {
+    int64_t i0, i1;
+    float t;
+  };
+  auto taps = [M](int64_t n, float lo, float hi, std::vector<Tap>& out_taps, int64_t& first) {
+    const float size = std::max(hi - lo, 1e-6f);
+    out_taps.clear();
+    first = -1;
+    for (int64_t p = 0; p < n; ++p) {
+      const float u = (static_cast<float>(p) + 0.5f - lo) / size * 2 - 1;
+      if (std::abs(u) > 1) {
+        if (first >= 0) break;  // u grows with p: the inside pixels are one run
+        continue;
+      }
+      if (first < 0) first = p;
+      const float x = std::min(static_cast<float>(M - 1), std::max(((u + 1) * static_cast<float>(M) - 1) / 2, 0.0f));
+      const auto i0 = static_cast<int64_t>(x);
+      out_taps.push_back({i0, std::min(i0 + 1, M - 1), x - static_cast<float>(i0)});
+    }
+  };
+  at::parallel_for(0, D, 1, [&](int64_t begin, int64_t end) {
+    std::vector<Tap> tx, ty;
+    for (int64_t d = begin; d < end; ++d) {
+      const float* box = bp + 4 * d;
+      int64_t x_first = 0, y_first = 0;
+      taps(out_w, box[0], box[2], tx, x_first);
+      taps(out_h, box[1], box[3], ty, y_first);
+      const float* m = mp + d * M * M;
+      for (size_t j = 0; j < ty.size(); ++j) {
+        const float* r0 = m + ty[j].i0 * M;
+        const float* r1 = m + ty[j].i1 * M;
+        const float wy = ty[j].t;
+        float* row = op + (d * out_h + y_first + static_cast<int64_t>(j)) * out_w + x_first;
+        for (size_t i = 0; i < tx.size(); ++i) {
+          const float wx = tx[i].t;
+          const float top = (1 - wx) * r0[tx[i].i0] + wx * r0[tx[i].i1];
+          const float bottom = (1 - wx) * r1[tx[i].i0] + wx * r1[tx[i].i1];
+          row[i] = (1 - wy) * top + wy * bottom;
+        }
+      }
+    }
+  });
+  return out;
 }
 
 MaskRcnnImpl::MaskRcnnImpl(MaskRcnnOptions options_) : options(std::move(options_)) { reset(); }
@@ -152,7 +215,7 @@ void MaskRcnnImpl::reset() {
 MaskRcnnImpl::RpnOutput MaskRcnnImpl::rpn(const torch::Tensor& c4, std::array<int64_t, 2> image_size, bool training) {
   const auto& o = options;
   const int64_t B = c4.size(0), h = c4.size(2), w = c4.size(3), A = o.num_anchors();
-  const torch::Tensor t = torch::relu(rpn_conv(c4));
+  const torch::Tensor t = rpn_conv(c4).relu_();
   RpnOutput out;
   out.objectness = rpn_objectness(t).permute({0, 2, 3, 1}).reshape({B, -1});
   out.deltas = rpn_deltas(t).view({B, A, 4, h, w}).permute({0, 3, 4, 1, 2}).reshape({B, -1, 4});
@@ -186,7 +249,7 @@ std::pair<torch::Tensor, torch::Tensor> MaskRcnnImpl::box_head(const torch::Tens
 
 torch::Tensor MaskRcnnImpl::mask_head(const torch::Tensor& c4, const torch::Tensor& rois) {
   const torch::Tensor pooled = roi_align(c4, rois, options.roi_size, 1.0 / options.feature_stride, options.sampling_ratio);
-  return mask_logits(torch::relu(mask_deconv(mask_stage->forward(pooled))));
+  return mask_logits(deconv_2x2(mask_stage->forward(pooled), *mask_deconv).relu_());
 }
 
 std::map<std::string, torch::Tensor> MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,

@@ -6,7 +6,7 @@
 #include <torch/nn/modules/container/sequential.h>
 #include <torch/nn/modules/conv.h>
 #include <torch/nn/modules/linear.h>
-#include <torch/nn/modules/normalization.h>
+#include "model/group_norm.h"
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
@@ -75,10 +75,17 @@ class BottleneckImpl : public torch::nn::Cloneable<BottleneckImpl> {
 
   int64_t in_channels, mid_channels, out_channels, stride;
   torch::nn::Conv2d conv1 = nullptr, conv2 = nullptr, conv3 = nullptr;
-  torch::nn::GroupNorm bn1 = nullptr, bn2 = nullptr, bn3 = nullptr;
+  GroupNorm bn1 = nullptr, bn2 = nullptr, bn3 = nullptr;
   torch::nn::Sequential downsample = nullptr;
 };
 TORCH_MODULE(Bottleneck);
+
+/// A ConvTranspose2d of kernel 2 and stride 2 (no padding, groups or dilation; with bias) applied
+/// to x [R, Ci, h, w]: each input pixel writes its own 2x2 output block, so the op is one GEMM of
+/// the channels-last pixels with the weight, the same result as `deconv(x)` up to float rounding
+/// (LibTorch 1.13 runs transposed convs through im2col, several times slower).
+/// Returns [R, Co, 2h, 2w] in channels-last memory.
+torch::Tensor deconv_2x2(const torch::Tensor& x, const torch::nn::ConvTranspose2dImpl& deconv);
 
 /// RPN objectness + box-delta losses, box classification/regression losses and the mask loss.
 /// Every function returns a scalar; empty inputs give a zero that still carries the graph.
@@ -96,8 +103,10 @@ torch::Tensor mask_loss(const torch::Tensor& mask_logits, const torch::Tensor& l
 
 /// Pastes per-detection masks [D, M, M] (probabilities) into an image of out_h x out_w: output
 /// pixel (x, y), at centre (x + 0.5, y + 0.5) / scale in box coordinates, samples its mask
-/// bilinearly (clamped to the mask's edge cells); 0 outside the box. boxes [D, 4] in model-input pixels, scale = output pixels per
-/// model-input pixel. Returns [D, out_h, out_w] float32.
+/// bilinearly (clamped to the mask's edge cells); 0 outside the box. boxes [D, 4] in model-input
+/// pixels, scale = output pixels per model-input pixel. Returns [D, out_h, out_w] float32.
+/// Only the pixels inside each box are computed (the same values as a grid_sample over the
+/// whole image with border padding, to float rounding).
 torch::Tensor paste_masks(const torch::Tensor& mask_probs, const torch::Tensor& boxes, int64_t out_h, int64_t out_w,
                           double scale);
 

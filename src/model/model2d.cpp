@@ -213,7 +213,7 @@ std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images) {
   for (int64_t b = 0; b < images.size(0); ++b) {
     Prediction2d p;
     p.depth = out.depth[b];
-    p.theta = out.theta[b];
+    p.theta = out.theta[b].contiguous();
     p.detections = dets[static_cast<size_t>(b)];
     p.masks = paste_masks(p.detections.mask_probs, p.detections.boxes, images.size(2), images.size(3), s);
     p.detections.boxes = p.detections.boxes * scale;

@@ -57,6 +57,8 @@ struct Batch2d {
   std::vector<InstanceTargets> instances;
 };
 
+/// theta and c4 are in channels-last memory (the layout the whole network runs in); call
+/// .contiguous() before reading raw NCHW data.
 struct Model2dOutput {
   torch::Tensor depth;  // [B, h, w] metres
   torch::Tensor theta;  // [B, theta_channels, h, w]
