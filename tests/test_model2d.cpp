@@ -41,8 +41,8 @@ nlohmann::json tiny_config() {
       {"resnet_base_width", 8},
       {"depth_alpha", 0.5},
       {"decoder",
-       {{"bottleneck", 16}, {"up_channels", {16, 8, 8, 8}}, {"mff_channels", 4}, {"refine_kernel", 3},
-        {"mff_at_block_resolution", true}}},
+       {{"bottleneck", 16}, {"up_channels", {16, 8, 8, 8}}, {"mff_channels", 4}, {"up_kernel", 5},
+        {"refine_kernel", 3}, {"refine_channels", 24}, {"mff_at_block_resolution", true}}},
       {"detection",
        {{"num_classes", 10}, {"feature_stride", 16}, {"anchor_sizes", {16, 32}}, {"anchor_ratios", {0.5, 1.0, 2.0}},
         {"rpn_iou", {0.7, 0.3}}, {"rpn_batch", 32}, {"rpn_positive_fraction", 0.5}, {"rpn_pre_nms_train", 40},
@@ -503,6 +503,18 @@ TEST_F(Model2dTest, ShapesAndDeterminism) {
   const auto of = Model2d(full)->forward(images);
   EXPECT_EQ(of.theta.sizes(), oa.theta.sizes());
   EXPECT_FALSE(torch::equal(of.depth, oa.depth));
+  // The cpu config's lighter decoder (3x3 up-projections, narrower refinement): same θ.
+  auto light = tiny_options();
+  light.up_kernel = 3;
+  light.refine_channels = 8;
+  Model2d lm(light);
+  const auto ol = lm->forward(images);
+  EXPECT_EQ(ol.theta.sizes(), oa.theta.sizes());
+  EXPECT_EQ(ol.depth.sizes(), oa.depth.sizes());
+  const auto lp = lm->named_parameters();
+  EXPECT_EQ(lp["depth.d_up.0.conv1.weight"].sizes(), (std::vector<int64_t>{16, 16, 3, 3}));
+  EXPECT_EQ(lp["depth.r_conv1.weight"].sizes(), (std::vector<int64_t>{8, 24, 3, 3}));
+  EXPECT_EQ(lp["depth.r_out.weight"].sizes(), (std::vector<int64_t>{1, 8, 3, 3}));
   // Larger images are resized to the model input: same output sizes.
   EXPECT_EQ(a->forward(torch::randn({1, 3, 96, 128})).depth.sizes(), (std::vector<int64_t>{1, 24, 32}));
   const auto preds = a->predict(torch::randn({2, 3, 96, 128}));

@@ -102,17 +102,18 @@ EncoderFeatures ResNet18Impl::forward(const torch::Tensor& image) {
   return f;
 }
 
-UpProjectionImpl::UpProjectionImpl(int64_t in_channels_, int64_t out_channels_)
-    : in_channels(in_channels_), out_channels(out_channels_) {
+UpProjectionImpl::UpProjectionImpl(int64_t in_channels_, int64_t out_channels_, int64_t kernel_)
+    : in_channels(in_channels_), out_channels(out_channels_), kernel(kernel_) {
   reset();
 }
 
 void UpProjectionImpl::reset() {
-  conv1 = register_module("conv1", conv(in_channels, out_channels, 5));
+  TORCH_CHECK(kernel % 2 == 1 && kernel > 0, "UpProjection: kernel must be odd and positive, got ", kernel);
+  conv1 = register_module("conv1", conv(in_channels, out_channels, kernel));
   norm1 = register_module("norm1", make_norm(out_channels));
   conv2 = register_module("conv2", conv(out_channels, out_channels, 3));
   norm2 = register_module("norm2", make_norm(out_channels));
-  conv_skip = register_module("conv_skip", conv(in_channels, out_channels, 5));
+  conv_skip = register_module("conv_skip", conv(in_channels, out_channels, kernel));
   norm_skip = register_module("norm_skip", make_norm(out_channels));
 }
 
@@ -133,22 +134,24 @@ void DepthDecoderImpl::reset() {
   d_norm = register_module("d_norm", make_norm(b));
   d_up = register_module("d_up", torch::nn::ModuleList());
   int64_t in = b;
+  const int64_t uk = options.up_kernel();
   for (int64_t c : up) {
-    d_up->push_back(UpProjection(in, c));
+    d_up->push_back(UpProjection(in, c, uk));
     in = c;
   }
   mff_up = register_module("mff_up", torch::nn::ModuleList());
-  for (int64_t c : enc) mff_up->push_back(UpProjection(c, m));
+  for (int64_t c : enc) mff_up->push_back(UpProjection(c, m, uk));
   const int64_t k = options.refine_kernel();
   TORCH_CHECK(k % 2 == 1 && k > 0, "DepthDecoder: refine_kernel must be odd and positive, got ", k);
   mff_conv = register_module("mff_conv", conv(4 * m, 4 * m, k));
   mff_norm = register_module("mff_norm", make_norm(4 * m));
   const int64_t t = theta_channels();
-  r_conv1 = register_module("r_conv1", conv(t, t, k));
-  r_norm1 = register_module("r_norm1", make_norm(t));
-  r_conv2 = register_module("r_conv2", conv(t, t, k));
-  r_norm2 = register_module("r_norm2", make_norm(t));
-  r_out = register_module("r_out", conv(t, 1, k, 1, /*bias=*/true));
+  const int64_t r = options.refine_channels() > 0 ? options.refine_channels() : t;
+  r_conv1 = register_module("r_conv1", conv(t, r, k));
+  r_norm1 = register_module("r_norm1", make_norm(r));
+  r_conv2 = register_module("r_conv2", conv(r, r, k));
+  r_norm2 = register_module("r_norm2", make_norm(r));
+  r_out = register_module("r_out", conv(r, 1, k, 1, /*bias=*/true));
 }
 
 int64_t DepthDecoderImpl::theta_channels() const {

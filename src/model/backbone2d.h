@@ -69,15 +69,15 @@ class ResNet18Impl : public torch::nn::Cloneable<ResNet18Impl> {
 TORCH_MODULE(ResNet18);
 
 /// Up-projection block of Laina et al. / Hu et al.: bilinear resize to `size`, then
-/// relu( (5x5 conv-norm-relu -> 3x3 conv-norm) + (5x5 conv-norm) ).
+/// relu( (k x k conv-norm-relu -> 3x3 conv-norm) + (k x k conv-norm) ), k = 5 in both papers.
 class UpProjectionImpl : public torch::nn::Cloneable<UpProjectionImpl> {
  public:
-  UpProjectionImpl(int64_t in_channels, int64_t out_channels);
+  UpProjectionImpl(int64_t in_channels, int64_t out_channels, int64_t kernel = 5);
   void reset() override;
   /// x: [B, in, h, w] -> [B, out, size[0], size[1]] (size = {height, width}).
   torch::Tensor forward(const torch::Tensor& x, std::array<int64_t, 2> size);
 
-  int64_t in_channels, out_channels;
+  int64_t in_channels, out_channels, kernel;
   torch::nn::Conv2d conv1 = nullptr, conv2 = nullptr, conv_skip = nullptr;
   GroupNorm norm1 = nullptr, norm2 = nullptr, norm_skip = nullptr;
 };
@@ -96,8 +96,14 @@ struct DepthDecoderOptions {
   TORCH_ARG(std::vector<int64_t>, up_channels) = std::vector<int64_t>{128, 64, 32, 16};
   /// MFF: channels each encoder block is up-projected to.
   TORCH_ARG(int64_t, mff_channels) = 16;
+  /// Kernel of the two large convs of every up-projection (Laina et al., Hu et al.: 5).
+  TORCH_ARG(int64_t, up_kernel) = 5;
   /// Kernel of the MFF fusion conv and of the two R convs (Hu et al.: 5).
   TORCH_ARG(int64_t, refine_kernel) = 5;
+  /// Width of the two R convs; 0 (Hu et al.): the θ width up_channels.back() + 4 * mff_channels.
+  /// They run at the output resolution, so at 160x120 two 80-channel 3x3 convs are 2.2 GMAC per
+  /// image, 40% of the decoder.
+  TORCH_ARG(int64_t, refine_channels) = 0;
   /// false (Hu et al.): each MFF up-projection resizes its block to the output size first and
   /// convolves there; true: it convolves at the block's own resolution and the 16-channel result
   /// is resized — the same layers at 1/4..1/64 of the cost (the full-resolution 5x5 convs of
@@ -113,7 +119,7 @@ struct DepthOutput {
 /// Depth decoder of Hu et al. 2019 (D + MFF + R). D: 1x1 conv-norm-relu on layer4, four
 /// up-projections to out/8, out/4, out/2, out. MFF: each encoder block up-projected to
 /// mff_channels at the output size, concatenated, 5x5 conv-norm-relu. R: concat(D, MFF) -> two
-/// 5x5 conv-norm-relu -> 5x5 conv -> 1 channel. θ = concat(D, MFF).
+/// 5x5 conv-norm-relu (refine_channels wide) -> 5x5 conv -> 1 channel. θ = concat(D, MFF).
 class DepthDecoderImpl : public torch::nn::Cloneable<DepthDecoderImpl> {
  public:
   explicit DepthDecoderImpl(DepthDecoderOptions options);

@@ -29,10 +29,14 @@ Model2dOptions Model2dOptions::from_config(const Config& c) {
   o.decoder_bottleneck = c.get_int("model2d.decoder.bottleneck");
   o.decoder_up_channels = c.get_int_list("model2d.decoder.up_channels", 4);
   o.mff_channels = c.get_int("model2d.decoder.mff_channels");
+  o.up_kernel = c.get_int("model2d.decoder.up_kernel");
   o.refine_kernel = c.get_int("model2d.decoder.refine_kernel");
+  o.refine_channels = c.get_int("model2d.decoder.refine_channels");
   o.mff_at_block_resolution = c.get_bool("model2d.decoder.mff_at_block_resolution");
-  P3D_CHECK_INPUT(o.refine_kernel > 0 && o.refine_kernel % 2 == 1, c.source(),
-                  ": model2d.decoder.refine_kernel must be odd and positive, got ", o.refine_kernel);
+  for (const auto& [key, k] : {std::pair<const char*, int64_t>{"up_kernel", o.up_kernel}, {"refine_kernel", o.refine_kernel}})
+    P3D_CHECK_INPUT(k > 0 && k % 2 == 1, c.source(), ": model2d.decoder.", key, " must be odd and positive, got ", k);
+  P3D_CHECK_INPUT(o.refine_channels > 0, c.source(), ": model2d.decoder.refine_channels must be positive, got ",
+                  o.refine_channels);
   const int64_t theta = o.decoder_up_channels.back() + 4 * o.mff_channels;
   P3D_CHECK_INPUT(theta == o.theta_channels, c.source(), ": model2d.theta_channels = ", o.theta_channels,
                   " but the decoder gives up_channels[3] + 4 * mff_channels = ", theta);
@@ -142,7 +146,8 @@ void Model2dImpl::reset() {
   encoder = register_module("encoder", ResNet18(options.resnet));
   DepthDecoderOptions d(encoder->channels(), options.depth_width, options.depth_height);
   d.bottleneck_channels(options.decoder_bottleneck).up_channels(options.decoder_up_channels).mff_channels(options.mff_channels);
-  d.refine_kernel(options.refine_kernel).mff_at_block_resolution(options.mff_at_block_resolution);
+  d.up_kernel(options.up_kernel).refine_kernel(options.refine_kernel).refine_channels(options.refine_channels);
+  d.mff_at_block_resolution(options.mff_at_block_resolution);
   depth = register_module("depth", DepthDecoder(d));
   TORCH_CHECK(depth->theta_channels() == options.theta_channels, "Model2d: theta_channels ", options.theta_channels,
               " != decoder output ", depth->theta_channels());

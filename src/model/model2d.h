@@ -29,7 +29,9 @@ struct Model2dOptions {
   int64_t decoder_bottleneck = 256;
   std::vector<int64_t> decoder_up_channels{128, 64, 32, 16};
   int64_t mff_channels = 16;
+  int64_t up_kernel = 5;
   int64_t refine_kernel = 5;
+  int64_t refine_channels = 80;
   bool mff_at_block_resolution = false;
   MaskRcnnOptions detection;
   Loss2dWeights weights;
