@@ -14,6 +14,7 @@
 #include "core/error.h"
 #include "data/dataset.h"
 #include "eval/metrics_2d.h"
+#include "model/conv2d.h"
 #include "model/detection_ops.h"
 #include "model/group_norm.h"
 #include "model/model2d.h"
@@ -383,6 +384,42 @@ TEST_F(Model2dTest, GroupNormModuleKeepsTorchNamesAndChecksShapes) {
   EXPECT_THROW(group_norm(x, 3, gn->weight, gn->bias), c10::Error);  // 8 channels, 3 groups
 }
 
+TEST_F(Model2dTest, ChannelsLastConv2dMatchesTorchConv2d) {
+  struct Case {
+    int64_t in, out, k, stride;
+    bool bias;
+    std::vector<int64_t> size;
+  };
+  // Batch-1 small maps (oneDNN forced), larger batches, 1x1, strided, 7x7 with bias.
+  for (const auto& c : std::vector<Case>{{32, 16, 3, 1, false, {1, 32, 4, 5}},
+                                         {16, 8, 3, 2, false, {3, 16, 9, 8}},
+                                         {12, 20, 1, 1, true, {1, 12, 6, 6}},
+                                         {3, 8, 7, 2, true, {1, 3, 20, 24}}}) {
+    ChannelsLastConv2d mine = make_conv(c.in, c.out, c.k, c.stride, c.bias);
+    EXPECT_TRUE(mine->weight.is_contiguous(torch::MemoryFormat::ChannelsLast));
+    ASSERT_NE(mine->as<torch::nn::Conv2d>(), nullptr);
+    torch::nn::Conv2d theirs(torch::nn::Conv2dOptions(c.in, c.out, c.k).stride(c.stride).padding(c.k / 2).bias(c.bias));
+    {
+      torch::NoGradGuard no_grad;
+      theirs->weight.copy_(mine->weight);
+      if (c.bias) {
+        theirs->bias.copy_(torch::randn({c.out}));
+        mine->bias.copy_(theirs->bias);
+      }
+    }
+    const auto x = torch::randn(c.size);
+    {
+      torch::NoGradGuard no_grad;
+      EXPECT_LT((mine(x) - theirs(x)).abs().max().item<float>(), 1e-5) << c.in << "->" << c.out << " k" << c.k;
+    }
+    const auto probe = torch::randn(theirs(x).sizes());
+    const auto gm = gradients([&](const auto& v) { return mine(v[0]); }, {x}, probe)[0];
+    const auto gt = gradients([&](const auto& v) { return theirs(v[0]); }, {x}, probe)[0];
+    EXPECT_LT((gm - gt).abs().max().item<float>(), 1e-4);
+    EXPECT_LT((mine->weight.grad() - theirs->weight.grad()).abs().max().item<float>(), 1e-4);
+  }
+}
+
 TEST_F(Model2dTest, Deconv2x2MatchesConvTranspose2d) {
   torch::nn::ConvTranspose2d deconv(torch::nn::ConvTranspose2dOptions(6, 4, 2).stride(2));
   const auto x = torch::randn({3, 6, 5, 7});
@@ -538,6 +575,12 @@ TEST_F(Model2dTest, ConfigChecksThetaChannels) {
   const std::string msg = test::input_error_of([&] { Model2dOptions::from_config(Config::from_json(c, "bad.json")); });
   EXPECT_NE(msg.find("bad.json"), std::string::npos) << msg;
   EXPECT_NE(msg.find("theta_channels"), std::string::npos) << msg;
+  for (const char* key : {"up_kernel", "refine_kernel"}) {
+    auto even = tiny_config();
+    even["model2d"]["decoder"][key] = 4;
+    const std::string m = test::input_error_of([&] { Model2dOptions::from_config(Config::from_json(even, "even.json")); });
+    EXPECT_NE(m.find(key), std::string::npos) << m;
+  }
   EXPECT_NO_THROW(Model2dOptions::from_config(Config::load("paper")));
   EXPECT_NO_THROW(Model2dOptions::from_config(Config::load("cpu")));
 }

@@ -10,10 +10,6 @@ namespace F = torch::nn::functional;
 
 namespace {
 
-torch::nn::Conv2d conv(int64_t in, int64_t out, int64_t k, int64_t stride = 1, bool bias = false) {
-  return torch::nn::Conv2d(torch::nn::Conv2dOptions(in, out, k).stride(stride).padding(k / 2).bias(bias));
-}
-
 torch::nn::Sequential make_layer(int64_t in, int64_t out, int64_t stride) {
   torch::nn::Sequential layer;
   layer->push_back(BasicBlock(in, out, stride));
@@ -43,13 +39,13 @@ BasicBlockImpl::BasicBlockImpl(int64_t in_channels_, int64_t out_channels_, int6
 }
 
 void BasicBlockImpl::reset() {
-  conv1 = register_module("conv1", conv(in_channels, out_channels, 3, stride));
+  conv1 = register_module("conv1", make_conv(in_channels, out_channels, 3, stride));
   bn1 = register_module("bn1", make_norm(out_channels));
-  conv2 = register_module("conv2", conv(out_channels, out_channels, 3));
+  conv2 = register_module("conv2", make_conv(out_channels, out_channels, 3));
   bn2 = register_module("bn2", make_norm(out_channels));
   if (stride != 1 || in_channels != out_channels) {
     torch::nn::Sequential ds;
-    ds->push_back(conv(in_channels, out_channels, 1, stride));
+    ds->push_back(make_conv(in_channels, out_channels, 1, stride));
     ds->push_back(make_norm(out_channels));
     downsample = register_module("downsample", ds);
   }
@@ -71,7 +67,7 @@ ResNet18Impl::ResNet18Impl(ResNet18Options options_) : options(options_) { reset
 void ResNet18Impl::reset() {
   const int64_t w = options.base_width();
   TORCH_CHECK(w > 0, "ResNet18: base_width must be positive, got ", w);
-  conv1 = register_module("conv1", conv(3, w, 7, 2));
+  conv1 = register_module("conv1", make_conv(3, w, 7, 2));
   bn1 = register_module("bn1", make_norm(w));
   layer1 = register_module("layer1", make_layer(w, w, 1));
   layer2 = register_module("layer2", make_layer(w, 2 * w, 2));
@@ -109,11 +105,11 @@ UpProjectionImpl::UpProjectionImpl(int64_t in_channels_, int64_t out_channels_, 
 
 void UpProjectionImpl::reset() {
   TORCH_CHECK(kernel % 2 == 1 && kernel > 0, "UpProjection: kernel must be odd and positive, got ", kernel);
-  conv1 = register_module("conv1", conv(in_channels, out_channels, kernel));
+  conv1 = register_module("conv1", make_conv(in_channels, out_channels, kernel));
   norm1 = register_module("norm1", make_norm(out_channels));
-  conv2 = register_module("conv2", conv(out_channels, out_channels, 3));
+  conv2 = register_module("conv2", make_conv(out_channels, out_channels, 3));
   norm2 = register_module("norm2", make_norm(out_channels));
-  conv_skip = register_module("conv_skip", conv(in_channels, out_channels, kernel));
+  conv_skip = register_module("conv_skip", make_conv(in_channels, out_channels, kernel));
   norm_skip = register_module("norm_skip", make_norm(out_channels));
 }
 
@@ -130,7 +126,7 @@ void DepthDecoderImpl::reset() {
   const auto& up = options.up_channels();
   TORCH_CHECK(up.size() == 4, "DepthDecoder: up_channels needs 4 entries, got ", up.size());
   const int64_t b = options.bottleneck_channels(), m = options.mff_channels();
-  d_conv = register_module("d_conv", conv(enc[3], b, 1));
+  d_conv = register_module("d_conv", make_conv(enc[3], b, 1));
   d_norm = register_module("d_norm", make_norm(b));
   d_up = register_module("d_up", torch::nn::ModuleList());
   int64_t in = b;
@@ -143,15 +139,15 @@ void DepthDecoderImpl::reset() {
   for (int64_t c : enc) mff_up->push_back(UpProjection(c, m, uk));
   const int64_t k = options.refine_kernel();
   TORCH_CHECK(k % 2 == 1 && k > 0, "DepthDecoder: refine_kernel must be odd and positive, got ", k);
-  mff_conv = register_module("mff_conv", conv(4 * m, 4 * m, k));
+  mff_conv = register_module("mff_conv", make_conv(4 * m, 4 * m, k));
   mff_norm = register_module("mff_norm", make_norm(4 * m));
   const int64_t t = theta_channels();
   const int64_t r = options.refine_channels() > 0 ? options.refine_channels() : t;
-  r_conv1 = register_module("r_conv1", conv(t, r, k));
+  r_conv1 = register_module("r_conv1", make_conv(t, r, k));
   r_norm1 = register_module("r_norm1", make_norm(r));
-  r_conv2 = register_module("r_conv2", conv(r, r, k));
+  r_conv2 = register_module("r_conv2", make_conv(r, r, k));
   r_norm2 = register_module("r_norm2", make_norm(r));
-  r_out = register_module("r_out", conv(r, 1, k, 1, /*bias=*/true));
+  r_out = register_module("r_out", make_conv(r, 1, k, 1, /*bias=*/true));
 }
 
 int64_t DepthDecoderImpl::theta_channels() const {

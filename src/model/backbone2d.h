@@ -7,6 +7,7 @@
 #include <torch/nn/modules/container/modulelist.h>
 #include <torch/nn/modules/container/sequential.h>
 #include <torch/nn/modules/conv.h>
+#include "model/conv2d.h"
 #include "model/group_norm.h"
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
@@ -34,7 +35,7 @@ class BasicBlockImpl : public torch::nn::Cloneable<BasicBlockImpl> {
   torch::Tensor forward(const torch::Tensor& x);
 
   int64_t in_channels, out_channels, stride;
-  torch::nn::Conv2d conv1 = nullptr, conv2 = nullptr;
+  ChannelsLastConv2d conv1 = nullptr, conv2 = nullptr;
   GroupNorm bn1 = nullptr, bn2 = nullptr;
   torch::nn::Sequential downsample = nullptr;
 };
@@ -62,7 +63,7 @@ class ResNet18Impl : public torch::nn::Cloneable<ResNet18Impl> {
   std::array<int64_t, 4> channels() const;
 
   ResNet18Options options;
-  torch::nn::Conv2d conv1 = nullptr;
+  ChannelsLastConv2d conv1 = nullptr;
   GroupNorm bn1 = nullptr;
   torch::nn::Sequential layer1 = nullptr, layer2 = nullptr, layer3 = nullptr, layer4 = nullptr;
 };
@@ -78,7 +79,7 @@ class UpProjectionImpl : public torch::nn::Cloneable<UpProjectionImpl> {
   torch::Tensor forward(const torch::Tensor& x, std::array<int64_t, 2> size);
 
   int64_t in_channels, out_channels, kernel;
-  torch::nn::Conv2d conv1 = nullptr, conv2 = nullptr, conv_skip = nullptr;
+  ChannelsLastConv2d conv1 = nullptr, conv2 = nullptr, conv_skip = nullptr;
   GroupNorm norm1 = nullptr, norm2 = nullptr, norm_skip = nullptr;
 };
 TORCH_MODULE(UpProjection);
@@ -128,10 +129,10 @@ class DepthDecoderImpl : public torch::nn::Cloneable<DepthDecoderImpl> {
   int64_t theta_channels() const;
 
   DepthDecoderOptions options;
-  torch::nn::Conv2d d_conv = nullptr;
+  ChannelsLastConv2d d_conv = nullptr;
   GroupNorm d_norm = nullptr;
   torch::nn::ModuleList d_up = nullptr, mff_up = nullptr;
-  torch::nn::Conv2d mff_conv = nullptr, r_conv1 = nullptr, r_conv2 = nullptr, r_out = nullptr;
+  ChannelsLastConv2d mff_conv = nullptr, r_conv1 = nullptr, r_conv2 = nullptr, r_out = nullptr;
   GroupNorm mff_norm = nullptr, r_norm1 = nullptr, r_norm2 = nullptr;
 };
 TORCH_MODULE(DepthDecoder);

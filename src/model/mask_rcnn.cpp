@@ -18,10 +18,6 @@ namespace F = torch::nn::functional;
 
 namespace {
 
-torch::nn::Conv2d conv(int64_t in, int64_t out, int64_t k, int64_t stride = 1, bool bias = false) {
-  return torch::nn::Conv2d(torch::nn::Conv2dOptions(in, out, k).stride(stride).padding(k / 2).bias(bias));
-}
-
 torch::nn::Sequential make_stage(const MaskRcnnOptions& o, int64_t first_stride) {
   torch::nn::Sequential s;
   int64_t in = o.in_channels;
@@ -49,15 +45,15 @@ BottleneckImpl::BottleneckImpl(int64_t in, int64_t mid, int64_t out, int64_t s)
 }
 
 void BottleneckImpl::reset() {
-  conv1 = register_module("conv1", conv(in_channels, mid_channels, 1));
+  conv1 = register_module("conv1", make_conv(in_channels, mid_channels, 1));
   bn1 = register_module("bn1", make_norm(mid_channels));
-  conv2 = register_module("conv2", conv(mid_channels, mid_channels, 3, stride));
+  conv2 = register_module("conv2", make_conv(mid_channels, mid_channels, 3, stride));
   bn2 = register_module("bn2", make_norm(mid_channels));
-  conv3 = register_module("conv3", conv(mid_channels, out_channels, 1));
+  conv3 = register_module("conv3", make_conv(mid_channels, out_channels, 1));
   bn3 = register_module("bn3", make_norm(out_channels));
   if (stride != 1 || in_channels != out_channels) {
     torch::nn::Sequential ds;
-    ds->push_back(conv(in_channels, out_channels, 1, stride));
+    ds->push_back(make_conv(in_channels, out_channels, 1, stride));
     ds->push_back(make_norm(out_channels));
     downsample = register_module("downsample", ds);
   }
@@ -183,16 +179,16 @@ void MaskRcnnImpl::reset() {
   TORCH_CHECK(o.mask_stage_stride == 1 || o.mask_stage_stride == 2, "MaskRcnn: mask_stage_stride must be 1 or 2, got ",
               o.mask_stage_stride);
   const int64_t A = o.num_anchors();
-  rpn_conv = register_module("rpn_conv", conv(o.in_channels, o.in_channels, 3, 1, true));
-  rpn_objectness = register_module("rpn_objectness", conv(o.in_channels, A, 1, 1, true));
-  rpn_deltas = register_module("rpn_deltas", conv(o.in_channels, 4 * A, 1, 1, true));
+  rpn_conv = register_module("rpn_conv", make_conv(o.in_channels, o.in_channels, 3, 1, true));
+  rpn_objectness = register_module("rpn_objectness", make_conv(o.in_channels, A, 1, 1, true));
+  rpn_deltas = register_module("rpn_deltas", make_conv(o.in_channels, 4 * A, 1, 1, true));
   box_stage = register_module("box_stage", make_stage(o, 2));
   cls_score = register_module("cls_score", torch::nn::Linear(o.head_channels, o.num_classes));
   bbox_pred = register_module("bbox_pred", torch::nn::Linear(o.head_channels, 4 * o.num_classes));
   mask_stage = register_module("mask_stage", make_stage(o, o.mask_stage_stride));
   mask_deconv = register_module(
       "mask_deconv", torch::nn::ConvTranspose2d(torch::nn::ConvTranspose2dOptions(o.head_channels, o.head_channels / 2, 2).stride(2)));
-  mask_logits = register_module("mask_logits", conv(o.head_channels / 2, o.num_classes, 1, 1, true));
+  mask_logits = register_module("mask_logits", make_conv(o.head_channels / 2, o.num_classes, 1, 1, true));
   torch::NoGradGuard no_grad;
   for (auto* c : {rpn_conv.get(), rpn_objectness.get(), rpn_deltas.get()}) {
     torch::nn::init::normal_(c->weight, 0, 0.01);

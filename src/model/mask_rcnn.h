@@ -6,6 +6,7 @@
 #include <torch/nn/modules/container/sequential.h>
 #include <torch/nn/modules/conv.h>
 #include <torch/nn/modules/linear.h>
+#include "model/conv2d.h"
 #include "model/group_norm.h"
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
@@ -74,7 +75,7 @@ class BottleneckImpl : public torch::nn::Cloneable<BottleneckImpl> {
   torch::Tensor forward(const torch::Tensor& x);
 
   int64_t in_channels, mid_channels, out_channels, stride;
-  torch::nn::Conv2d conv1 = nullptr, conv2 = nullptr, conv3 = nullptr;
+  ChannelsLastConv2d conv1 = nullptr, conv2 = nullptr, conv3 = nullptr;
   GroupNorm bn1 = nullptr, bn2 = nullptr, bn3 = nullptr;
   torch::nn::Sequential downsample = nullptr;
 };
@@ -136,11 +137,11 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
   torch::Tensor mask_head(const torch::Tensor& c4, const torch::Tensor& rois);
 
   MaskRcnnOptions options;
-  torch::nn::Conv2d rpn_conv = nullptr, rpn_objectness = nullptr, rpn_deltas = nullptr;
+  ChannelsLastConv2d rpn_conv = nullptr, rpn_objectness = nullptr, rpn_deltas = nullptr;
   torch::nn::Sequential box_stage = nullptr, mask_stage = nullptr;
   torch::nn::Linear cls_score = nullptr, bbox_pred = nullptr;
   torch::nn::ConvTranspose2d mask_deconv = nullptr;
-  torch::nn::Conv2d mask_logits = nullptr;
+  ChannelsLastConv2d mask_logits = nullptr;
 };
 TORCH_MODULE(MaskRcnn);
 
