@@ -7,6 +7,7 @@
 #include <chrono>
 #include <filesystem>
 #include <fstream>
+#include <future>
 #include <optional>
 #include <sstream>
 #include <unistd.h>
@@ -204,10 +205,10 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   int64_t in_interval = 0;
   auto interval_start = std::chrono::steady_clock::now();
   Progress bar("train-2d", total_iterations - start);
-  for (int64_t it = start; it < total_iterations; ++it) {
-    // Every random choice of an iteration derives from (seed, iteration): resuming replays it.
+  // The batch of an iteration, from the iteration alone: every random choice of its samples and
+  // augmentation derives from (seed, iteration), so resuming replays it.
+  auto prepare_batch = [&](int64_t it) {
     std::mt19937 rng(static_cast<uint32_t>(to.seed * 1000003u + static_cast<uint64_t>(it)));
-    torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
     std::vector<data::Sample> samples;
     std::uniform_int_distribution<size_t> pick(0, train_set.size() - 1);
     for (int tries = 0; static_cast<int64_t>(samples.size()) < to.batch_size && tries < 4 * to.batch_size; ++tries)
@@ -221,7 +222,15 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
       ptrs.push_back(&s);
       flip.push_back(coin(rng));
     }
-    const model::Batch2d batch = make_batch(ptrs, flip);
+    return make_batch(ptrs, flip);
+  };
+  // Loading and augmenting the next batch (~0.2 s for 4 samples) overlaps the current step.
+  std::future<model::Batch2d> next_batch;
+  if (start < total_iterations) next_batch = std::async(std::launch::async, prepare_batch, start);
+  for (int64_t it = start; it < total_iterations; ++it) {
+    const model::Batch2d batch = next_batch.get();
+    if (it + 1 < total_iterations) next_batch = std::async(std::launch::async, prepare_batch, it + 1);
+    torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
     const double lr = to.lr_at(it);
     for (auto& g : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
     optimizer.zero_grad();
