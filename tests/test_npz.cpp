@@ -7,9 +7,12 @@
 #include "test_util.h"
 #include <unistd.h>
 
+#include <algorithm>
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <functional>
+#include <map>
 #include <random>
 #include <sstream>
 #include <string>
@@ -173,6 +176,24 @@ TEST(Npz, LargeMembersStreamThroughSeveralChunks) {
   const std::vector<uint8_t> bytes = read_file_bytes(path);
   EXPECT_EQ(NpzReader(bytes.data(), bytes.size()).read("noisy").data, noisy.data);
   std::filesystem::remove(path);
+}
+
+TEST(Npz, DeflateLevelsTradeSizeAndReadBackEqual) {
+  // A distance-like volume: a smooth band in a constant background.
+  NdArray vol(DType::kFloat32, {64, 64, 64});
+  for (int64_t i = 0; i < vol.numel(); ++i)
+    vol.ptr<float>()[i] = std::min(12.0f, std::abs(static_cast<float>(i % 64) - 32.0f) * 0.37f);
+  std::map<int, size_t> sizes;
+  for (int level : {1, 6, 9}) {
+    const std::string path = temp_path("level.npz");
+    write_npz(path, {{"data", &vol, false}}, true, level);
+    EXPECT_EQ(read_npz_array(path, "data").data, vol.data) << level;
+    sizes[level] = read_file_bytes(path).size();
+    std::filesystem::remove(path);
+  }
+  EXPECT_GE(sizes[1], sizes[6]);
+  EXPECT_GE(sizes[6], sizes[9]);
+  EXPECT_THROW(write_npz(temp_path("bad_level.npz"), {{"data", &vol, false}}, true, 12), InputError);
 }
 
 TEST(Zip, ForcedZip64RecordsAreReadBack) {

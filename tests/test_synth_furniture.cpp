@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <nlohmann/json.hpp>
 #include <set>
 
 #include "core/atomic_file.h"
@@ -301,6 +302,7 @@ TEST_F(SynthTest, DatasetIsReadableConsistentAndReproducible) {
   const FurnitureLibrary& lib = library();
   SynthOptions opt;
   opt.views_per_room = 4;
+  opt.view_attempts = 2;
   opt.threads = 1;
   // Find a room with a kept view among the first few (most rooms keep several).
   const std::string a = root_ + "/a", b = root_ + "/b";
@@ -308,6 +310,23 @@ TEST_F(SynthTest, DatasetIsReadableConsistentAndReproducible) {
   write_file_lists(a, opt, 3, 2);
   ASSERT_GE(st.views_kept, 1);
   EXPECT_EQ(st.rooms, 2);
+  EXPECT_EQ(st.views_kept + st.views_dropped, 2 * opt.views_per_room);
+  // A slot is dropped only after all its attempts failed; a kept slot stopped at the first pass.
+  int64_t rejected = 0;
+  for (int64_t r = 0; r < 2; ++r)
+    for (int v = 0; v < opt.views_per_room; ++v) {
+      char id[16];
+      std::snprintf(id, sizeof(id), "%04d", v);
+      const auto bytes = read_file_bytes(a + "/" + room_folder(3, r) + "/view_" + id + ".json");
+      const auto j = nlohmann::json::parse(std::string(bytes.begin(), bytes.end()));
+      const int64_t n = j.contains("rejected") ? static_cast<int64_t>(j["rejected"].size()) : 0;
+      rejected += n;
+      if (j["kept"].get<bool>()) EXPECT_LT(n, opt.view_attempts);
+      else EXPECT_EQ(n, opt.view_attempts);
+    }
+  int64_t counted = 0;
+  for (const auto& [why, n] : st.dropped) counted += n;
+  EXPECT_EQ(counted, rejected);
   // Same seed, two threads, two shards: same bytes.
   opt.threads = 2;
   generate_rooms(b, lib, opt, 3, 1, 2);

@@ -22,6 +22,7 @@ Command add_synth(CLI::App& app) {
     int64_t rooms = 1;
     uint32_t seed = 1;
     int views = 10;
+    int attempts = synth::SynthOptions().view_attempts;
     int threads = 1;
     std::string shard;
     std::string furniture_dir;
@@ -36,6 +37,8 @@ Command add_synth(CLI::App& app) {
   cmd->add_option("--rooms", args->rooms, "Number of rooms of the whole dataset")->capture_default_str();
   cmd->add_option("--seed", args->seed, "Dataset seed")->capture_default_str();
   cmd->add_option("--views-per-room", args->views, "Camera positions tried per room")->capture_default_str();
+  cmd->add_option("--view-attempts", args->attempts, "Camera poses drawn per view until one passes the view rules")
+      ->capture_default_str();
   cmd->add_option("--threads", args->threads, "Worker threads (output does not depend on it)")->capture_default_str();
   cmd->add_option("--shard", args->shard, "I/N: generate the I-th of N room ranges (0-based)");
   cmd->add_option("--furniture-dir", args->furniture_dir, "Folder of .sh3f archives")->capture_default_str();
@@ -66,6 +69,7 @@ Command add_synth(CLI::App& app) {
     opt.furniture_dir = args->furniture_dir;
     opt.class_table = args->class_table;
     opt.views_per_room = args->views;
+    opt.view_attempts = args->attempts;
     opt.threads = args->threads;
     const synth::FurnitureLibrary library(opt.furniture_dir, opt.class_table);
     const auto counts = library.counts();
@@ -77,10 +81,12 @@ Command add_synth(CLI::App& app) {
     const int64_t begin = args->rooms * shard / shards, end = args->rooms * (shard + 1) / shards;
     const synth::SynthStats st = synth::generate_rooms(args->out, library, opt, args->seed, begin, end);
     const int64_t complete = synth::write_file_lists(args->out, opt, args->seed, args->rooms);
-    int64_t dropped = 0;
-    for (const auto& [why, n] : st.dropped) dropped += n;
-    std::cout << "rooms " << begin << ".." << end << ": " << st.views_kept << " views kept, " << dropped << " dropped\n";
-    for (const auto& [why, n] : st.dropped) std::cout << "  dropped " << n << ": " << why << "\n";
+    int64_t rejected = 0;
+    for (const auto& [why, n] : st.dropped) rejected += n;
+    std::cout << "rooms " << begin << ".." << end << ": " << st.views_kept << " views kept, " << st.views_dropped
+              << " dropped (no passing pose in " << opt.view_attempts << " attempts); " << rejected
+              << " camera poses rejected:\n";
+    for (const auto& [why, n] : st.dropped) std::cout << "  rejected " << n << ": " << why << "\n";
     int64_t pix = 0, vox = 0;
     for (int c = 1; c < 13; ++c) {
       pix += st.pixels[c];

@@ -32,7 +32,7 @@ NdArray decode_member(const ZipReader& zip, const std::string& member) {
 }
 
 void write_members(ZipWriter& zip, const std::vector<NpzMember>& members, bool compressed,
-                   const std::string& where) {
+                   const std::string& where, int deflate_level = -1) {
   const ZipMethod method = compressed ? ZipMethod::kDeflated : ZipMethod::kStored;
   std::map<std::string, int> seen;
   for (const NpzMember& m : members) {
@@ -47,7 +47,7 @@ void write_members(ZipWriter& zip, const std::vector<NpzMember>& members, bool c
     std::vector<uint8_t> storage;
     const std::vector<uint8_t>& data = npy_data_bytes(*m.array, m.fortran_order, storage);
     zip.add(m.key + kSuffix, {ByteSpan{header.data(), header.size()}, ByteSpan{data.data(), data.size()}},
-            method);
+            method, deflate_level);
   }
   zip.finish();
 }
@@ -117,10 +117,11 @@ std::map<std::string, NdArray> decode_npz(const uint8_t* data, size_t size,
   return NpzReader(data, size, name).read_all();
 }
 
-void write_npz(const std::string& path, const std::vector<NpzMember>& members, bool compressed) {
+void write_npz(const std::string& path, const std::vector<NpzMember>& members, bool compressed,
+               int deflate_level) {
   write_file_atomic(path, [&](std::ostream& out) {
     ZipWriter zip(out);
-    write_members(zip, members, compressed, path);
+    write_members(zip, members, compressed, path, deflate_level);
   });
 }
 

@@ -546,6 +546,8 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
                           uint32_t seed, int64_t room_begin, int64_t room_end) {
   P3D_CHECK_INPUT(options.views_per_room >= 1 && options.views_per_room <= 9999, "synth: --views-per-room must be in 1..9999, got ",
                   options.views_per_room);
+  P3D_CHECK_INPUT(options.view_attempts >= 1 && options.view_attempts <= 1000, "synth: --view-attempts must be in 1..1000, got ",
+                  options.view_attempts);
   P3D_CHECK_INPUT(room_begin >= 0 && room_begin <= room_end, "synth: bad room range ", room_begin, "..", room_end);
   make_directories(root);
   const geometry::Intrinsics& k = options.intrinsics;
@@ -598,38 +600,49 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
         vj = nlohmann::json::parse(std::string(b.begin(), b.end()));
       } else {
         ensure_room();
-        Rng rng(seed, r, 100 + static_cast<uint32_t>(a));
-        // A random floor position (re-drawn up to 20 times while it lies inside or under an
-        // object), random yaw, small pitch.
+        // Up to view_attempts camera poses per view slot, each from its own random stream (attempt 0
+        // uses the stream of a single-attempt run); the first that passes the paper's rules is kept.
         ViewVerdict verdict = ViewVerdict::kCameraInObject;
-        Vec3 pos{};
-        for (int tries = 0; tries < 20 && verdict == ViewVerdict::kCameraInObject; ++tries) {
-          const auto& c0 = room->cells;
-          double total = 0;
-          for (const auto& c : c0) total += (c[2] - c[0]) * (c[3] - c[1]);
-          double pick = rng.uniform(0, total);
-          size_t ci = 0;
-          while (ci + 1 < c0.size() && pick > (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1])) {
-            pick -= (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1]);
-            ++ci;
+        geometry::Mat4 c2w{};
+        std::optional<BoxView> view;
+        for (int attempt = 0; attempt < options.view_attempts && !view; ++attempt) {
+          Rng rng(seed, r, 100 + static_cast<uint32_t>(a) + 100000u * static_cast<uint32_t>(attempt));
+          // A random floor position (re-drawn up to 20 times while it lies inside or under an
+          // object), random yaw, small pitch.
+          verdict = ViewVerdict::kCameraInObject;
+          Vec3 pos{};
+          for (int tries = 0; tries < 20 && verdict == ViewVerdict::kCameraInObject; ++tries) {
+            const auto& c0 = room->cells;
+            double total = 0;
+            for (const auto& c : c0) total += (c[2] - c[0]) * (c[3] - c[1]);
+            double pick = rng.uniform(0, total);
+            size_t ci = 0;
+            while (ci + 1 < c0.size() && pick > (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1])) {
+              pick -= (c0[ci][2] - c0[ci][0]) * (c0[ci][3] - c0[ci][1]);
+              ++ci;
+            }
+            const auto& c = c0[ci];
+            const double margin = std::min(0.3, 0.25 * std::min(c[2] - c[0], c[3] - c[1]));
+            pos = {rng.uniform(c[0] + margin, c[2] - margin), options.camera_height, rng.uniform(c[1] + margin, c[3] - margin)};
+            verdict = ViewVerdict::kKept;
+            for (const auto& o : room->objects)
+              if (obb_of(o).contains(pos[0], pos[2], 0.05) && o.elevation < pos[1] + 0.05) verdict = ViewVerdict::kCameraInObject;
           }
-          const auto& c = c0[ci];
-          const double margin = std::min(0.3, 0.25 * std::min(c[2] - c[0], c[3] - c[1]));
-          pos = {rng.uniform(c[0] + margin, c[2] - margin), options.camera_height, rng.uniform(c[1] + margin, c[3] - margin)};
-          verdict = ViewVerdict::kKept;
-          for (const auto& o : room->objects)
-            if (obb_of(o).contains(pos[0], pos[2], 0.05) && o.elevation < pos[1] + 0.05) verdict = ViewVerdict::kCameraInObject;
-        }
-        const double yaw = rng.uniform(0, 2 * kPi);
-        const double pitch = rng.uniform(options.min_pitch, options.max_pitch);
-        const geometry::Mat4 c2w = look_transform(pos, yaw, pitch);
-        std::array<int64_t, 13> pixels{}, voxels{};
-        if (verdict == ViewVerdict::kKept) {
-          BoxView view = render_triangle_view(room->scene, *bvh, k, c2w, options.threads);
-          verdict = judge_view(view, options);
+          const double yaw = rng.uniform(0, 2 * kPi);
+          const double pitch = rng.uniform(options.min_pitch, options.max_pitch);
+          c2w = look_transform(pos, yaw, pitch);
           if (verdict == ViewVerdict::kKept) {
-            for (size_t p = 0; p < view.segmap.size(); p += 2)
-              if (view.segmap[p] < 13) pixels[view.segmap[p]]++;
+            BoxView candidate = render_triangle_view(room->scene, *bvh, k, c2w, options.threads);
+            verdict = judge_view(candidate, options);
+            if (verdict == ViewVerdict::kKept) view.emplace(std::move(candidate));
+          }
+          if (verdict != ViewVerdict::kKept) vj["rejected"].push_back(view_verdict_name(verdict));
+        }
+        std::array<int64_t, 13> pixels{}, voxels{};
+        if (view) {
+          {
+            for (size_t p = 0; p < view->segmap.size(); p += 2)
+              if (view->segmap[p] < 13) pixels[view->segmap[p]]++;
             VolumeOptions vo = options.volumes;
             vo.threads = options.threads;
             BoxVolumes vol = compute_triangle_volumes(room->scene, grid, c2w, vo);
@@ -638,9 +651,9 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
             // Write the volumes in parallel (deflate dominates); each file is deterministic.
             std::vector<std::function<void()>> jobs;
             jobs.push_back([&] {
-              io::write_png(dir + "rgb_" + id + ".png", view.rgb);
-              io::write_exr_depth(dir + "depth_" + id + ".exr", view.depth, "Z");
-              io::write_npz(dir + "segmap_" + id + ".mapped.npz", {{"data", to_ndarray(view.segmap, {k.height, k.width, 2})}},
+              io::write_png(dir + "rgb_" + id + ".png", view->rgb);
+              io::write_exr_depth(dir + "depth_" + id + ".exr", view->depth, "Z");
+              io::write_npz(dir + "segmap_" + id + ".mapped.npz", {{"data", to_ndarray(view->segmap, {k.height, k.width, 2})}},
                             true);
               std::vector<double> pose(c2w.begin(), c2w.end());
               const geometry::Mat4 km = k.to_matrix();
@@ -650,18 +663,21 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
             });
             jobs.push_back([&] {
               const io::NdArray g = flipped_ndarray(vol.distance, dims);
-              io::write_npz(dir + "geometry_" + id + ".npz", std::vector<io::NpzMember>{{"data", &g}}, true);
+              io::write_npz(dir + "geometry_" + id + ".npz", std::vector<io::NpzMember>{{"data", &g}}, true,
+                            options.volume_deflate_level);
             });
             jobs.push_back([&] {
               io::NdArray seg(io::DType::kInt32, {2, dims[0], dims[1], dims[2]});
               int32_t* sp = reinterpret_cast<int32_t*>(seg.data.data());
               flip_first_two_axes_into(vol.semantic, dims, sp);
               flip_first_two_axes_into(vol.instance, dims, sp + vol.semantic.size());
-              io::write_npz(dir + "segmentation_" + id + ".mapped.npz", std::vector<io::NpzMember>{{"data", &seg}}, true);
+              io::write_npz(dir + "segmentation_" + id + ".mapped.npz", std::vector<io::NpzMember>{{"data", &seg}}, true,
+                            options.volume_deflate_level);
             });
             jobs.push_back([&] {
               const io::NdArray w = flipped_ndarray(vol.weighting, dims);
-              io::write_npz(dir + "weighting_" + id + ".npz", std::vector<io::NpzMember>{{"data", &w}}, true);
+              io::write_npz(dir + "weighting_" + id + ".npz", std::vector<io::NpzMember>{{"data", &w}}, true,
+                            options.volume_deflate_level);
             });
             const int nt = std::max(1, options.threads);
             parallel_for(static_cast<int64_t>(jobs.size()), nt, [&](int64_t j0, int64_t j1) {
@@ -682,8 +698,10 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
           stats.voxels[c] += vj["voxels"][c].get<int64_t>();
         }
       } else {
-        stats.dropped[vj["verdict"].get<std::string>()]++;
+        stats.views_dropped++;
       }
+      if (vj.contains("rejected"))
+        for (const auto& why : vj["rejected"]) stats.dropped[why.get<std::string>()]++;
       progress.advance();
     }
     stats.rooms++;

@@ -19,7 +19,10 @@ namespace p3d::synth {
 struct SynthOptions {
   std::string furniture_dir = "/usr/share/sweethome3d/furniture";
   std::string class_table = std::string(P3D_SOURCE_DIR) + "/configs/furniture_classes.txt";
-  int views_per_room = 10;        ///< camera positions tried per room (paper: 10)
+  int views_per_room = 10;        ///< view slots per room (paper: 10 camera positions)
+  /// Camera poses drawn per view slot until one passes the view rules (1 = the paper's rule: a
+  /// failing position is dropped). More attempts keep most slots: ~37% of single draws pass.
+  int view_attempts = 6;
   int min_objects = 3, max_objects = 15;
   double min_room_size = 2.5, max_room_size = 8.0;    ///< width/depth of the bounding rectangle
   double min_room_height = 2.5, max_room_height = 3.2;
@@ -35,6 +38,9 @@ struct SynthOptions {
   geometry::FrustumGridOptions grid;  ///< its intrinsics are set from `intrinsics` at 160x120
   VolumeOptions volumes;
   int threads = 1;
+  /// zlib level of the three 256^3 volume files (geometry, segmentation, weighting): writing
+  /// them at the default level 6 costs ~3 CPU-s per view, at level 1 ~1.3 s (files 4.8 -> 5.9 MB).
+  int volume_deflate_level = 1;
 };
 
 /// A placed furniture model: footprint centre (x, z), yaw about +y (the model's +z front turns to
@@ -81,7 +87,8 @@ ModelSplit room_split(uint32_t seed, int64_t room, const SynthOptions& options);
 /// Per-run statistics.
 struct SynthStats {
   int64_t rooms = 0, views_kept = 0;
-  std::map<std::string, int64_t> dropped;     ///< by verdict name
+  int64_t views_dropped = 0;                  ///< view slots where no attempt passed
+  std::map<std::string, int64_t> dropped;     ///< rejected camera attempts by verdict name
   std::array<int64_t, 13> pixels{};           ///< per class, kept views
   std::array<int64_t, 13> voxels{};           ///< per class, surface voxels of kept views
   std::array<int64_t, 13> objects{};          ///< per thing class, placed objects in rooms
