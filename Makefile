@@ -10,7 +10,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample sample-furniture clean
+.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset clean
 
 all: build
 
@@ -51,6 +51,12 @@ sample-furniture: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	rm -rf data/samples/front3d-furniture
 	$(BUILD)/panoptic3d synth --out data/samples/front3d-furniture --rooms 1 --seed 4 --views-per-room 2 --threads 2
+
+# The synthetic training/evaluation dataset (resumable; rerun after an interruption).
+DATASET_ROOT ?= runs/synth
+dataset: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	$(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms 300 --seed 1 --threads $(JOBS)
 
 # libFuzzer targets of every file reader: FUZZ_SECONDS each, seeds from tests/fuzz/<target>/,
 # new interesting inputs collected in $(FUZZ_BUILD)/corpus/<target>/.

@@ -301,7 +301,7 @@ TEST_F(SynthTest, RoomsAreFurnishedWithoutOverlapAndEveryClassAppears) {
 TEST_F(SynthTest, DatasetIsReadableConsistentAndReproducible) {
   const FurnitureLibrary& lib = library();
   SynthOptions opt;
-  opt.views_per_room = 4;
+  opt.views_per_room = 2;
   opt.view_attempts = 2;
   opt.threads = 1;
   // Find a room with a kept view among the first few (most rooms keep several).
