@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <cmath>
 #include <random>
 
@@ -134,4 +135,32 @@ TEST_F(Voxelize, MarchingCubesMeshVoxelizesBackToItsSegments) {
   EXPECT_EQ(r.stats.per_class[kFloor].tp, 1);
   EXPECT_EQ(r.stats.per_class[kSofa].fp + r.stats.per_class[kFloor].fp, 0);
   EXPECT_GT(eval::summarize(r.stats, options).prq, 0.9);
+}
+
+TEST_F(Voxelize, ThreadSlabsGiveTheSequentialResult) {
+  // Random triangles of all sizes (up to the whole grid) with labels: one thread and two give the
+  // same distances and labels, ties included.
+  std::mt19937 rng(1);
+  std::uniform_real_distribution<double> u(-4.0, 44.0);
+  io::Mesh m;
+  for (int t = 0; t < 60; ++t) {
+    const double scale = t % 3 == 0 ? 1.0 : 0.1;
+    const Vec3 c{u(rng), u(rng), u(rng)};
+    for (int k = 0; k < 3; ++k) {
+      m.positions.push_back(cam(c[0] + scale * (u(rng) - 20), c[1] + scale * (u(rng) - 20), c[2] + scale * (u(rng) - 20)));
+      m.semantic.push_back(1 + t % 12);
+      m.instance.push_back(t);
+    }
+    m.faces.push_back({3 * t, 3 * t + 1, 3 * t + 2});
+  }
+  const int threads = at::get_num_threads();
+  at::set_num_threads(1);
+  const VoxelizedMesh one = voxelize_mesh(m, *grid_, 2.0);
+  at::set_num_threads(2);
+  const VoxelizedMesh two = voxelize_mesh(m, *grid_, 2.0);
+  at::set_num_threads(threads);
+  EXPECT_EQ(one.distance, two.distance);
+  EXPECT_EQ(one.semantic, two.semantic);
+  EXPECT_EQ(one.instance, two.instance);
+  EXPECT_GT(std::count_if(one.distance.begin(), one.distance.end(), [](float d) { return d < 1; }), 1000);
 }

@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: MIT
 #include "geometry/voxelize.h"
 
+#include <ATen/Parallel.h>
+
 #include <algorithm>
 #include <cmath>
 
@@ -55,6 +57,76 @@ struct Tri {
   std::array<V, 3> bary;
 };
 
+// The distances and labels of the voxels x in [x_lo, x_hi] of every face of `mesh` (corners `g` in
+// grid coordinates), triangles split until no edge is longer than 2 voxels.
+template <class SetLabels>
+void voxelize_slab(const io::Mesh& mesh, const std::vector<V>& g, const std::array<int64_t, 3>& dims, double band,
+                   int64_t x_lo, int64_t x_hi, std::vector<Tri>& stack, const SetLabels& set_labels,
+                   VoxelizedMesh& out) {
+  const double grid_lo[3] = {static_cast<double>(x_lo), 0, 0};
+  const double grid_hi[3] = {static_cast<double>(x_hi), static_cast<double>(dims[1] - 1),
+                             static_cast<double>(dims[2] - 1)};
+  for (const auto& face : mesh.faces) {
+    stack.push_back({{g[face[0]], g[face[1]], g[face[2]]}, {V{1, 0, 0}, V{0, 1, 0}, V{0, 0, 1}}});
+    while (!stack.empty()) {
+      const Tri t = stack.back();
+      stack.pop_back();
+      double lo[3], hi[3];
+      bool outside = false;
+      for (int a = 0; a < 3; ++a) {
+        lo[a] = std::min({t.p[0][a], t.p[1][a], t.p[2][a]}) - band;
+        hi[a] = std::max({t.p[0][a], t.p[1][a], t.p[2][a]}) + band;
+        outside = outside || hi[a] < grid_lo[a] || lo[a] > grid_hi[a];
+      }
+      if (outside) continue;  // nothing of the slab within the band
+      double longest = 0;
+      int split = 0;
+      for (int k = 0; k < 3; ++k) {
+        const V e = sub(t.p[(k + 1) % 3], t.p[k]);
+        const double len = dot(e, e);
+        if (len > longest) {
+          longest = len;
+          split = k;
+        }
+      }
+      if (longest > 4.0) {  // edge longer than 2 voxels: split it at its midpoint
+        const int a = split, b = (split + 1) % 3, c = (split + 2) % 3;
+        const V m = lerp3(t.p[a], t.p[b], t.p[c], 0.5, 0.5, 0);
+        const V mb = lerp3(t.bary[a], t.bary[b], t.bary[c], 0.5, 0.5, 0);
+        Tri t1 = t, t2 = t;
+        t1.p[b] = m;
+        t1.bary[b] = mb;
+        t2.p[a] = m;
+        t2.bary[a] = mb;
+        stack.push_back(t1);
+        stack.push_back(t2);
+        continue;
+      }
+      int64_t b0[3], b1[3];
+      for (int a = 0; a < 3; ++a) {
+        b0[a] = std::max<int64_t>(static_cast<int64_t>(grid_lo[a]), static_cast<int64_t>(std::ceil(lo[a])));
+        b1[a] = std::min<int64_t>(static_cast<int64_t>(grid_hi[a]), static_cast<int64_t>(std::floor(hi[a])));
+      }
+      for (int64_t x = b0[0]; x <= b1[0]; ++x)
+        for (int64_t y = b0[1]; y <= b1[1]; ++y)
+          for (int64_t z = b0[2]; z <= b1[2]; ++z) {
+            const V p{static_cast<double>(x), static_cast<double>(y), static_cast<double>(z)};
+            const V w = closest_barycentric(p, t.p[0], t.p[1], t.p[2]);
+            const V q = lerp3(t.p[0], t.p[1], t.p[2], w[0], w[1], w[2]);
+            const V d = sub(p, q);
+            const double dist = std::sqrt(dot(d, d));
+            const size_t f = static_cast<size_t>((x * dims[1] + y) * dims[2] + z);
+            if (dist >= out.distance[f]) continue;
+            out.distance[f] = static_cast<float>(dist);
+            // Barycentrics of the nearest point in the original triangle pick the vertex.
+            const V ob = lerp3(t.bary[0], t.bary[1], t.bary[2], w[0], w[1], w[2]);
+            const int k = ob[0] >= ob[1] && ob[0] >= ob[2] ? 0 : (ob[1] >= ob[2] ? 1 : 2);
+            set_labels(f, static_cast<size_t>(face[k]));
+          }
+    }
+  }
+}
+
 }  // namespace
 
 VoxelizedMesh voxelize_mesh(const io::Mesh& mesh, const FrustumGrid& grid, double band) {
@@ -87,67 +159,18 @@ VoxelizedMesh voxelize_mesh(const io::Mesh& mesh, const FrustumGrid& grid, doubl
     return out;
   }
 
-  std::vector<Tri> stack;
-  for (const auto& face : mesh.faces) {
-    stack.push_back({{g[face[0]], g[face[1]], g[face[2]]}, {V{1, 0, 0}, V{0, 1, 0}, V{0, 0, 1}}});
-    while (!stack.empty()) {
-      const Tri t = stack.back();
-      stack.pop_back();
-      double lo[3], hi[3];
-      for (int a = 0; a < 3; ++a) {
-        lo[a] = std::min({t.p[0][a], t.p[1][a], t.p[2][a]}) - band;
-        hi[a] = std::max({t.p[0][a], t.p[1][a], t.p[2][a]}) + band;
-      }
-      // Entirely outside the grid: nothing to do.
-      bool outside = false;
-      for (int a = 0; a < 3; ++a) outside = outside || hi[a] < 0 || lo[a] > static_cast<double>(dims[a] - 1);
-      if (outside) continue;
-      double longest = 0;
-      int split = 0;
-      for (int k = 0; k < 3; ++k) {
-        const V e = sub(t.p[(k + 1) % 3], t.p[k]);
-        const double len = dot(e, e);
-        if (len > longest) {
-          longest = len;
-          split = k;
-        }
-      }
-      if (longest > 4.0) {  // edge longer than 2 voxels: split it at its midpoint
-        const int a = split, b = (split + 1) % 3, c = (split + 2) % 3;
-        const V m = lerp3(t.p[a], t.p[b], t.p[c], 0.5, 0.5, 0);
-        const V mb = lerp3(t.bary[a], t.bary[b], t.bary[c], 0.5, 0.5, 0);
-        Tri t1 = t, t2 = t;
-        t1.p[b] = m;
-        t1.bary[b] = mb;
-        t2.p[a] = m;
-        t2.bary[a] = mb;
-        stack.push_back(t1);
-        stack.push_back(t2);
-        continue;
-      }
-      int64_t b0[3], b1[3];
-      for (int a = 0; a < 3; ++a) {
-        b0[a] = std::max<int64_t>(0, static_cast<int64_t>(std::ceil(lo[a])));
-        b1[a] = std::min<int64_t>(dims[a] - 1, static_cast<int64_t>(std::floor(hi[a])));
-      }
-      for (int64_t x = b0[0]; x <= b1[0]; ++x)
-        for (int64_t y = b0[1]; y <= b1[1]; ++y)
-          for (int64_t z = b0[2]; z <= b1[2]; ++z) {
-            const V p{static_cast<double>(x), static_cast<double>(y), static_cast<double>(z)};
-            const V w = closest_barycentric(p, t.p[0], t.p[1], t.p[2]);
-            const V q = lerp3(t.p[0], t.p[1], t.p[2], w[0], w[1], w[2]);
-            const V d = sub(p, q);
-            const double dist = std::sqrt(dot(d, d));
-            const size_t f = static_cast<size_t>((x * dims[1] + y) * dims[2] + z);
-            if (dist >= out.distance[f]) continue;
-            out.distance[f] = static_cast<float>(dist);
-            // Barycentrics of the nearest point in the original triangle pick the vertex.
-            const V ob = lerp3(t.bary[0], t.bary[1], t.bary[2], w[0], w[1], w[2]);
-            const int k = ob[0] >= ob[1] && ob[0] >= ob[2] ? 0 : (ob[1] >= ob[2] ? 1 : 2);
-            set_labels(f, static_cast<size_t>(face[k]));
-          }
-    }
-  }
+  // The grid is cut into slabs along x, dealt round-robin to the threads (a scene fills the
+  // frustum unevenly); each slab sees every triangle near it, in face order, and keeps its own
+  // voxels, so the result is the sequential one whatever the thread count.
+  const int64_t slab = 8;
+  const int64_t num_slabs = (dims[0] + slab - 1) / slab;
+  const int64_t threads = std::max<int64_t>(1, std::min<int64_t>(at::get_num_threads(), num_slabs));
+  at::parallel_for(0, threads, 1, [&](int64_t t0, int64_t t1) {
+    std::vector<Tri> stack;
+    for (int64_t t = t0; t < t1; ++t)
+      for (int64_t s = t; s < num_slabs; s += threads)
+        voxelize_slab(mesh, g, dims, band, s * slab, std::min(dims[0], (s + 1) * slab) - 1, stack, set_labels, out);
+  });
   return out;
 }
 
