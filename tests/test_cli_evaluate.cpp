@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 // `panoptic3d evaluate` on the shipped sample: the oracle scores 100, a prediction file written
-// with write_prediction from the ground truth scores 100, a missing one counts as empty.
+// with write_prediction from the ground truth scores 100, a missing one counts as empty; the mesh
+// protocol and the 6 cm protocol on the same sample.
 #include <gtest/gtest.h>
 
 #include "test_util.h"
@@ -16,6 +17,7 @@
 
 #include "data/dataset.h"
 #include "eval/prediction.h"
+#include "eval/resolution.h"
 #include "geometry/panoptic_mesh.h"
 #include "io/ply.h"
 
@@ -33,6 +35,17 @@ nlohmann::json read_json(const std::string& path) {
 }
 
 const std::string kSampleRoot = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
+
+// The reader's options of `evaluate` for the shipped sample: geometry and every 3D instance.
+data::DatasetOptions sample_options() {
+  data::DatasetOptions o;
+  o.fields = data::kGeometry | data::kSegmentation3d;
+  o.keep_all_instances3d = true;
+  o.grid.intrinsics = geometry::Intrinsics::front3d().rescaled(160, 120);
+  return o;
+}
+
+data::Sample load_sample() { return data::Dataset(kSampleRoot, "test_list_3d.txt", sample_options()).load(0); }
 
 class CliEvaluate : public ::testing::Test {
  protected:
@@ -66,12 +79,7 @@ TEST_F(CliEvaluate, OracleScoresOneHundred) {
 }
 
 TEST_F(CliEvaluate, PredictionFilesAndMissingPredictions) {
-  data::DatasetOptions o;
-  o.fields = data::kGeometry | data::kSegmentation3d;
-  o.keep_all_instances3d = true;
-  o.grid.intrinsics = geometry::Intrinsics::front3d().rescaled(160, 120);
-  const data::Dataset ds(kSampleRoot, "test_list_3d.txt", o);
-  const data::Sample s = ds.load(0);
+  const data::Sample s = load_sample();
   eval::write_prediction(eval::prediction_path(dir_ + "/pred", s.name), {s.distance, s.semantic3d, s.instance3d},
                          /*compressed=*/false);
   RunResult r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ +
@@ -99,13 +107,8 @@ TEST_F(CliEvaluate, PredictionFilesAndMissingPredictions) {
 }
 
 TEST_F(CliEvaluate, MeshProtocolVoxelizesLabelledPly) {
-  data::DatasetOptions o;
-  o.fields = data::kGeometry | data::kSegmentation3d;
-  o.keep_all_instances3d = true;
-  o.grid.intrinsics = geometry::Intrinsics::front3d().rescaled(160, 120);
-  const data::Dataset ds(kSampleRoot, "test_list_3d.txt", o);
-  const data::Sample s = ds.load(0);
-  const geometry::FrustumGrid grid(o.grid);
+  const data::Sample s = load_sample();
+  const geometry::FrustumGrid grid(sample_options().grid);
   const torch::Tensor sem = s.semantic3d.to(torch::kInt32).contiguous(), ins = s.instance3d.contiguous();
   const io::Mesh mesh = geometry::extract_panoptic_mesh(s.distance.contiguous().data_ptr<float>(), sem.data_ptr<int32_t>(),
                                                         ins.data_ptr<int32_t>(), grid, {});
@@ -122,4 +125,54 @@ TEST_F(CliEvaluate, MeshProtocolVoxelizesLabelledPly) {
   EXPECT_DOUBLE_EQ(j["rrq"].get<double>(), 100.0);
   EXPECT_GT(j["rsq"].get<double>(), 30.0);
   EXPECT_LT(j["rsq"].get<double>(), 100.0);
+}
+
+TEST_F(CliEvaluate, SixCentimetreProtocol) {
+  const data::Sample s = load_sample();
+  const std::string base = "evaluate --gt-root " + kSampleRoot + " --list test_list_3d.txt --voxel-size 0.06 ";
+
+  RunResult r = run_cli(base + "--oracle --json " + dir_ + "/o.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("evaluated at 6 cm (2x2x2 blocks"), std::string::npos) << r.output;
+  nlohmann::json j = read_json(dir_ + "/o.json");
+  EXPECT_DOUBLE_EQ(j["prq"].get<double>(), 100.0);
+  EXPECT_DOUBLE_EQ(j["options"]["voxel_size"].get<double>(), 0.06);
+
+  // The ground truth downsampled to 6 cm (128^3) as a prediction scores 100 (3 cm predictions:
+  // MeshProtocol.VolumeFilesAtEitherResolution).
+  const eval::PanopticVolume gt{s.distance, s.semantic3d, s.instance3d};
+  eval::write_prediction(eval::prediction_path(dir_ + "/p6", s.name), eval::downsample_volume(gt, 2));
+  r = run_cli(base + "--pred-root " + dir_ + "/p6 --json " + dir_ + "/r.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  j = read_json(dir_ + "/r.json");
+  EXPECT_DOUBLE_EQ(j["prq"].get<double>(), 100.0);
+  EXPECT_TRUE(j["missing_predictions"].empty());
+
+  // A voxel size that is no multiple of the data's 3 cm.
+  r = run_cli("evaluate --gt-root " + kSampleRoot + " --list test_list_3d.txt --oracle --voxel-size 0.045");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("not a whole multiple"), std::string::npos) << r.output;
+}
+
+TEST_F(CliEvaluate, MeshProtocolErrorsAndMissingFiles) {
+  const std::string name = data::Dataset(kSampleRoot, "test_list_3d.txt", sample_options()).name(0);
+  // A truncated PLY: exit 2 and one line naming the file.
+  const std::string corrupt = eval::mesh_prediction_path(dir_ + "/corrupt", name);
+  fs::create_directories(fs::path(corrupt).parent_path());
+  std::ofstream(corrupt) << "ply\nformat binary_little_endian 1.0\nelement vertex 100\nproperty float x\nend_header\n";
+  RunResult r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ +
+                        "/corrupt --pred-format ply --list test_list_3d.txt");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  const size_t at = r.output.find("error: " + corrupt);
+  ASSERT_NE(at, std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find('\n', at), r.output.size() - 1) << r.output;
+
+  // No PLY for a listed image: an empty prediction, named (as for npz files).
+  r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ +
+              "/none --pred-format ply --voxel-size 0.06 --list test_list_3d.txt --json " + dir_ + "/m.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json m = read_json(dir_ + "/m.json");
+  EXPECT_EQ(m["missing_predictions"], nlohmann::json::array({name}));
+  EXPECT_DOUBLE_EQ(m["prq"].get<double>(), 0.0);
+  EXPECT_NE(r.output.find("prediction_0001.ply"), std::string::npos) << r.output;
 }

@@ -11,6 +11,7 @@
 #include "eval/panoptic_quality.h"
 #include "eval/prediction.h"
 #include "eval/report.h"
+#include "eval/resolution.h"
 
 namespace p3d::cli {
 
@@ -22,6 +23,7 @@ Command add_evaluate(CLI::App& app) {
   struct Args {
     std::string gt_root, pred_root, list, dataset = "front3d", config = "paper", json_path, markdown_path;
     std::string pred_format = "npz";
+    double voxel_size = 0;  // 0: the paper's resolution of the dataset
     bool oracle = false, reference_dilation = false;
   };
   auto args = std::make_shared<Args>();
@@ -37,9 +39,14 @@ Command add_evaluate(CLI::App& app) {
   cmd->add_option("--json", args->json_path, "Write the results (with per-image results) here");
   cmd->add_option("--markdown", args->markdown_path, "Write the tables as markdown here");
   cmd->add_option("--pred-format", args->pred_format,
-                  "npz: prediction volumes; ply: labelled meshes in camera space, voxelized at the grid's resolution")
+                  "npz: prediction volumes; ply: meshes in camera space with semantic/instance vertex properties, "
+                  "voxelized")
       ->check(CLI::IsMember({"npz", "ply"}))
       ->capture_default_str();
+  cmd->add_option("--voxel-size", args->voxel_size,
+                  "Evaluation resolution in metres, a multiple of the data's (default: the paper's, 0.03 for "
+                  "front3d, 0.06 for matterport; coarser grids take each block's voxel nearest to the surface)")
+      ->check(CLI::PositiveNumber);
   cmd->add_flag("--oracle", args->oracle, "Evaluate the ground truth against itself (a self-check: gives 100)");
   cmd->add_flag("--reference-dilation", args->reference_dilation,
                 "Dilate with the reference script's shifted offsets {0,1,2}^3 instead of {-1,0,1}^3");
@@ -55,40 +62,52 @@ Command add_evaluate(CLI::App& app) {
     const auto& gd = options.grid.grid_dims;
     const std::array<int64_t, 3> dims{gd[0], gd[1], gd[2]};
 
+    const double voxel_size =
+        args->voxel_size > 0 ? args->voxel_size : eval::default_evaluation_voxel_size(args->dataset);
+    const int factor = eval::evaluation_factor(voxel_size, options.grid.voxel_size, dims);
+    const eval::PredictionFormat format =
+        args->pred_format == "ply" ? eval::PredictionFormat::kPly : eval::PredictionFormat::kNpz;
+
     eval::PanopticQualityOptions quality = eval::PanopticQualityOptions::for_dataset(args->dataset);
     quality.reference_dilation(args->reference_dilation);
     eval::PanopticAccumulator acc(quality);
     Progress progress("evaluate", static_cast<int64_t>(dataset.size()));
     for (size_t i = 0; i < dataset.size(); ++i) {
       const data::Sample s = dataset.load(i);
-      const eval::PanopticVolume gt{s.distance, s.semantic3d, s.instance3d};
+      const eval::PanopticVolume gt = eval::downsample_volume({s.distance, s.semantic3d, s.instance3d}, factor);
+      const torch::Tensor mask = eval::downsample_mask(s.frustum_mask, factor);
       if (args->oracle) {
-        acc.add(eval::evaluate_image(gt, &gt, s.frustum_mask, quality, s.name));
+        acc.add(eval::evaluate_image(gt, &gt, mask, quality, s.name));
       } else {
-        const bool mesh = args->pred_format == "ply";
-        const std::string path = mesh ? eval::mesh_prediction_path(args->pred_root, s.name)
-                                      : eval::prediction_path(args->pred_root, s.name);
+        const std::string path = eval::prediction_path(args->pred_root, s.name, format);
         if (std::filesystem::exists(path)) {
           geometry::FrustumGridOptions go = options.grid;
           go.intrinsics = s.depth_intrinsics;
           const eval::PanopticVolume pred =
-              mesh ? eval::read_mesh_prediction(path, geometry::FrustumGrid(go)) : eval::read_prediction(path, dims);
-          acc.add(eval::evaluate_image(gt, &pred, s.frustum_mask, quality, s.name));
+              eval::read_prediction_for_evaluation(path, format, geometry::FrustumGrid(go), factor);
+          acc.add(eval::evaluate_image(gt, &pred, mask, quality, s.name));
         } else {
           log_warning(str_cat(s.name, ": no prediction at ", path, ": evaluated as an empty prediction"));
-          acc.add(eval::evaluate_image(gt, nullptr, s.frustum_mask, quality, s.name));
+          acc.add(eval::evaluate_image(gt, nullptr, mask, quality, s.name));
         }
       }
       progress.advance();
     }
     progress.finish();
-    std::cout << eval::results_text(acc);
+    std::cout << "evaluated at " << voxel_size * 100 << " cm"
+              << (factor > 1 ? str_cat(" (", factor, "x", factor, "x", factor, " blocks of the data grid)") : "")
+              << "\n"
+              << eval::results_text(acc);
     if (!args->json_path.empty()) {
-      write_file_atomic(args->json_path, eval::results_json(acc).dump(2) + "\n");
+      nlohmann::json j = eval::results_json(acc);
+      j["options"]["voxel_size"] = voxel_size;
+      j["options"]["pred_format"] = args->oracle ? "oracle" : args->pred_format;
+      write_file_atomic(args->json_path, j.dump(2) + "\n");
       std::cout << "results: " << args->json_path << "\n";
     }
     if (!args->markdown_path.empty()) {
-      write_file_atomic(args->markdown_path, eval::results_markdown(acc));
+      write_file_atomic(args->markdown_path,
+                        str_cat("Evaluated at ", voxel_size * 100, " cm.\n\n", eval::results_markdown(acc)));
       std::cout << "tables:  " << args->markdown_path << "\n";
     }
     return 0;

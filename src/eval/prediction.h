@@ -30,9 +30,27 @@ void write_prediction(const std::string& path, const PanopticVolume& volume, boo
 PanopticVolume read_prediction(const std::string& path, const std::array<int64_t, 3>& dims);
 
 /// The mesh protocol: `<pred_root>/<scene_id>/prediction_<image_id>.ply`, a triangle mesh in
-/// camera space (metres; x right, y down, z forward) with `semantic` and `instance` vertex
-/// properties, voxelized at `grid`'s resolution (geometry::voxelize_mesh) into a PanopticVolume.
+/// camera space (metres; x right, y down, z forward) with vertex properties `semantic` and
+/// `instance` (int; the names io::write_ply writes; the reader also takes semantic_label/label and
+/// instance_id/object_id). Voxelized on `grid` (geometry::voxelize_mesh: exact distance of every
+/// voxel centre to the mesh, labels of the nearest vertex of the nearest triangle) with a band of
+/// factor + 0.5 voxels, then brought to the evaluation grid `factor` times coarser by
+/// downsample_volume, the rule the ground truth goes through (eval/resolution.h). Throws
+/// InputError naming the file when it is no readable PLY or has no `semantic` property.
 std::string mesh_prediction_path(const std::string& pred_root, const std::string& sample_name);
-PanopticVolume read_mesh_prediction(const std::string& path, const geometry::FrustumGrid& grid);
+PanopticVolume read_mesh_prediction(const std::string& path, const geometry::FrustumGrid& grid, int factor = 1);
+
+/// How `panoptic3d evaluate` reads predictions.
+enum class PredictionFormat { kNpz, kPly };
+
+/// The path of an image's prediction in `format`.
+std::string prediction_path(const std::string& pred_root, const std::string& sample_name, PredictionFormat format);
+
+/// The prediction of one image at the evaluation resolution: `grid` is the data grid (with the
+/// image's intrinsics), `factor` the evaluation factor (evaluation_factor). npz: a volume of the
+/// grid's dims is downsampled (downsample_volume), one of the evaluation grid's dims (grid dims /
+/// factor) is taken as it is; ply: read_mesh_prediction.
+PanopticVolume read_prediction_for_evaluation(const std::string& path, PredictionFormat format,
+                                              const geometry::FrustumGrid& grid, int factor);
 
 }  // namespace p3d::eval
