@@ -2,7 +2,8 @@
 // PRQ evaluation of one 256^3 image (the shipped box-room sample against a perturbed copy of
 // itself: shifted by one voxel, instance ids renumbered), on 2 threads. Target: <= 0.5 s.
 // Baseline measured in the same run: one pass that only counts the surface voxels of both
-// volumes (the memory traffic any evaluation needs).
+// volumes (the memory traffic any evaluation needs). The two prediction protocols per image
+// (a volume file against a labelled mesh file, at 3 cm and 6 cm) are timed in the same run.
 #include <benchmark/benchmark.h>
 #include <torch/torch.h>
 
@@ -14,6 +15,10 @@
 #include "data/dataset.h"
 #include "eval/panoptic_quality.h"
 #include "eval/prediction.h"
+#include "eval/resolution.h"
+#include "geometry/panoptic_mesh.h"
+#include "geometry/voxelize.h"
+#include "io/ply.h"
 
 namespace {
 
@@ -134,6 +139,88 @@ void BM_WriteReadPrediction(benchmark::State& state) {
   std::remove(path.c_str());
 }
 BENCHMARK(BM_WriteReadPrediction)->Arg(0)->Arg(1)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+
+// One image of each prediction protocol, from the prediction file to the image's statistics
+// (ground-truth loading excluded, the same for both): arg = evaluation factor (1: 3 cm, 2: 6 cm).
+// Voxel protocol: the perturbed prediction as a compressed npz. Mesh protocol: the marching-cubes
+// mesh of the same prediction (iso 1, binary PLY), voxelized on the 3 cm grid.
+struct ProtocolFiles {
+  std::string npz = "/tmp/p3d_bench_protocol.npz", ply = "/tmp/p3d_bench_protocol.ply";
+  p3d::geometry::FrustumGridOptions grid;
+  size_t mesh_vertices = 0, mesh_faces = 0;
+};
+
+const ProtocolFiles& protocol_files() {
+  static const ProtocolFiles files = [] {
+    const Fixture& f = fixture();
+    ProtocolFiles p;
+    p.grid.intrinsics = p3d::geometry::Intrinsics::front3d().rescaled(160, 120);
+    p3d::eval::write_prediction(p.npz, f.pred, true);
+    const torch::Tensor sem = f.pred.semantic.contiguous(), ins = f.pred.instance.contiguous();
+    const p3d::io::Mesh mesh = p3d::geometry::extract_panoptic_mesh(
+        f.pred.distance.data_ptr<float>(), sem.data_ptr<int32_t>(), ins.data_ptr<int32_t>(),
+        p3d::geometry::FrustumGrid(p.grid));
+    p3d::io::write_ply(p.ply, mesh);
+    p.mesh_vertices = mesh.positions.size();
+    p.mesh_faces = mesh.faces.size();
+    return p;
+  }();
+  return files;
+}
+
+void run_protocol(benchmark::State& state, p3d::eval::PredictionFormat format) {
+  const Fixture& f = fixture();
+  const ProtocolFiles& files = protocol_files();
+  const int factor = static_cast<int>(state.range(0));
+  const p3d::geometry::FrustumGrid grid(files.grid);
+  const auto options = p3d::eval::PanopticQualityOptions::for_dataset("front3d");
+  const std::string& path = format == p3d::eval::PredictionFormat::kPly ? files.ply : files.npz;
+  double prq = 0;
+  for (auto _ : state) {
+    const p3d::eval::PanopticVolume gt =
+        p3d::eval::downsample_volume({f.gt.distance, f.gt.semantic3d, f.gt.instance3d}, factor);
+    const torch::Tensor mask = p3d::eval::downsample_mask(f.gt.frustum_mask, factor);
+    const p3d::eval::PanopticVolume pred = p3d::eval::read_prediction_for_evaluation(path, format, grid, factor);
+    const p3d::eval::ImageResult r = p3d::eval::evaluate_image(gt, &pred, mask, options, "bench");
+    prq = p3d::eval::summarize(r.stats, options).prq;
+  }
+  state.counters["prq"] = prq;
+  if (format == p3d::eval::PredictionFormat::kPly) {
+    state.counters["mesh_vertices"] = static_cast<double>(files.mesh_vertices);
+    state.counters["mesh_faces"] = static_cast<double>(files.mesh_faces);
+  }
+}
+
+void BM_VoxelProtocolImage(benchmark::State& state) { run_protocol(state, p3d::eval::PredictionFormat::kNpz); }
+BENCHMARK(BM_VoxelProtocolImage)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+void BM_MeshProtocolImage(benchmark::State& state) { run_protocol(state, p3d::eval::PredictionFormat::kPly); }
+BENCHMARK(BM_MeshProtocolImage)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// The alternative the 6 cm mesh protocol does not take: voxelizing the mesh directly on the 6 cm
+// grid (against the same downsampled ground truth). Its prq counter, set beside
+// BM_MeshProtocolImage/2's, shows what the block rule buys: the same rule on both sides.
+void BM_MeshDirectAt6cmImage(benchmark::State& state) {
+  const Fixture& f = fixture();
+  const ProtocolFiles& files = protocol_files();
+  const p3d::geometry::FrustumGrid coarse = p3d::geometry::FrustumGrid(files.grid).downsampled(2);
+  const auto options = p3d::eval::PanopticQualityOptions::for_dataset("front3d");
+  const auto& d = coarse.grid_dims();
+  double prq = 0;
+  for (auto _ : state) {
+    const p3d::eval::PanopticVolume gt =
+        p3d::eval::downsample_volume({f.gt.distance, f.gt.semantic3d, f.gt.instance3d}, 2);
+    const torch::Tensor mask = p3d::eval::downsample_mask(f.gt.frustum_mask, 2);
+    p3d::geometry::VoxelizedMesh v = p3d::geometry::voxelize_mesh(p3d::io::read_ply(files.ply), coarse);
+    const p3d::eval::PanopticVolume pred{torch::from_blob(v.distance.data(), {d[0], d[1], d[2]}, torch::kFloat32),
+                                         torch::from_blob(v.semantic.data(), {d[0], d[1], d[2]}, torch::kInt32),
+                                         torch::from_blob(v.instance.data(), {d[0], d[1], d[2]}, torch::kInt32)};
+    prq = p3d::eval::summarize(p3d::eval::evaluate_image(gt, &pred, mask, options, "bench").stats, options).prq;
+  }
+  state.counters["prq"] = prq;
+}
+BENCHMARK(BM_MeshDirectAt6cmImage)->Unit(benchmark::kMillisecond)->UseRealTime();
 
 }  // namespace
 
