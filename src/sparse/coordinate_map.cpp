@@ -4,6 +4,9 @@
 #include <ATen/Parallel.h>
 
 #include <algorithm>
+#include <new>
+
+#include "core/large_tensor.h"
 
 namespace p3d::sparse {
 
@@ -93,19 +96,80 @@ Deduplicated dedup_checked(const at::Tensor& c, int64_t stride) {
   return {set, inverse};
 }
 
+// Packed keys of a set in increasing order and the row of each.
+struct SortedKeys {
+  std::vector<uint64_t> key;
+  std::vector<int32_t> row;
+};
+
+// LSD radix sort of (key, row) on 16-bit digits; digits equal in every key (the batch field of
+// one batch item, say) cost no pass.
+void radix_sort(std::vector<uint64_t>& key, std::vector<int32_t>& row) {
+  const size_t n = key.size();
+  std::vector<uint64_t> key2(n);
+  std::vector<int32_t> row2(n);
+  std::vector<size_t> count(size_t{1} << 16);
+  for (int shift = 0; shift < 64; shift += 16) {
+    std::fill(count.begin(), count.end(), 0);
+    for (size_t i = 0; i < n; ++i) ++count[(key[i] >> shift) & 0xffff];
+    if (count[(key[0] >> shift) & 0xffff] == n) continue;
+    size_t sum = 0;
+    for (size_t& c : count) {
+      const size_t c0 = c;
+      c = sum;
+      sum += c0;
+    }
+    for (size_t i = 0; i < n; ++i) {
+      const size_t pos = count[(key[i] >> shift) & 0xffff]++;
+      key2[pos] = key[i];
+      row2[pos] = row[i];
+    }
+    key.swap(key2);
+    row.swap(row2);
+  }
+}
+
+SortedKeys sorted_keys(const CoordinateSet& set) {
+  const int64_t n = set.size();
+  const int32_t* c = set.coords.data_ptr<int32_t>();
+  SortedKeys s;
+  s.key.resize(static_cast<size_t>(n));
+  s.row.resize(static_cast<size_t>(n));
+  at::parallel_for(0, n, 1 << 14, [&](int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) {
+      s.key[i] = pack_coord(c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]);
+      s.row[i] = static_cast<int32_t>(i);
+    }
+  });
+  // Sets made from dense masks (nonzero) come sorted already.
+  if (n > 1 && !std::is_sorted(s.key.begin(), s.key.end())) radix_sort(s.key, s.row);
+  return s;
+}
+
+// Whether the coordinate of `key` moved by d stays inside [kMinCoord, kMaxCoord] on every axis.
+bool shift_in_range(uint64_t key, const int64_t (&d)[3]) {
+  for (int a = 0; a < 3; ++a) {
+    const int64_t field = static_cast<int64_t>((key >> (32 - 16 * a)) & 0xffff) + d[a];
+    if (field < 0 || field > 0xffff) return false;
+  }
+  return true;
+}
+
 }  // namespace
 
 int64_t CoordHash::build(const int32_t* coords, int64_t n) {
+  TORCH_CHECK(n < (int64_t{1} << 31), "sparse: too many coordinates for int32 rows: ", n);
+  static_assert(sizeof(Slot) == 16, "a slot is one 64-bit key and one 32-bit row, padded");
   capacity_ = 16;
   while (capacity_ < static_cast<uint64_t>(2 * n)) capacity_ <<= 1;
   mask_ = capacity_ - 1;
-  keys_.reset(new std::atomic<uint64_t>[capacity_]);
-  vals_.reset(new std::atomic<int32_t>[capacity_]);
-  TORCH_CHECK(n < (int64_t{1} << 31), "sparse: too many coordinates for int32 rows: ", n);
+  storage_ = p3d::empty_large({static_cast<int64_t>(capacity_ * sizeof(Slot))}, at::kByte);
+  slots_ = reinterpret_cast<Slot*>(storage_.data_ptr<uint8_t>());
   at::parallel_for(0, static_cast<int64_t>(capacity_), 1 << 16, [&](int64_t b, int64_t e) {
     for (int64_t s = b; s < e; ++s) {
-      keys_[s].store(kEmpty, std::memory_order_relaxed);
-      vals_[s].store(INT32_MAX, std::memory_order_relaxed);
+      Slot* slot = new (&slots_[s]) Slot;
+      slot->key.store(kEmpty, std::memory_order_relaxed);
+      slot->row.store(INT32_MAX, std::memory_order_relaxed);
     }
   });
   std::atomic<int64_t> distinct{0};
@@ -116,17 +180,18 @@ int64_t CoordHash::build(const int32_t* coords, int64_t n) {
       const uint64_t key = pack_coord(c[0], c[1], c[2], c[3]);
       uint64_t slot = mix(key) & mask_;
       while (true) {
-        uint64_t cur = keys_[slot].load(std::memory_order_relaxed);
+        Slot& s = slots_[slot];
+        uint64_t cur = s.key.load(std::memory_order_relaxed);
         if (cur == kEmpty) {
-          if (keys_[slot].compare_exchange_strong(cur, key)) {
+          if (s.key.compare_exchange_strong(cur, key)) {
             ++local;
             cur = key;
           }
         }
         if (cur == key) {
-          int32_t v = vals_[slot].load(std::memory_order_relaxed);
+          int32_t v = s.row.load(std::memory_order_relaxed);
           const int32_t row = static_cast<int32_t>(i);
-          while (row < v && !vals_[slot].compare_exchange_weak(v, row)) {
+          while (row < v && !s.row.compare_exchange_weak(v, row)) {
           }
           break;
         }
@@ -165,7 +230,7 @@ std::vector<std::array<int32_t, 3>> kernel_offsets(int64_t kernel_size) {
 
 int64_t KernelMap::memory_bytes() const {
   auto bytes = [](const at::Tensor& t) { return t.defined() ? t.numel() * t.element_size() : 0; };
-  return bytes(nbr) + bytes(rev) + bytes(in_idx) + bytes(out_idx);
+  return bytes(nbr) + bytes(rev);
 }
 
 KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
@@ -177,20 +242,40 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   map->n_in = in.size();
   map->n_out = out.size();
   const int64_t n_in = map->n_in, n_out = map->n_out;
-  map->nbr = at::empty({K, n_out}, at::kInt);
+  map->nbr = p3d::empty_large({K, n_out}, at::kInt);
   int32_t* nbr = map->nbr.data_ptr<int32_t>();
-  const int32_t* oc = out.coords.data_ptr<int32_t>();
   const int64_t s = step * sign;
   // Same set and an odd kernel: offsets k and K-1-k are opposite, so nbr[k, j] = i implies
-  // nbr[K-1-k, i] = j and the centre is the identity; only the first half needs hash lookups.
+  // nbr[K-1-k, i] = j and the centre is the identity; only the first half needs lookups.
   const bool symmetric = in.id == out.id && kernel_size % 2 == 1;
   const int64_t looked_up = symmetric ? K / 2 : K;
-  at::parallel_for(0, n_out, 2048, [&](int64_t b, int64_t e) {
-    for (int64_t j = b; j < e; ++j) {
-      const int32_t* c = oc + 4 * j;
-      for (int64_t k = 0; k < looked_up; ++k) {
-        const auto& o = offsets[k];
-        nbr[k * n_out + j] = in.hash.find(c[0], c[1] + o[0] * s, c[2] + o[1] * s, c[3] + o[2] * s);
+  // Neighbours by merging sorted packed keys instead of hashing: for a fixed offset the packed
+  // keys of out + offset are in the same order as those of out (packing is monotone while no
+  // field leaves its range, and such queries are skipped), so each offset is one sequential
+  // sweep over both sorted sets. Hash lookups cost a cache miss each once the table outgrows
+  // the caches (a 1M-voxel map took 4.4x as long per voxel as a 100k one); the sweeps do not.
+  const SortedKeys in_keys = sorted_keys(in);
+  const SortedKeys out_keys = in.id == out.id ? SortedKeys{} : sorted_keys(out);
+  const SortedKeys& q = in.id == out.id ? in_keys : out_keys;
+  at::parallel_for(0, n_out, 4096, [&](int64_t b, int64_t e) {
+    for (int64_t k = 0; k < looked_up; ++k) {
+      const int64_t d[3] = {offsets[k][0] * s, offsets[k][1] * s, offsets[k][2] * s};
+      const int64_t delta = (d[0] << 32) + (d[1] << 16) + d[2];
+      int32_t* row = nbr + k * n_out;
+      // First input key that can match a query of this chunk: every in-range target is at least
+      // this one (targets grow with the keys; a negative sum only comes from a skipped query).
+      const int64_t first = std::max<int64_t>(0, static_cast<int64_t>(q.key[b]) + delta);
+      int64_t i = std::lower_bound(in_keys.key.begin(), in_keys.key.end(), static_cast<uint64_t>(first)) -
+                  in_keys.key.begin();
+      for (int64_t t = b; t < e; ++t) {
+        const uint64_t key = q.key[t];
+        if (!shift_in_range(key, d)) {
+          row[q.row[t]] = -1;
+          continue;
+        }
+        const uint64_t target = static_cast<uint64_t>(static_cast<int64_t>(key) + delta);
+        while (i < n_in && in_keys.key[i] < target) ++i;
+        row[q.row[t]] = i < n_in && in_keys.key[i] == target ? in_keys.row[i] : -1;
       }
     }
   });
@@ -225,28 +310,19 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   map->pair_begin.assign(static_cast<size_t>(K + 1), 0);
   for (int64_t k = 0; k < K; ++k) map->pair_begin[k + 1] = map->pair_begin[k] + counts[k];
   map->identity.assign(ident.begin(), ident.end());
-  const int64_t P = map->pair_begin.back();
-  map->in_idx = at::empty({P}, at::kInt);
-  map->out_idx = at::empty({P}, at::kInt);
-  // In the symmetric case rev[k] = nbr[K-1-k]: copied instead of scattered below.
-  const bool symmetric_rev = symmetric;
-  map->rev = symmetric_rev ? map->nbr.flip(0).contiguous() : at::full({K, n_in}, -1, at::kInt);
-  int32_t* ii = map->in_idx.data_ptr<int32_t>();
-  int32_t* oi = map->out_idx.data_ptr<int32_t>();
-  int32_t* rev = map->rev.data_ptr<int32_t>();
-  at::parallel_for(0, K, 1, [&](int64_t b, int64_t e) {
-    for (int64_t k = b; k < e; ++k) {
-      int64_t t = map->pair_begin[k];
-      for (int64_t j = 0; j < n_out; ++j) {
-        const int32_t v = nbr[k * n_out + j];
-        if (v < 0) continue;
-        ii[t] = v;
-        oi[t] = static_cast<int32_t>(j);
-        if (!symmetric_rev) rev[k * n_in + v] = static_cast<int32_t>(j);
-        ++t;
-      }
-    }
-  });
+  map->symmetric = symmetric;
+  if (!symmetric) {
+    // Per offset an input feeds at most one output, so the rows of one offset never collide.
+    map->rev = p3d::full_large({K, n_in}, -1, at::kInt);
+    int32_t* rev = map->rev.data_ptr<int32_t>();
+    at::parallel_for(0, K, 1, [&](int64_t b, int64_t e) {
+      for (int64_t k = b; k < e; ++k)
+        for (int64_t j = 0; j < n_out; ++j) {
+          const int32_t v = nbr[k * n_out + j];
+          if (v >= 0) rev[k * n_in + v] = static_cast<int32_t>(j);
+        }
+    });
+  }
   return map;
 }
 

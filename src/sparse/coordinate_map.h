@@ -32,34 +32,46 @@ inline uint64_t pack_coord(int64_t b, int64_t x, int64_t y, int64_t z) {
 
 /// Open-addressing hash table (linear probing, power-of-two capacity >= 2 n) from packed
 /// coordinates to row indices. Built in parallel (at::parallel_for, lock-free CAS inserts); after
-/// build() it is read-only and safe to query from many threads.
+/// build() it is read-only and safe to query from many threads. A slot holds key and row side by
+/// side (16 bytes), so a lookup touches one cache line.
 class CoordHash {
  public:
   static constexpr uint64_t kEmpty = ~0ull;
+
+  CoordHash() = default;
+  CoordHash(const CoordHash&) = delete;
+  CoordHash& operator=(const CoordHash&) = delete;
 
   /// Inserts the n rows of `coords` ([n, 4] int32, row-major). When a coordinate occurs several
   /// times its value is the smallest row index. Returns the number of distinct coordinates.
   int64_t build(const int32_t* coords, int64_t n);
   /// Row index of (b, x, y, z), or -1. Out-of-range coordinates are simply absent.
   int32_t find(int64_t b, int64_t x, int64_t y, int64_t z) const {
-    if (x < kMinCoord || x > kMaxCoord || y < kMinCoord || y > kMaxCoord || z < kMinCoord ||
-        z > kMaxCoord)
-      return -1;
+    if (!in_range(x, y, z)) return -1;
     return find_key(pack_coord(b, x, y, z));
   }
   int32_t find_key(uint64_t key) const {
     uint64_t slot = mix(key) & mask_;
     while (true) {
-      const uint64_t k = keys_[slot].load(std::memory_order_relaxed);
-      if (k == key) return vals_[slot].load(std::memory_order_relaxed);
+      const Slot& s = slots_[slot];
+      const uint64_t k = s.key.load(std::memory_order_relaxed);
+      if (k == key) return s.row.load(std::memory_order_relaxed);
       if (k == kEmpty) return -1;
       slot = (slot + 1) & mask_;
     }
   }
   /// Bytes held by the table.
-  int64_t memory_bytes() const { return static_cast<int64_t>(capacity_) * 12; }
+  int64_t memory_bytes() const { return static_cast<int64_t>(capacity_ * sizeof(Slot)); }
 
  private:
+  struct Slot {
+    std::atomic<uint64_t> key;
+    std::atomic<int32_t> row;
+  };
+  static bool in_range(int64_t x, int64_t y, int64_t z) {
+    return x >= kMinCoord && x <= kMaxCoord && y >= kMinCoord && y <= kMaxCoord &&
+           z >= kMinCoord && z <= kMaxCoord;
+  }
   // splitmix64 of the key without its two lowest z bits, which are kept: runs of 4 voxels along
   // z land in consecutive slots, so the z-neighbour lookups of a kernel map share cache lines.
   static uint64_t mix(uint64_t key) {
@@ -71,8 +83,8 @@ class CoordHash {
     k ^= k >> 31;
     return (k << 2) | (key & 3);
   }
-  std::unique_ptr<std::atomic<uint64_t>[]> keys_;
-  std::unique_ptr<std::atomic<int32_t>[]> vals_;
+  at::Tensor storage_;  // the slots' bytes (huge-page backed when large)
+  Slot* slots_ = nullptr;
   uint64_t capacity_ = 0;
   uint64_t mask_ = 0;
 };
@@ -108,22 +120,26 @@ Deduplicated deduplicate_coordinates(const at::Tensor& coords, int64_t stride);
 std::vector<std::array<int32_t, 3>> kernel_offsets(int64_t kernel_size);
 
 /// Kernel map: for each kernel offset k and each output row j, the input row nbr[k, j] whose
-/// coordinate is out_coord[j] + sign * offset_k * step (or -1). Also stored as per-offset pair
-/// lists (in_idx/out_idx, offset k's pairs at [pair_begin[k], pair_begin[k+1])) and the reverse
-/// table rev[k, i] = output row fed by input i through offset k (or -1).
-/// For every offset an input feeds at most one output and an output reads at most one input, so
-/// per-offset scatters never collide.
+/// coordinate is out_coord[j] + sign * offset_k * step (or -1), and the reverse table
+/// rev[k, i] = output row fed by input i through offset k (or -1). For every offset an input feeds
+/// at most one output and an output reads at most one input, so per-offset scatters never collide.
+/// A map of a set onto itself with an odd kernel is symmetric: offsets k and K-1-k are opposite,
+/// so rev[k] = nbr[K-1-k] and rev is not stored (reverse_row() reads nbr).
 struct KernelMap {
   int64_t kernel_volume = 0;
   int64_t n_in = 0;
   int64_t n_out = 0;
-  at::Tensor nbr;         ///< [K, n_out] int32
-  at::Tensor rev;         ///< [K, n_in] int32
-  at::Tensor in_idx;      ///< [P] int32
-  at::Tensor out_idx;     ///< [P] int32
-  std::vector<int64_t> pair_begin;  ///< K + 1 entries
+  bool symmetric = false;
+  at::Tensor nbr;  ///< [K, n_out] int32
+  at::Tensor rev;  ///< [K, n_in] int32; undefined when symmetric
+  std::vector<int64_t> pair_begin;  ///< K + 1 entries: offset k has pair_begin[k+1] - pair_begin[k] pairs
   std::vector<bool> identity;       ///< offset k maps row j to row j for all j (n_in == n_out)
   int64_t pairs() const { return pair_begin.empty() ? 0 : pair_begin.back(); }
+  /// nbr[k] ([n_out] entries) and rev[k] ([n_in] entries).
+  const int32_t* neighbour_row(int64_t k) const { return nbr.data_ptr<int32_t>() + k * n_out; }
+  const int32_t* reverse_row(int64_t k) const {
+    return symmetric ? neighbour_row(kernel_volume - 1 - k) : rev.data_ptr<int32_t>() + k * n_in;
+  }
   int64_t memory_bytes() const;
 };
 using KernelMapPtr = std::shared_ptr<const KernelMap>;
