@@ -77,6 +77,13 @@ add_custom_command(OUTPUT ${P3D_VIEWER_ASSETS}
   DEPENDS ${P3D_VIEWER_INPUTS}
   COMMENT "Embedding the viewer assets")
 
+# The AVX-512 kernels of the sparse convolution get their own flags; the library calls them only
+# after a run-time CPU check (sparse/ops.h avx512_conv_available) and uses BLAS GEMMs otherwise.
+if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64" AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
+  set_source_files_properties(${CMAKE_SOURCE_DIR}/src/sparse/conv_kernels_avx512.cpp
+                              PROPERTIES COMPILE_OPTIONS "-mavx512f")
+endif()
+
 add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS})
 p3d_base_link(panoptic3d_lib)
 target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS})

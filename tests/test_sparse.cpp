@@ -162,27 +162,44 @@ struct ConvCase {
   int64_t stride;
   at::ScalarType dtype;
   ConvAlgorithm algorithm;
+  ConvBackend backend;
 };
+
+std::string algorithm_name(ConvAlgorithm a, ConvBackend b) {
+  return std::string(a == ConvAlgorithm::kFused ? "Fused" : "PerOffset") +
+         (b == ConvBackend::kBlas ? "Blas" : "Avx512");
+}
 
 std::string case_name(const ::testing::TestParamInfo<ConvCase>& info) {
   const ConvCase& c = info.param;
   return "k" + std::to_string(c.kernel) + "s" + std::to_string(c.stride) +
-         (c.dtype == at::kDouble ? "Double" : "Float") +
-         (c.algorithm == ConvAlgorithm::kFused ? "Fused" : "PerOffset");
+         (c.dtype == at::kDouble ? "Double" : "Float") + algorithm_name(c.algorithm, c.backend);
 }
+
+constexpr ConvAlgorithm kAlgorithms[] = {ConvAlgorithm::kFused, ConvAlgorithm::kPerOffset};
+constexpr ConvBackend kBackends[] = {ConvBackend::kBlas, ConvBackend::kAvx512};
 
 std::vector<ConvCase> conv_cases(std::vector<int64_t> kernels, std::vector<int64_t> strides) {
   std::vector<ConvCase> out;
   for (int64_t k : kernels)
     for (int64_t s : strides)
       for (auto t : {at::kFloat, at::kDouble})
-        for (auto a : {ConvAlgorithm::kFused, ConvAlgorithm::kPerOffset}) out.push_back({k, s, t, a});
+        for (auto a : kAlgorithms)
+          for (auto b : kBackends) out.push_back({k, s, t, a, b});
   return out;
 }
 
+// The AVX-512 cases run only where the CPU has it (and say so when skipped).
+#define SKIP_WITHOUT_BACKEND(b)                                      \
+  if ((b) == ConvBackend::kAvx512 && !avx512_conv_available())      \
+  GTEST_SKIP() << "no AVX-512 on this CPU: the BLAS backend is what runs here"
+
 class SparseConv : public TestWithParam<ConvCase> {
  protected:
-  void SetUp() override { at::manual_seed(0); }
+  void SetUp() override {
+    at::manual_seed(0);
+    SKIP_WITHOUT_BACKEND(GetParam().backend);
+  }
 };
 
 // conv3d on several overlapping batch items with negative coordinates, against dense conv3d
@@ -194,7 +211,7 @@ TEST_P(SparseConv, MatchesDenseConv3d) {
   at::Tensor w = at::randn({4, 5, p.kernel, p.kernel, p.kernel}, opts(p.dtype));
   at::Tensor bias = at::randn({4}, opts(p.dtype));
   SparseTensor y = conv3d(x, weight_from_dense(w), bias,
-                          ConvOptions(p.kernel).stride(p.stride).algorithm(p.algorithm));
+                          ConvOptions(p.kernel).stride(p.stride).algorithm(p.algorithm).backend(p.backend));
   EXPECT_EQ(y.stride(), p.stride);
   at::Tensor dense = at::conv3d(to_dense(x, B, {D, D, D}, {origin, origin, origin}), w, bias,
                                 p.stride, (p.kernel - 1) / 2);
@@ -214,7 +231,10 @@ INSTANTIATE_TEST_SUITE_P(KernelsStrides, SparseConv,
 
 class SparseConvTranspose : public TestWithParam<ConvCase> {
  protected:
-  void SetUp() override { at::manual_seed(0); }
+  void SetUp() override {
+    at::manual_seed(0);
+    SKIP_WITHOUT_BACKEND(GetParam().backend);
+  }
 };
 
 // Transposed conv from a stride-2 set back onto the finer set it came from.
@@ -225,7 +245,7 @@ TEST_P(SparseConvTranspose, OntoParentMatchesDense) {
   SparseTensor coarse = max_pool3d(x, 2, 2);  // any stride-2 op: its set's parent is x's set
   at::Tensor w = at::randn({3, 4, k, k, k}, opts(p.dtype));
   SparseTensor y = conv_transpose3d(coarse, weight_from_dense_transposed(w), {},
-                                    ConvOptions(k).stride(2).algorithm(p.algorithm));
+                                    ConvOptions(k).stride(2).algorithm(p.algorithm).backend(p.backend));
   EXPECT_EQ(y.coordinate_set()->id, x.coordinate_set()->id);
   const int64_t n = G / 2 + 1;
   at::Tensor dense = at::conv_transpose3d(
@@ -242,7 +262,7 @@ TEST_P(SparseConvTranspose, GenerativeEqualsDenseEverywhere) {
   at::Tensor w = at::randn({3, 2, k, k, k}, opts(p.dtype));
   at::Tensor bias = at::randn({2}, opts(p.dtype));
   SparseTensor y = generative_conv_transpose3d(x, weight_from_dense_transposed(w), bias,
-                                               ConvOptions(k).stride(2).algorithm(p.algorithm));
+                                               ConvOptions(k).stride(2).algorithm(p.algorithm).backend(p.backend));
   EXPECT_EQ(y.stride(), 1);
   at::Tensor dense =
       at::conv_transpose3d(to_dense(x, B, {n, n, n}), w, {}, 2, 0);  // full support
@@ -440,13 +460,16 @@ TEST_F(SparseEdge, GridBorderMatchesZeroPadding) {
 
 // ---------------------------------------------------------------------------------------------
 
-class SparseGrad : public TestWithParam<ConvAlgorithm> {
+class SparseGrad : public TestWithParam<std::pair<ConvAlgorithm, ConvBackend>> {
  protected:
-  void SetUp() override { at::manual_seed(0); }
+  void SetUp() override {
+    at::manual_seed(0);
+    SKIP_WITHOUT_BACKEND(GetParam().second);
+  }
 };
 
 TEST_P(SparseGrad, ConvolutionsMatchFiniteDifferences) {
-  const ConvAlgorithm algo = GetParam();
+  const auto [algo, backend] = GetParam();
   SparseTensor x = random_sparse(2, 4, 0.35, 2, at::kDouble);
   at::Tensor f = x.features().clone().requires_grad_(true);
   struct Layer {
@@ -460,7 +483,7 @@ TEST_P(SparseGrad, ConvolutionsMatchFiniteDifferences) {
     SparseTensor coarse = max_pool3d(x, 2, 2);
     at::Tensor fc = coarse.features().detach().clone().requires_grad_(true);
     auto run = [&](const at::Tensor& feat) {
-      const ConvOptions o = ConvOptions(l.k).stride(l.s).algorithm(algo);
+      const ConvOptions o = ConvOptions(l.k).stride(l.s).algorithm(algo).backend(backend);
       if (l.kind == 0) return conv3d(x.with_features(feat), w, {}, o).features();
       if (l.kind == 1) return conv_transpose3d(coarse.with_features(feat), w, {}, o).features();
       return generative_conv_transpose3d(coarse.with_features(feat), w, {}, o).features();
@@ -471,12 +494,164 @@ TEST_P(SparseGrad, ConvolutionsMatchFiniteDifferences) {
   }
 }
 
-INSTANTIATE_TEST_SUITE_P(Algorithms, SparseGrad,
-                         ::testing::Values(ConvAlgorithm::kFused, ConvAlgorithm::kPerOffset),
-                         [](const ::testing::TestParamInfo<ConvAlgorithm>& i) {
-                           return std::string(i.param == ConvAlgorithm::kFused ? "Fused"
-                                                                               : "PerOffset");
+std::vector<std::pair<ConvAlgorithm, ConvBackend>> algorithm_cases() {
+  std::vector<std::pair<ConvAlgorithm, ConvBackend>> out;
+  for (auto a : kAlgorithms)
+    for (auto b : kBackends) out.push_back({a, b});
+  return out;
+}
+
+INSTANTIATE_TEST_SUITE_P(Algorithms, SparseGrad, ::testing::ValuesIn(algorithm_cases()),
+                         [](const ::testing::TestParamInfo<std::pair<ConvAlgorithm, ConvBackend>>& i) {
+                           return algorithm_name(i.param.first, i.param.second);
                          });
+
+
+// ---------------------------------------------------------------------------------------------
+// The feature kernels over channel counts that exercise every tile shape (several column blocks,
+// partial vectors, channel tails of the weight-gradient tiles), forward and both gradients,
+// against dense conv3d and its autograd on the densified grid.
+
+class SparseConvChannels : public TestWithParam<ConvCase> {
+ protected:
+  void SetUp() override {
+    at::manual_seed(0);
+    SKIP_WITHOUT_BACKEND(GetParam().backend);
+  }
+};
+
+TEST_P(SparseConvChannels, ForwardAndGradientsMatchDense) {
+  const ConvCase p = GetParam();
+  const int64_t G = 7, D = G + 2, origin = -2, B = 2, k = p.kernel, pad = (k - 1) / 2;
+  struct Channels {
+    int64_t in, out;
+  };
+  for (Channels ch : {Channels{1, 1}, Channels{13, 17}, Channels{40, 33}, Channels{16, 70},
+                      Channels{9, 130}, Channels{32, 32}}) {
+    SCOPED_TRACE(std::to_string(ch.in) + " -> " + std::to_string(ch.out));
+    SparseTensor x = random_sparse(B, G, 0.35, ch.in, p.dtype, origin);
+    at::Tensor f = x.features().clone().requires_grad_(true);
+    at::Tensor w = at::randn({ch.out, ch.in, k, k, k}, opts(p.dtype)).requires_grad_(true);
+    at::Tensor bias = at::randn({ch.out}, opts(p.dtype)).requires_grad_(true);
+    const ConvOptions o = ConvOptions(k).stride(p.stride).algorithm(p.algorithm).backend(p.backend);
+    SparseTensor y = conv3d(x.with_features(f), weight_from_dense(w), bias, o);
+    at::Tensor dense = at::conv3d(to_dense(x.with_features(f), B, {D, D, D}, {origin, origin, origin}),
+                                  w, bias, p.stride, pad);
+    at::Tensor ref = dense_at_sites(dense, y, origin, p.stride);
+    EXPECT_LT(rel_error(y.features(), ref), tolerance(p.dtype));
+    at::Tensor r = at::randn(ref.sizes(), opts(p.dtype));
+    const auto ours = torch::autograd::grad({(y.features() * r).sum()}, {f, w, bias});
+    const auto theirs = torch::autograd::grad({(ref * r).sum()}, {f, w, bias});
+    EXPECT_LT(rel_error(ours[0], theirs[0]), tolerance(p.dtype)) << "input gradient";
+    EXPECT_LT(rel_error(ours[1], theirs[1]), tolerance(p.dtype)) << "weight gradient";
+    EXPECT_LT(rel_error(ours[2], theirs[2]), tolerance(p.dtype)) << "bias gradient";
+  }
+}
+
+INSTANTIATE_TEST_SUITE_P(Tiles, SparseConvChannels, ::testing::ValuesIn(conv_cases({3}, {1, 2})),
+                         case_name);
+
+// Both backends and formulations give the same values (up to summation order) on one map, and
+// the same values again when run twice (the weight gradient's per-thread partial sums).
+TEST_F(SparseOps, BackendsAgreeAndRepeat) {
+  if (!avx512_conv_available()) GTEST_SKIP() << "no AVX-512 on this CPU";
+  SparseTensor x = random_sparse(2, 10, 0.4, 24, at::kFloat);
+  at::Tensor w = at::randn({27, 24, 40}) * 0.2;
+  KernelMapPtr map = x.manager()->kernel_map(x.coordinate_set(), x.coordinate_set(), 3, false);
+  auto run = [&](ConvAlgorithm a, ConvBackend b) {
+    at::Tensor f = x.features().clone().requires_grad_(true);
+    at::Tensor wg = w.clone().requires_grad_(true);
+    at::Tensor y = conv_features(f, wg, map, a, b);
+    y.backward(at::ones_like(y));
+    return std::vector<at::Tensor>{y.detach(), f.grad(), wg.grad()};
+  };
+  const auto ref = run(ConvAlgorithm::kPerOffset, ConvBackend::kBlas);
+  for (auto a : kAlgorithms)
+    for (auto b : kBackends) {
+      SCOPED_TRACE(algorithm_name(a, b));
+      const auto out = run(a, b);
+      for (size_t i = 0; i < 3; ++i) EXPECT_LT(rel_error(out[i], ref[i]), 1e-5) << i;
+      const auto again = run(a, b);
+      for (size_t i = 0; i < 3; ++i) EXPECT_TRUE(again[i].equal(out[i])) << i;
+    }
+}
+
+// A set's map onto itself with an odd kernel stores no reverse table (rev[k] = nbr[K-1-k]);
+// other maps do. Both reverse rows invert the neighbour rows.
+TEST_F(SparseOps, ReverseRowsInvertTheNeighbourRows) {
+  SparseTensor x = random_sparse(2, 8, 0.3, 1, at::kFloat);
+  auto check = [](const KernelMap& m) {
+    for (int64_t k = 0; k < m.kernel_volume; ++k) {
+      std::vector<int32_t> rev(static_cast<size_t>(m.n_in), -1);
+      for (int64_t j = 0; j < m.n_out; ++j)
+        if (m.neighbour_row(k)[j] >= 0) rev[m.neighbour_row(k)[j]] = static_cast<int32_t>(j);
+      for (int64_t i = 0; i < m.n_in; ++i) ASSERT_EQ(m.reverse_row(k)[i], rev[i]) << k << " " << i;
+    }
+  };
+  KernelMapPtr same = x.manager()->kernel_map(x.coordinate_set(), x.coordinate_set(), 3, false);
+  EXPECT_TRUE(same->symmetric);
+  EXPECT_FALSE(same->rev.defined());
+  EXPECT_EQ(same->memory_bytes(), 27 * x.size() * 4);
+  check(*same);
+  CoordinateSetPtr coarse = x.manager()->downsample(x.coordinate_set(), 2);
+  KernelMapPtr down = x.manager()->kernel_map(x.coordinate_set(), coarse, 3, false);
+  EXPECT_FALSE(down->symmetric);
+  EXPECT_TRUE(down->rev.defined());
+  check(*down);
+  KernelMapPtr up = x.manager()->kernel_map(coarse, x.coordinate_set(), 2, true);
+  check(*up);
+}
+
+TEST_F(SparseOps, ForcedAvx512BackendSaysWhenUnavailable) {
+  SparseTensor x = random_sparse(1, 4, 0.5, 2, at::kFloat);
+  if (avx512_conv_available()) {
+    EXPECT_NO_THROW(conv3d(x, at::randn({27, 2, 2}), {}, ConvOptions(3).backend(ConvBackend::kAvx512)));
+    return;
+  }
+  try {
+    conv3d(x, at::randn({27, 2, 2}), {}, ConvOptions(3).backend(ConvBackend::kAvx512));
+    FAIL() << "no error without AVX-512";
+  } catch (const c10::Error& e) {
+    EXPECT_NE(std::string(e.what()).find("no AVX-512"), std::string::npos) << e.what();
+  }
+}
+
+// Kernel maps against direct hash lookups, on unsorted sets with several batch items and
+// coordinates at both ends of the range (where packed keys must not carry between fields).
+TEST_F(SparseOps, KernelMapsMatchHashLookups) {
+  std::vector<at::Tensor> parts;
+  for (int64_t corner : {kMinCoord, int64_t{-3}, kMaxCoord - 5}) {
+    at::Tensor c = (at::rand({2, 6, 6, 6}) < 0.4).nonzero();
+    c.slice(1, 1).add_(corner);
+    parts.push_back(c);
+  }
+  at::Tensor coords = at::cat(parts, 0);
+  coords = coords.index_select(0, at::randperm(coords.size(0)));  // not in scan order
+  SparseTensor x = SparseTensor::from_coordinates(coords, at::zeros({coords.size(0), 1}));
+  const CoordinateSet& in = *x.coordinate_set();
+  auto expect_map = [&](const CoordinateSet& from, const CoordinateSet& to, int64_t k, int64_t step, int sign) {
+    KernelMapPtr m = build_kernel_map(from, to, k, step, sign);
+    const auto offsets = kernel_offsets(k);
+    const int32_t* oc = to.coords.data_ptr<int32_t>();
+    int64_t found = 0;
+    for (size_t o = 0; o < offsets.size(); ++o)
+      for (int64_t j = 0; j < to.size(); ++j) {
+        const int32_t* c = oc + 4 * j;
+        const int32_t want = from.hash.find(c[0], c[1] + sign * offsets[o][0] * step,
+                                            c[2] + sign * offsets[o][1] * step, c[3] + sign * offsets[o][2] * step);
+        ASSERT_EQ(m->neighbour_row(static_cast<int64_t>(o))[j], want) << "offset " << o << " row " << j;
+        found += want >= 0;
+      }
+    EXPECT_EQ(m->pairs(), found);
+    EXPECT_GT(found, 0);
+  };
+  expect_map(in, in, 3, 1, 1);
+  expect_map(in, in, 2, 1, 1);
+  expect_map(in, in, 5, 1, -1);
+  CoordinateSetPtr coarse = downsample_coordinates(in, 2);
+  expect_map(in, *coarse, 3, 1, 1);
+  expect_map(*coarse, in, 4, 1, -1);
+}
 
 }  // namespace
 }  // namespace p3d::sparse

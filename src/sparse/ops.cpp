@@ -8,6 +8,9 @@
 #include <algorithm>
 #include <cstring>
 
+#include "core/large_tensor.h"
+#include "sparse/conv_kernels.h"
+
 namespace p3d::sparse {
 
 using torch::autograd::AutogradContext;
@@ -18,7 +21,8 @@ namespace {
 // The parts of a kernel map the feature kernels read; rebuilt from ctx->saved_data in backward.
 struct MapView {
   int64_t K = 0, n_in = 0, n_out = 0;
-  at::Tensor nbr, rev, in_idx, out_idx;
+  bool symmetric = false;
+  at::Tensor nbr, rev;  // rev undefined when symmetric
   std::vector<int64_t> begin;
   std::vector<int64_t> identity;
   int64_t pairs() const { return begin.back(); }
@@ -28,6 +32,17 @@ struct MapView {
     for (int64_t k = 0; k < K; ++k) m = std::max(m, begin[k + 1] - begin[k]);
     return m;
   }
+  int64_t rows(bool forward) const { return forward ? n_out : n_in; }
+  // The K table rows indexed by destination row: nbr (forward, output <- input) or the reverse
+  // table (input gradient, input <- output).
+  std::vector<const int32_t*> table(bool forward) const {
+    std::vector<const int32_t*> t(static_cast<size_t>(K));
+    const int32_t* n = nbr.data_ptr<int32_t>();
+    for (int64_t k = 0; k < K; ++k)
+      t[k] = forward ? n + k * n_out
+                     : symmetric ? n + (K - 1 - k) * n_out : rev.data_ptr<int32_t>() + k * n_in;
+    return t;
+  }
 };
 
 MapView view_of(const KernelMap& m) {
@@ -35,10 +50,9 @@ MapView view_of(const KernelMap& m) {
   v.K = m.kernel_volume;
   v.n_in = m.n_in;
   v.n_out = m.n_out;
+  v.symmetric = m.symmetric;
   v.nbr = m.nbr;
   v.rev = m.rev;
-  v.in_idx = m.in_idx;
-  v.out_idx = m.out_idx;
   v.begin = m.pair_begin;
   v.identity.assign(m.identity.begin(), m.identity.end());
   return v;
@@ -46,9 +60,8 @@ MapView view_of(const KernelMap& m) {
 
 void save_view(AutogradContext* ctx, const MapView& v) {
   ctx->saved_data["nbr"] = v.nbr;
-  ctx->saved_data["rev"] = v.rev;
-  ctx->saved_data["in_idx"] = v.in_idx;
-  ctx->saved_data["out_idx"] = v.out_idx;
+  if (!v.symmetric) ctx->saved_data["rev"] = v.rev;
+  ctx->saved_data["symmetric"] = v.symmetric;
   ctx->saved_data["begin"] = v.begin;
   ctx->saved_data["identity"] = v.identity;
   ctx->saved_data["K"] = v.K;
@@ -59,15 +72,31 @@ void save_view(AutogradContext* ctx, const MapView& v) {
 MapView load_view(AutogradContext* ctx) {
   MapView v;
   v.nbr = ctx->saved_data["nbr"].toTensor();
-  v.rev = ctx->saved_data["rev"].toTensor();
-  v.in_idx = ctx->saved_data["in_idx"].toTensor();
-  v.out_idx = ctx->saved_data["out_idx"].toTensor();
+  v.symmetric = ctx->saved_data["symmetric"].toBool();
+  if (!v.symmetric) v.rev = ctx->saved_data["rev"].toTensor();
   v.begin = ctx->saved_data["begin"].toIntVector();
   v.identity = ctx->saved_data["identity"].toIntVector();
   v.K = ctx->saved_data["K"].toInt();
   v.n_in = ctx->saved_data["n_in"].toInt();
   v.n_out = ctx->saved_data["n_out"].toInt();
   return v;
+}
+
+// [rows, cols] uninitialised, huge-page backed when large (sparse features reach hundreds of MiB).
+at::Tensor empty_features(int64_t rows, int64_t cols, const at::Tensor& like) {
+  return p3d::empty_large({rows, cols}, like.scalar_type());
+}
+
+// The pairs of offset k in destination order: src_idx[t] = table_k[dst_idx[t]] >= 0.
+int64_t compact_pairs(const int32_t* table_k, int64_t n_dst, int32_t* src_idx, int32_t* dst_idx) {
+  int64_t m = 0;
+  for (int64_t j = 0; j < n_dst; ++j) {
+    if (table_k[j] < 0) continue;
+    src_idx[m] = table_k[j];
+    dst_idx[m] = static_cast<int32_t>(j);
+    ++m;
+  }
+  return m;
 }
 
 // dst[t] = src[idx[t]] for t < n; rows of c values.
@@ -90,17 +119,17 @@ void scatter_add_rows(const T* src, int64_t c, const int32_t* idx, int64_t n, T*
   });
 }
 
-// A[r, k*c : (k+1)*c] = src[table[k, j0 + r]] (zeros where -1), for r < rows. CC > 0 fixes the
+// A[r, k*c : (k+1)*c] = src[table[k][j0 + r]] (zeros where -1), for r < rows. CC > 0 fixes the
 // row width at compile time so that the row copies are inlined vector moves.
 template <class T, int64_t CC = 0>
-void gather_neighbours_impl(const T* src, int64_t c_runtime, const int32_t* table, int64_t K,
-                            int64_t n, int64_t j0, int64_t rows, T* A) {
+void gather_neighbours_impl(const T* src, int64_t c_runtime, const int32_t* const* table,
+                            int64_t K, int64_t j0, int64_t rows, T* A) {
   const int64_t c = CC > 0 ? CC : c_runtime;
   at::parallel_for(0, rows, 256, [&](int64_t b, int64_t e) {
     for (int64_t r = b; r < e; ++r) {
       T* row = A + r * K * c;
       for (int64_t k = 0; k < K; ++k) {
-        const int32_t i = table[k * n + j0 + r];
+        const int32_t i = table[k][j0 + r];
         if (i >= 0)
           std::memcpy(row + k * c, src + static_cast<int64_t>(i) * c, sizeof(T) * c);
         else
@@ -111,84 +140,87 @@ void gather_neighbours_impl(const T* src, int64_t c_runtime, const int32_t* tabl
 }
 
 template <class T>
-void gather_neighbours(const T* src, int64_t c, const int32_t* table, int64_t K, int64_t n,
+void gather_neighbours(const T* src, int64_t c, const int32_t* const* table, int64_t K,
                        int64_t j0, int64_t rows, T* A) {
   switch (c) {
-    case 8: return gather_neighbours_impl<T, 8>(src, c, table, K, n, j0, rows, A);
-    case 16: return gather_neighbours_impl<T, 16>(src, c, table, K, n, j0, rows, A);
-    case 32: return gather_neighbours_impl<T, 32>(src, c, table, K, n, j0, rows, A);
-    case 64: return gather_neighbours_impl<T, 64>(src, c, table, K, n, j0, rows, A);
-    default: return gather_neighbours_impl<T>(src, c, table, K, n, j0, rows, A);
+    case 8: return gather_neighbours_impl<T, 8>(src, c, table, K, j0, rows, A);
+    case 16: return gather_neighbours_impl<T, 16>(src, c, table, K, j0, rows, A);
+    case 32: return gather_neighbours_impl<T, 32>(src, c, table, K, j0, rows, A);
+    case 64: return gather_neighbours_impl<T, 64>(src, c, table, K, j0, rows, A);
+    default: return gather_neighbours_impl<T>(src, c, table, K, j0, rows, A);
   }
 }
 
 // Rows per fused GEMM block: the gathered block stays around 2^19 elements (2 MiB in float).
 int64_t block_rows(int64_t width) { return std::max<int64_t>(128, (int64_t{1} << 19) / std::max<int64_t>(width, 1)); }
 
-// Fused only where most neighbours exist: below that, the zero rows cost more than the scatter.
-constexpr double kFusedMinFill = 0.55;
+// kAuto: fused only where most neighbours exist (fill = pairs / (K * rows)); below that the zero
+// rows cost more than the scatter. Measured on random sets of ~150k voxels, C = 16 and 32: with
+// BLAS the per-offset GEMMs win below ~0.55; the AVX-512 blocked per-offset kernel (no scatter
+// pass, output block in cache) wins up to ~0.85 and ties there.
+constexpr double kFusedMinFillBlas = 0.55;
+constexpr double kFusedMinFillAvx512 = 0.85;
 
-bool use_fused(ConvAlgorithm a, int64_t pairs, int64_t K, int64_t rows) {
+bool use_fused(ConvAlgorithm a, int64_t pairs, int64_t K, int64_t rows, bool avx512) {
   if (a == ConvAlgorithm::kFused) return true;
   if (a == ConvAlgorithm::kPerOffset) return false;
-  return rows > 0 && static_cast<double>(pairs) >= kFusedMinFill * static_cast<double>(K * rows);
+  const double min_fill = avx512 ? kFusedMinFillAvx512 : kFusedMinFillBlas;
+  return rows > 0 && static_cast<double>(pairs) >= min_fill * static_cast<double>(K * rows);
 }
 
-// out[n_dst, c_out] = sum_k src[table rows] W_k, where table is [K, n_dst] (nbr or rev) and the
-// pair lists give (src_idx, dst_idx); wk(k) returns the [c_in, c_out] matrix of offset k and
-// wflat the [K*c_in, c_out] stack.
+// BLAS backend. out[n_dst, c_out] = sum_k src[table_k rows] W_k with the destination-indexed
+// table of `forward` (MapView::table); wflat is the [K*c_in, c_out] stack of the W_k.
 at::Tensor apply_map(const at::Tensor& src, const at::Tensor& wflat, int64_t c_out,
                      const MapView& v, bool forward, bool fused) {
-  const int64_t K = v.K, c_in = src.size(1);
-  const int64_t n_dst = forward ? v.n_out : v.n_in;
-  const at::Tensor& table = forward ? v.nbr : v.rev;
-  const at::Tensor& src_idx = forward ? v.in_idx : v.out_idx;
-  const at::Tensor& dst_idx = forward ? v.out_idx : v.in_idx;
-  at::Tensor out;
+  const int64_t K = v.K, c_in = src.size(1), n_dst = v.rows(forward);
+  const std::vector<const int32_t*> table = v.table(forward);
+  at::Tensor out = empty_features(n_dst, c_out, src);
   if (fused) {
-    out = at::empty({n_dst, c_out}, src.options());
     const int64_t R = std::min<int64_t>(block_rows(K * c_in), std::max<int64_t>(n_dst, 1));
     at::Tensor buf = at::empty({R, K * c_in}, src.options());
     for (int64_t j0 = 0; j0 < n_dst; j0 += R) {
       const int64_t rows = std::min(R, n_dst - j0);
       AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_gather", [&] {
-        gather_neighbours(src.data_ptr<scalar_t>(), c_in, table.data_ptr<int32_t>(), K, n_dst, j0,
-                          rows, buf.data_ptr<scalar_t>());
+        gather_neighbours(src.data_ptr<scalar_t>(), c_in, table.data(), K, j0, rows,
+                          buf.data_ptr<scalar_t>());
       });
       at::Tensor o = out.narrow(0, j0, rows);
       at::mm_out(o, buf.narrow(0, 0, rows), wflat);
     }
     return out;
   }
-  out = at::zeros({n_dst, c_out}, src.options());
+  out.zero_();
   const int64_t max_pairs = v.max_pairs();
   at::Tensor g = at::empty({max_pairs, c_in}, src.options());
   at::Tensor p = at::empty({max_pairs, c_out}, src.options());
+  at::Tensor idx = at::empty({2, max_pairs}, at::kInt);
+  int32_t* src_idx = idx.data_ptr<int32_t>();
+  int32_t* dst_idx = src_idx + max_pairs;
   for (int64_t k = 0; k < K; ++k) {
-    const int64_t b = v.begin[k], n = v.begin[k + 1] - b;
+    const int64_t n = v.begin[k + 1] - v.begin[k];
     if (n == 0) continue;
     at::Tensor wk = wflat.narrow(0, k * c_in, c_in);
     if (v.identity[k]) {
       out.addmm_(src, wk);
       continue;
     }
+    TORCH_INTERNAL_ASSERT(compact_pairs(table[k], n_dst, src_idx, dst_idx) == n);
     at::Tensor gk = g.narrow(0, 0, n), pk = p.narrow(0, 0, n);
     AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_gather", [&] {
-      gather_rows(src.data_ptr<scalar_t>(), c_in, src_idx.data_ptr<int32_t>() + b, n,
-                  gk.data_ptr<scalar_t>());
+      gather_rows(src.data_ptr<scalar_t>(), c_in, src_idx, n, gk.data_ptr<scalar_t>());
     });
     at::mm_out(pk, gk, wk);
     AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_scatter", [&] {
-      scatter_add_rows(pk.data_ptr<scalar_t>(), c_out, dst_idx.data_ptr<int32_t>() + b, n,
-                       out.data_ptr<scalar_t>());
+      scatter_add_rows(pk.data_ptr<scalar_t>(), c_out, dst_idx, n, out.data_ptr<scalar_t>());
     });
   }
   return out;
 }
 
-// dW [K, c_in, c_out] = sum over pairs x[in]^T g[out], per offset.
+// BLAS backend. dW [K, c_in, c_out] = sum over pairs x[in]^T g[out], per offset.
 at::Tensor weight_grad(const at::Tensor& x, const at::Tensor& g, const MapView& v, bool fused) {
   const int64_t K = v.K, c_in = x.size(1), c_out = g.size(1);
+  const std::vector<const int32_t*> table = v.table(/*forward=*/true);
   at::Tensor dw = at::zeros({K * c_in, c_out}, x.options());
   if (fused) {
     const int64_t R = std::min<int64_t>(block_rows(K * c_in), std::max<int64_t>(v.n_out, 1));
@@ -196,8 +228,8 @@ at::Tensor weight_grad(const at::Tensor& x, const at::Tensor& g, const MapView& 
     for (int64_t j0 = 0; j0 < v.n_out; j0 += R) {
       const int64_t rows = std::min(R, v.n_out - j0);
       AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sparse_gather", [&] {
-        gather_neighbours(x.data_ptr<scalar_t>(), c_in, v.nbr.data_ptr<int32_t>(), K, v.n_out, j0,
-                          rows, buf.data_ptr<scalar_t>());
+        gather_neighbours(x.data_ptr<scalar_t>(), c_in, table.data(), K, j0, rows,
+                          buf.data_ptr<scalar_t>());
       });
       dw.addmm_(buf.narrow(0, 0, rows).t(), g.narrow(0, j0, rows));
     }
@@ -206,40 +238,112 @@ at::Tensor weight_grad(const at::Tensor& x, const at::Tensor& g, const MapView& 
   const int64_t max_pairs = v.max_pairs();
   at::Tensor gx = at::empty({max_pairs, c_in}, x.options());
   at::Tensor gg = at::empty({max_pairs, c_out}, x.options());
+  at::Tensor idx = at::empty({2, max_pairs}, at::kInt);
+  int32_t* in_idx = idx.data_ptr<int32_t>();
+  int32_t* out_idx = in_idx + max_pairs;
   for (int64_t k = 0; k < K; ++k) {
-    const int64_t b = v.begin[k], n = v.begin[k + 1] - b;
+    const int64_t n = v.begin[k + 1] - v.begin[k];
     if (n == 0) continue;
     at::Tensor dwk = dw.narrow(0, k * c_in, c_in);
     if (v.identity[k]) {
       at::mm_out(dwk, x.t(), g);
       continue;
     }
+    TORCH_INTERNAL_ASSERT(compact_pairs(table[k], v.n_out, in_idx, out_idx) == n);
     at::Tensor xk = gx.narrow(0, 0, n), gk = gg.narrow(0, 0, n);
     AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sparse_gather", [&] {
-      gather_rows(x.data_ptr<scalar_t>(), c_in, v.in_idx.data_ptr<int32_t>() + b, n,
-                  xk.data_ptr<scalar_t>());
-      gather_rows(g.data_ptr<scalar_t>(), c_out, v.out_idx.data_ptr<int32_t>() + b, n,
-                  gk.data_ptr<scalar_t>());
+      gather_rows(x.data_ptr<scalar_t>(), c_in, in_idx, n, xk.data_ptr<scalar_t>());
+      gather_rows(g.data_ptr<scalar_t>(), c_out, out_idx, n, gk.data_ptr<scalar_t>());
     });
     at::mm_out(dwk, xk.t(), gk);
   }
   return dw.view({K, c_in, c_out});
 }
 
+// ---------------------------------------------------------------------------------------------
+// The register-tiled (AVX-512) backend: the threading and buffers around sparse/conv_kernels.h.
+
+bool use_avx512(ConvBackend backend) {
+  if (backend == ConvBackend::kBlas) return false;
+  const bool available = avx512_conv_available();
+  TORCH_CHECK(available || backend == ConvBackend::kAuto,
+              "sparse: ConvBackend::kAvx512 requested, but this build or CPU has no AVX-512");
+  return available;
+}
+
+// [K, rows, cols] -> [K, rows, ldw] contiguous, zero padding columns (conv_kernels.h layout).
+at::Tensor padded_weight(const at::Tensor& w) {
+  const int64_t lanes = 64 / static_cast<int64_t>(w.element_size());
+  const int64_t cols = w.size(2), ldw = (cols + lanes - 1) / lanes * lanes;
+  return (ldw == cols ? w : at::constant_pad_nd(w, {0, ldw - cols})).contiguous();
+}
+
+// Same contract as apply_map; wpad [K, c_in, ldw] from padded_weight. Both formulations run
+// over contiguous destination row ranges per thread (neighbouring rows share their inputs) and
+// write disjoint rows, so no atomics.
+at::Tensor tiled_apply(const at::Tensor& src, const at::Tensor& wpad, int64_t c_out,
+                       const MapView& v, bool forward, bool fused) {
+  const int64_t K = v.K, c_in = src.size(1), ldw = wpad.size(2);
+  const int64_t n_dst = v.rows(forward);
+  const std::vector<const int32_t*> table = v.table(forward);
+  at::Tensor zero = at::zeros({c_in}, src.options());
+  at::Tensor out = empty_features(n_dst, c_out, src);
+  AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_tiled_conv", [&] {
+    const scalar_t* x = src.data_ptr<scalar_t>();
+    const scalar_t* w = wpad.data_ptr<scalar_t>();
+    const scalar_t* z = zero.data_ptr<scalar_t>();
+    scalar_t* o = out.data_ptr<scalar_t>();
+    at::parallel_for(0, n_dst, 256, [&](int64_t b, int64_t e) {
+      if (fused)
+        detail::rows_gemm(x, c_in, table.data(), K, w, ldw, c_out, b, e, z, o);
+      else
+        detail::blocked_gemm(x, c_in, table.data(), K, w, ldw, c_out, b, e, z, o);
+    });
+  });
+  return out;
+}
+
+// dW [K, c_in, c_out] over the active pairs, in output-row blocks: per-thread partial sums over
+// contiguous row ranges, added in thread order (deterministic for a given thread count).
+at::Tensor tiled_weight_grad(const at::Tensor& x, const at::Tensor& g, const MapView& v) {
+  const int64_t K = v.K, c_in = x.size(1), c_out = g.size(1), n_out = v.n_out;
+  const int64_t lanes = 64 / static_cast<int64_t>(x.element_size());
+  const int64_t ldw = (c_out + lanes - 1) / lanes * lanes;
+  const int64_t threads = at::get_num_threads();
+  at::Tensor partial = at::zeros({threads, K, c_in, ldw}, x.options());
+  const std::vector<const int32_t*> table = v.table(/*forward=*/true);
+  AT_DISPATCH_FLOATING_TYPES(x.scalar_type(), "sparse_tiled_weight_grad", [&] {
+    const scalar_t* xp = x.data_ptr<scalar_t>();
+    const scalar_t* gp = g.data_ptr<scalar_t>();
+    scalar_t* acc = partial.data_ptr<scalar_t>();
+    at::parallel_for(0, n_out, 256, [&](int64_t b, int64_t e) {
+      const int64_t tid = at::get_thread_num();
+      TORCH_INTERNAL_ASSERT(tid >= 0 && tid < threads, "sparse: thread ", tid, " of ", threads);
+      detail::blocked_weight_grad(xp, c_in, table.data(), K, gp, c_out, b, e, ldw,
+                                  acc + tid * K * c_in * ldw);
+    });
+  });
+  return partial.sum(0).narrow(2, 0, c_out).contiguous();
+}
+
 class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> {
  public:
   static at::Tensor forward(AutogradContext* ctx, const at::Tensor& features,
                             const at::Tensor& weight, const KernelMapPtr& map,
-                            ConvAlgorithm algorithm) {
+                            ConvAlgorithm algorithm, ConvBackend backend) {
     MapView v = view_of(*map);
     at::Tensor x = features.contiguous();
     at::Tensor w = weight.contiguous();
     const int64_t c_out = w.size(2);
-    at::Tensor wflat = w.view({v.K * w.size(1), c_out});
-    const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_out);
-    at::Tensor out = apply_map(x, wflat, c_out, v, /*forward=*/true, fused);
+    const bool avx512 = use_avx512(backend);
+    const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_out, avx512);
+    at::Tensor out =
+        avx512
+            ? tiled_apply(x, padded_weight(w), c_out, v, /*forward=*/true, fused)
+            : apply_map(x, w.view({v.K * w.size(1), c_out}), c_out, v, /*forward=*/true, fused);
     save_view(ctx, v);
     ctx->saved_data["algorithm"] = static_cast<int64_t>(algorithm);
+    ctx->saved_data["backend"] = static_cast<int64_t>(backend);
     ctx->save_for_backward({x, w});
     return out;
   }
@@ -247,6 +351,7 @@ class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> 
   static tensor_list backward(AutogradContext* ctx, tensor_list grads) {
     const MapView v = load_view(ctx);
     const auto algorithm = static_cast<ConvAlgorithm>(ctx->saved_data["algorithm"].toInt());
+    const bool avx512 = use_avx512(static_cast<ConvBackend>(ctx->saved_data["backend"].toInt()));
     const auto saved = ctx->get_saved_variables();
     const at::Tensor& x = saved[0];
     const at::Tensor& w = saved[1];
@@ -254,13 +359,16 @@ class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> 
     const int64_t c_in = w.size(1), c_out = w.size(2);
     at::Tensor dx, dw;
     if (ctx->needs_input_grad(0)) {
-      // Transposed weights [K*c_out, c_in], applied through the reverse table.
-      at::Tensor wt = w.transpose(1, 2).contiguous().view({v.K * c_out, c_in});
-      dx = apply_map(g, wt, c_in, v, /*forward=*/false, use_fused(algorithm, v.pairs(), v.K, v.n_in));
+      // Transposed weights [K, c_out, c_in], applied through the reverse table.
+      at::Tensor wt = w.transpose(1, 2).contiguous();
+      const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_in, avx512);
+      dx = avx512 ? tiled_apply(g, padded_weight(wt), c_in, v, /*forward=*/false, fused)
+                  : apply_map(g, wt.view({v.K * c_out, c_in}), c_in, v, /*forward=*/false, fused);
     }
     if (ctx->needs_input_grad(1))
-      dw = weight_grad(x, g, v, use_fused(algorithm, v.pairs(), v.K, v.n_out));
-    return {dx, dw, at::Tensor(), at::Tensor()};
+      dw = avx512 ? tiled_weight_grad(x, g, v)
+                  : weight_grad(x, g, v, use_fused(algorithm, v.pairs(), v.K, v.n_out, false));
+    return {dx, dw, at::Tensor(), at::Tensor(), at::Tensor()};
   }
 };
 
@@ -286,15 +394,30 @@ SparseTensor finish_conv(const SparseTensor& x, const at::Tensor& weight, const 
                          const ConvOptions& options) {
   KernelMapPtr map = x.manager()->kernel_map(x.coordinate_set(), out_set, options.kernel_size(),
                                              transposed);
-  at::Tensor f = conv_features(x.features(), weight, map, options.algorithm());
-  if (bias.defined()) f = f + bias;
+  at::Tensor f = conv_features(x.features(), weight, map, options.algorithm(), options.backend());
+  if (bias.defined()) f.add_(bias);  // in place: f is this op's own fresh output
   return SparseTensor(f, out_set, x.manager());
 }
 
 }  // namespace
 
+bool avx512_conv_available() {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  static const bool available = detail::avx512_kernels_compiled() && __builtin_cpu_supports("avx512f");
+  return available;
+#else
+  return false;
+#endif
+}
+
+namespace detail {
+void avx512_kernels_missing() {
+  TORCH_CHECK(false, "sparse: the AVX-512 kernels are not compiled into this build");
+}
+}  // namespace detail
+
 at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
-                         const KernelMapPtr& map, ConvAlgorithm algorithm) {
+                         const KernelMapPtr& map, ConvAlgorithm algorithm, ConvBackend backend) {
   TORCH_CHECK(map != nullptr, "sparse: undefined kernel map");
   TORCH_CHECK(features.dim() == 2 && features.size(0) == map->n_in, "sparse: features ",
               features.sizes(), " for a kernel map with ", map->n_in, " inputs");
@@ -302,7 +425,7 @@ at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
                   weight.size(1) == features.size(1),
               "sparse: weight ", weight.sizes(), " for ", map->kernel_volume, " offsets and ",
               features.size(1), " input channels");
-  return SparseConvFunction::apply(features, weight, map, algorithm);
+  return SparseConvFunction::apply(features, weight, map, algorithm, backend);
 }
 
 SparseTensor conv3d(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,

@@ -35,17 +35,30 @@
 
 namespace p3d::sparse {
 
-/// Feature kernel of the convolutions. kFused: per block of output rows, gather all K neighbour
-/// rows into one [rows, K*C_in] matrix and run one GEMM (no scatter, but computes on missing
-/// neighbours as zeros). kPerOffset: per kernel offset gather the n_k active rows, GEMM, scatter
-/// (only active pairs). kAuto picks per product by the kernel map's fill ratio.
+/// Formulation of the convolutions' feature products. kFused (output-stationary implicit GEMM):
+/// every output row is the product of its K gathered neighbour rows [K*C_in] with the stacked
+/// weights [K*C_in, C_out], missing neighbours counting as zero rows (no scatter, no atomics,
+/// but arithmetic on the missing ones). kPerOffset: per kernel offset, gather the n_k active
+/// pairs, multiply, scatter-add (only active pairs; the pairs of one offset never collide).
+/// kAuto picks per product by the kernel map's fill ratio. The weight gradient always runs over
+/// the active pairs.
 enum class ConvAlgorithm { kAuto, kFused, kPerOffset };
+
+/// Who does the arithmetic. kBlas: gathered row blocks multiplied by at::mm (OpenBLAS).
+/// kAvx512: register-tiled kernels that read the input rows through the kernel map with no
+/// gathered copy (sparse/conv_kernels.h); an error on CPUs without AVX-512. kAuto: kAvx512 where
+/// the CPU has it, else kBlas. Both give the same values up to summation order.
+enum class ConvBackend { kAuto, kBlas, kAvx512 };
+
+/// True when ConvBackend::kAvx512 can run in this process.
+bool avx512_conv_available();
 
 struct ConvOptions {
   /* implicit */ ConvOptions(int64_t kernel_size = 3) : kernel_size_(kernel_size) {}
   TORCH_ARG(int64_t, kernel_size);
   TORCH_ARG(int64_t, stride) = 1;
   TORCH_ARG(ConvAlgorithm, algorithm) = ConvAlgorithm::kAuto;
+  TORCH_ARG(ConvBackend, backend) = ConvBackend::kAuto;
 };
 
 /// Sparse convolution. weight [k^3, C_in, C_out], bias [C_out] or undefined.
@@ -64,7 +77,8 @@ SparseTensor generative_conv_transpose3d(const SparseTensor& x, const at::Tensor
 /// Features of a convolution given a kernel map (what the three ops above call):
 /// features [n_in, C_in], weight [K, C_in, C_out] -> [n_out, C_out]. Differentiable in both.
 at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
-                         const KernelMapPtr& map, ConvAlgorithm algorithm = ConvAlgorithm::kAuto);
+                         const KernelMapPtr& map, ConvAlgorithm algorithm = ConvAlgorithm::kAuto,
+                         ConvBackend backend = ConvBackend::kAuto);
 
 /// [C_out, C_in, k, k, k] -> [k^3, C_in, C_out].
 at::Tensor weight_from_dense(const at::Tensor& w);
