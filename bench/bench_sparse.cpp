@@ -1,14 +1,17 @@
 // SPDX-License-Identifier: MIT
 // Sparse convolution throughput on a realistic surface band (all voxels within 3 voxels of the
 // surfaces of a few boxes and planes in a 256^3 grid), against baselines measured in the same run:
-//   - a plain torch::mm doing the same FLOPs, in the thin shape of the per-offset GEMMs
-//     ([pairs, C] x [C, C]) and as a square GEMM (the machine's GEMM peak);
+//   - a plain torch::mm in the shape of the convolution written as one GEMM ([N, 27 C] x [27 C, C],
+//     the gathered neighbours times the stacked weights) and a square GEMM of the same FLOPs;
 //   - dense conv3d on the whole 256^3 grid for the same layer (run once, it takes seconds).
 // Also the kernel-map build time and memory, and the time per voxel from 10k to 1M voxels.
+// Args of BM_SparseConv3x3: channels / backward / algorithm (0 auto, 1 fused, 2 per-offset) /
+// backend (0 auto, 1 BLAS, 2 AVX-512).
 //
 // Counters: N voxels, pairs (active (in, out, offset) triples), GFLOPs = useful FLOPs
 // 2 * pairs * C_in * C_out (x3 for forward+backward: output, input and weight gradients) per second,
-// of_thin_mm / of_square_mm = that rate over the GEMM baselines, x_dense = dense time / this time.
+// of_gemm / of_square_mm = that rate over the GEMM baselines' rates (their FLOPs over their
+// time), x_dense = dense time / this time.
 #include <benchmark/benchmark.h>
 #include <torch/torch.h>
 
@@ -17,6 +20,7 @@
 #include <map>
 
 #include "core/blas_check.h"
+#include "core/large_tensor.h"
 #include "sparse/ops.h"
 
 namespace {
@@ -93,11 +97,17 @@ void BM_DenseConv3d256(benchmark::State& state) {
   state.counters["GFLOPs"] = 2.0 * 27 * c * c * kGrid * kGrid * kGrid / dense_seconds()[c] * 1e-9;
 }
 
-// args: channels, backward (0/1), algorithm (0 auto, 1 fused, 2 per-offset)
+// args: channels, backward (0/1), algorithm (0 auto, 1 fused, 2 per-offset),
+// backend (0 auto, 1 BLAS, 2 AVX-512)
 void BM_SparseConv3x3(benchmark::State& state) {
   const int64_t c = state.range(0);
   const bool backward = state.range(1) != 0;
   const auto algo = static_cast<ConvAlgorithm>(state.range(2));
+  const auto backend = static_cast<ConvBackend>(state.range(3));
+  if (backend == ConvBackend::kAvx512 && !avx512_conv_available()) {
+    state.SkipWithError("no AVX-512 on this CPU");
+    return;
+  }
   torch::manual_seed(0);
   const torch::Tensor& coords = band_coords();
   SparseTensor x = SparseTensor::from_coordinates(coords, torch::randn({coords.size(0), c}));
@@ -109,7 +119,7 @@ void BM_SparseConv3x3(benchmark::State& state) {
   }
   auto map = x.manager()->kernel_map(x.coordinate_set(), x.coordinate_set(), 3, false);
   auto run = [&] {
-    auto y = conv_features(f, w, map, algo);
+    auto y = conv_features(f, w, map, algo, backend);
     if (backward) {
       y.backward(torch::ones_like(y));
       f.mutable_grad().reset();
@@ -117,36 +127,53 @@ void BM_SparseConv3x3(benchmark::State& state) {
     }
     benchmark::DoNotOptimize(y.data_ptr<float>());
   };
-  // Baselines interleaved with the measured op, best time of each: on a shared machine the
-  // minimum is the least disturbed sample, and interleaving exposes both to the same load.
+  // Baselines: the convolution written as one plain GEMM, [N, 27 C] x [27 C, C] (forward; the
+  // input gradient has the same shape and the weight gradient is [27 C, N] x [N, C]), and a
+  // square GEMM of the same FLOPs. Interleaved with the measured op, best time of each: on a
+  // shared machine the minimum is the least disturbed sample, and interleaving exposes all to
+  // the same load.
+  const int64_t n = x.size(), kc = 27 * c;
   const double flops = 2.0 * map->pairs() * c * c * (backward ? 3 : 1);
+  const double gemm_flops = 2.0 * n * kc * c * (backward ? 3 : 1);
   const int64_t sq = static_cast<int64_t>(std::cbrt(flops / 2.0));
-  auto ta = torch::randn({map->pairs(), c}), tb = torch::randn({c, c}), tc = torch::empty({map->pairs(), c});
+  // [N, 27 C] is 660 MiB at C = 32: made once per C (constant values: GEMM time does not depend
+  // on them), huge-page backed like the engine's own large buffers.
+  static std::map<int64_t, torch::Tensor> gathered;
+  if (!gathered.count(c)) gathered[c] = p3d::full_large({n, kc}, 0.5, torch::kFloat);
+  const torch::Tensor& ga = gathered[c];
+  auto gb = torch::randn({kc, c}), gc = torch::empty({n, c}), gw = torch::empty({kc, c});
   auto sa = torch::randn({sq, sq}), sb = torch::randn({sq, sq}), sc = torch::empty({sq, sq});
+  auto run_gemm = [&] {
+    torch::mm_out(gc, ga, gb);
+    if (backward) {
+      torch::mm_out(gc, ga, gb);
+      torch::mm_out(gw, ga.t(), gc);
+    }
+  };
   run();  // warm-up
-  double best = 1e30, best_thin = 1e30, best_square = 1e30;
+  double best = 1e30, best_gemm = 1e30, best_square = 1e30;
   for (auto _ : state) {
     auto t0 = std::chrono::steady_clock::now();
     run();
     const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
     best = std::min(best, s);
     state.SetIterationTime(s);
-    best_thin = std::min(best_thin, best_seconds([&] { torch::mm_out(tc, ta, tb); }, 1));
+    best_gemm = std::min(best_gemm, best_seconds(run_gemm, 1));
     best_square = std::min(best_square, best_seconds([&] { torch::mm_out(sc, sa, sb); }, 1));
   }
-  const double per = best;
-  const double gflops = flops / per * 1e-9;
-  const double thin = 2.0 * map->pairs() * c * c / best_thin * 1e-9;
+  const double gflops = flops / best * 1e-9;
+  const double gemm = gemm_flops / best_gemm * 1e-9;
   const double square = 2.0 * sq * sq * sq / best_square * 1e-9;
-  state.counters["best_ms"] = per * 1e3;
-  state.counters["N"] = static_cast<double>(x.size());
+  state.counters["best_ms"] = best * 1e3;
+  state.counters["N"] = static_cast<double>(n);
   state.counters["pairs"] = static_cast<double>(map->pairs());
   state.counters["GFLOPs"] = gflops;
-  state.counters["thin_mm_GFLOPs"] = thin;
+  state.counters["gemm_ms"] = best_gemm * 1e3;
+  state.counters["gemm_GFLOPs"] = gemm;
   state.counters["square_mm_GFLOPs"] = square;
-  state.counters["of_thin_mm"] = gflops / thin;
+  state.counters["of_gemm"] = gflops / gemm;
   state.counters["of_square_mm"] = gflops / square;
-  if (!backward && dense_seconds().count(c)) state.counters["x_dense"] = dense_seconds()[c] / per;
+  if (!backward && dense_seconds().count(c)) state.counters["x_dense"] = dense_seconds()[c] / best;
 }
 
 // Kernel-map build (3x3x3 stride 1 and stride 2) on the band, fresh coordinate set each time.
@@ -162,7 +189,7 @@ void BM_KernelMapBuild(benchmark::State& state) {
     CoordinateSetPtr out = stride == 1 ? in : manager.downsample(in, stride);
     KernelMapPtr map = manager.kernel_map(in, out, 3, false);
     bytes = map->memory_bytes();
-    hash_bytes = in->hash.memory_bytes();
+    hash_bytes = in->hash().memory_bytes();
     n_out = out->size();
     benchmark::DoNotOptimize(map.get());
     best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
@@ -174,40 +201,58 @@ void BM_KernelMapBuild(benchmark::State& state) {
   state.counters["hash_MiB"] = hash_bytes / 1048576.0;
 }
 
-// Stacked plane bands (6 layers each) of n voxels in total, rows in scan order.
-torch::Tensor plane_stack(int64_t n) {
-  const int64_t per_layer = kGrid * kGrid;
+// n voxels of plane bands: patches of 7 layers x 48 x 48 (a plane's |distance| <= 3 band) on a
+// lattice, rows in scan order. Every patch has the same neighbourhood structure, so the pairs per
+// voxel stay constant from 10k to 1M voxels and time per voxel measures the scaling alone.
+torch::Tensor plane_patches(int64_t n) {
+  constexpr int64_t kLayers = 7, kSide = 48, kPerPatch = kLayers * kSide * kSide, kRow = 32;
   auto i = torch::arange(n, torch::kLong);
-  auto layer = torch::div(i, per_layer, "floor");
-  auto rest = i - layer * per_layer;
-  auto plane = torch::div(layer, 6, "floor");
-  auto yy = 8 + plane * 16 + (layer - plane * 6);
-  return torch::stack({torch::zeros_like(i), torch::div(rest, kGrid, "floor"), yy, rest % kGrid}, 1)
-      .to(torch::kInt);
+  auto patch = torch::div(i, kPerPatch, "floor");
+  auto r = i - patch * kPerPatch;
+  auto x = torch::div(r, kLayers * kSide, "floor");
+  auto y = torch::div(r - x * kLayers * kSide, kSide, "floor");
+  auto z = r % kSide;
+  auto px = patch % kRow, pz = torch::div(patch, kRow, "floor");
+  return torch::stack({torch::zeros_like(i), px * 64 + x, y, pz * 64 + z}, 1).to(torch::kInt);
 }
 
-// Forward 3x3x3, C = 32 (map build + conv), time per voxel vs N.
+// Forward 3x3x3, C = 32: coordinate set + kernel map + conv, time per voxel (and per pair) vs N;
+// the map build and the convolution also on their own.
 void BM_Scaling(benchmark::State& state) {
   const int64_t n = state.range(0), c = 32;
   torch::NoGradGuard guard;
   torch::manual_seed(0);
-  torch::Tensor coords = plane_stack(n);
+  torch::Tensor coords = plane_patches(n);
   auto f = torch::randn({n, c}), w = torch::randn({27, c, c});
-  double best = 1e30;
+  double best = 1e30, best_map = 1e30, best_conv = 1e30;
+  int64_t pairs = 0;
   for (auto _ : state) {
     auto t0 = std::chrono::steady_clock::now();
     SparseTensor x = SparseTensor::from_coordinates(coords, f);
+    auto t1 = std::chrono::steady_clock::now();
+    KernelMapPtr map = x.manager()->kernel_map(x.coordinate_set(), x.coordinate_set(), 3, false);
+    auto t2 = std::chrono::steady_clock::now();
     SparseTensor y = conv3d(x, w, {}, ConvOptions(3));
     benchmark::DoNotOptimize(y.features().data_ptr<float>());
-    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    auto t3 = std::chrono::steady_clock::now();
+    const double s = std::chrono::duration<double>(t3 - t0).count();
     best = std::min(best, s);
+    best_map = std::min(best_map, std::chrono::duration<double>(t2 - t1).count());
+    best_conv = std::min(best_conv, std::chrono::duration<double>(t3 - t2).count());
+    pairs = map->pairs();
     state.SetIterationTime(s);
   }
   state.counters["N"] = static_cast<double>(n);
+  state.counters["pairs_per_voxel"] = static_cast<double>(pairs) / n;
   state.counters["best_ms"] = best * 1e3;
+  state.counters["map_ms"] = best_map * 1e3;
+  state.counters["conv_ms"] = best_conv * 1e3;
   state.counters["ns_per_voxel"] = best / n * 1e9;
+  state.counters["ns_per_pair"] = best / pairs * 1e9;
 }
 
+// The GEMM shapes of the BLAS backend's fused row blocks ([rows, 27 C] x [27 C, C], C = 32 and
+// 16) and the square reference.
 void BM_GemmShape(benchmark::State& state) {
   const int64_t m = state.range(0), k = state.range(1), n = state.range(2);
   auto a = torch::randn({m, k}), b = torch::randn({k, n});
@@ -226,16 +271,16 @@ void Setup(const benchmark::State&) {
 
 }  // namespace
 
-BENCHMARK(BM_DenseConv3d256)->Arg(16)->Iterations(1)->Unit(benchmark::kMillisecond)->Setup(Setup);
+BENCHMARK(BM_DenseConv3d256)->Arg(16)->Arg(32)->Iterations(1)->Unit(benchmark::kMillisecond)->Setup(Setup);
 BENCHMARK(BM_SparseConv3x3)
-    ->ArgsProduct({{16, 32}, {0, 1}, {0, 1, 2}})
+    ->ArgsProduct({{16, 32}, {0, 1}, {0}, {0}})
+    ->ArgsProduct({{32}, {0, 1}, {1, 2}, {1, 2}})
     ->UseManualTime()
     ->MinTime(2.0)
     ->Unit(benchmark::kMillisecond)
     ->Setup(Setup);
 BENCHMARK(BM_GemmShape)
-    ->Args({606, 864, 32})->Args({4096, 864, 32})->Args({16384, 864, 32})->Args({1212, 432, 16})
-    ->Args({8192, 432, 16})->Args({400000, 32, 32})->Args({1024, 1024, 1024})
+    ->Args({606, 864, 32})->Args({1212, 432, 16})->Args({1024, 1024, 1024})
     ->UseRealTime()
     ->Setup(Setup);
 BENCHMARK(BM_KernelMapBuild)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->Setup(Setup);

@@ -82,9 +82,9 @@ TEST_F(SparseCoords, HashFindsEveryRowAndNothingElse) {
   Deduplicated d = deduplicate_coordinates(c, 1);
   const int32_t* p = d.set->coords.data_ptr<int32_t>();
   for (int64_t i = 0; i < d.set->size(); ++i)
-    ASSERT_EQ(d.set->hash.find(p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]), i);
-  EXPECT_EQ(d.set->hash.find(0, 1000, 0, 0), -1);
-  EXPECT_EQ(d.set->hash.find(5, 0, 0, 0), -1);
+    ASSERT_EQ(d.set->hash().find(p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]), i);
+  EXPECT_EQ(d.set->hash().find(0, 1000, 0, 0), -1);
+  EXPECT_EQ(d.set->hash().find(5, 0, 0, 0), -1);
   // inverse maps every original row to an identical unique row
   at::Tensor back = d.set->coords.index_select(0, d.inverse);
   EXPECT_TRUE(back.equal(c));
@@ -322,7 +322,7 @@ TEST_F(SparseOps, PruneKeepsMaskedRows) {
   EXPECT_EQ(y.size(), mask.sum().item<int64_t>());
   EXPECT_TRUE(y.coordinates().equal(x.coordinates().index({mask})));
   EXPECT_TRUE(y.features().equal(x.features().index({mask})));
-  EXPECT_EQ(y.coordinate_set()->hash.find(0, 1000, 0, 0), -1);
+  EXPECT_EQ(y.coordinate_set()->hash().find(0, 1000, 0, 0), -1);
   // a conv on the pruned tensor only sees the kept voxels
   at::Tensor w = at::randn({27, 2, 3});
   SparseTensor z = conv3d(y, w, {}, ConvOptions(3));
@@ -637,7 +637,7 @@ TEST_F(SparseOps, KernelMapsMatchHashLookups) {
     for (size_t o = 0; o < offsets.size(); ++o)
       for (int64_t j = 0; j < to.size(); ++j) {
         const int32_t* c = oc + 4 * j;
-        const int32_t want = from.hash.find(c[0], c[1] + sign * offsets[o][0] * step,
+        const int32_t want = from.hash().find(c[0], c[1] + sign * offsets[o][0] * step,
                                             c[2] + sign * offsets[o][1] * step, c[3] + sign * offsets[o][2] * step);
         ASSERT_EQ(m->neighbour_row(static_cast<int64_t>(o))[j], want) << "offset " << o << " row " << j;
         found += want >= 0;

@@ -112,6 +112,8 @@ void rows_block(const typename S::T* src, int64_t c_in, const int32_t* const* ta
       for (int v = 0; v < NV; ++v) acc[r][v] = S::zero();
     for (int64_t k = 0; k < K; ++k) {
       const int32_t* t = table[k] + j;
+      // K table rows are read side by side, more streams than the hardware prefetchers follow.
+      _mm_prefetch(reinterpret_cast<const char*>(t + 4 * R), _MM_HINT_T0);
       const T* p[R];
       bool any = false;
       P3D_UNROLL

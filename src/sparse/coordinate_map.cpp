@@ -4,6 +4,7 @@
 #include <ATen/Parallel.h>
 
 #include <algorithm>
+#include <atomic>
 #include <new>
 
 #include "core/large_tensor.h"
@@ -15,6 +16,59 @@ namespace {
 std::atomic<int64_t> g_next_id{1};
 
 int64_t floor_div(int64_t a, int64_t b) { return a >= 0 ? a / b : -((-a + b - 1) / b); }
+
+// LSD radix sort of (key, row) on 16-bit digits; digits equal in every key (the batch field of
+// one batch item, say) cost no pass.
+void radix_sort(std::vector<uint64_t>& key, std::vector<int32_t>& row) {
+  const size_t n = key.size();
+  std::vector<uint64_t> key2(n);
+  std::vector<int32_t> row2(n);
+  std::vector<size_t> count(size_t{1} << 16);
+  for (int shift = 0; shift < 64; shift += 16) {
+    std::fill(count.begin(), count.end(), 0);
+    for (size_t i = 0; i < n; ++i) ++count[(key[i] >> shift) & 0xffff];
+    if (count[(key[0] >> shift) & 0xffff] == n) continue;
+    size_t sum = 0;
+    for (size_t& c : count) {
+      const size_t c0 = c;
+      c = sum;
+      sum += c0;
+    }
+    for (size_t i = 0; i < n; ++i) {
+      const size_t pos = count[(key[i] >> shift) & 0xffff]++;
+      key2[pos] = key[i];
+      row2[pos] = row[i];
+    }
+    key.swap(key2);
+    row.swap(row2);
+  }
+}
+
+// The sorted packed keys of [n, 4] int32 coordinates.
+SortedKeys sort_keys(const int32_t* c, int64_t n) {
+  SortedKeys s;
+  s.key.resize(static_cast<size_t>(n));
+  s.row.resize(static_cast<size_t>(n));
+  at::parallel_for(0, n, 1 << 14, [&](int64_t b, int64_t e) {
+    for (int64_t i = b; i < e; ++i) {
+      s.key[i] = pack_coord(c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]);
+      s.row[i] = static_cast<int32_t>(i);
+    }
+  });
+  // Sets made from dense masks (nonzero) come sorted already.
+  if (n > 1 && !std::is_sorted(s.key.begin(), s.key.end())) radix_sort(s.key, s.row);
+  return s;
+}
+
+// Whether the coordinate of `key` moved by d stays inside [kMinCoord, kMaxCoord] on every axis.
+bool shift_in_range(uint64_t key, const int64_t (&d)[3]) {
+  for (int a = 0; a < 3; ++a) {
+    const int64_t field = static_cast<int64_t>((key >> (32 - 16 * a)) & 0xffff) + d[a];
+    if (field < 0 || field > 0xffff) return false;
+  }
+  return true;
+}
+
 
 // Converts to [N,4] int32 contiguous CPU and checks the value ranges and the stride.
 at::Tensor checked_coords(const at::Tensor& coords, int64_t stride) {
@@ -50,11 +104,13 @@ at::Tensor checked_coords(const at::Tensor& coords, int64_t stride) {
   return c;
 }
 
+// A set of unique checked coordinates; its sorted keys are computed here, its hash on demand.
 std::shared_ptr<CoordinateSet> new_set(at::Tensor coords_int32, int64_t stride) {
   auto set = std::make_shared<CoordinateSet>();
   set->coords = std::move(coords_int32);
   set->stride = stride;
   set->id = g_next_id.fetch_add(1);
+  set->sorted = sort_keys(set->coords.data_ptr<int32_t>(), set->size());
   return set;
 }
 
@@ -69,7 +125,7 @@ Deduplicated dedup_checked(const at::Tensor& c, int64_t stride) {
   if (distinct == n) {
     for (int64_t i = 0; i < n; ++i) inv[i] = i;
     auto set = new_set(c, stride);
-    set->hash.build(p, n);
+    set->adopt_hash(std::move(all));  // row i is the value of coordinate i
     return {set, inverse};
   }
   // rep[i] = first row with the same coordinate; unique rows keep their order of first occurrence.
@@ -91,68 +147,7 @@ Deduplicated dedup_checked(const at::Tensor& c, int64_t stride) {
     inv[i] = position[rep[i]];
   }
   TORCH_INTERNAL_ASSERT(m == distinct);
-  auto set = new_set(uc, stride);
-  set->hash.build(u, m);
-  return {set, inverse};
-}
-
-// Packed keys of a set in increasing order and the row of each.
-struct SortedKeys {
-  std::vector<uint64_t> key;
-  std::vector<int32_t> row;
-};
-
-// LSD radix sort of (key, row) on 16-bit digits; digits equal in every key (the batch field of
-// one batch item, say) cost no pass.
-void radix_sort(std::vector<uint64_t>& key, std::vector<int32_t>& row) {
-  const size_t n = key.size();
-  std::vector<uint64_t> key2(n);
-  std::vector<int32_t> row2(n);
-  std::vector<size_t> count(size_t{1} << 16);
-  for (int shift = 0; shift < 64; shift += 16) {
-    std::fill(count.begin(), count.end(), 0);
-    for (size_t i = 0; i < n; ++i) ++count[(key[i] >> shift) & 0xffff];
-    if (count[(key[0] >> shift) & 0xffff] == n) continue;
-    size_t sum = 0;
-    for (size_t& c : count) {
-      const size_t c0 = c;
-      c = sum;
-      sum += c0;
-    }
-    for (size_t i = 0; i < n; ++i) {
-      const size_t pos = count[(key[i] >> shift) & 0xffff]++;
-      key2[pos] = key[i];
-      row2[pos] = row[i];
-    }
-    key.swap(key2);
-    row.swap(row2);
-  }
-}
-
-SortedKeys sorted_keys(const CoordinateSet& set) {
-  const int64_t n = set.size();
-  const int32_t* c = set.coords.data_ptr<int32_t>();
-  SortedKeys s;
-  s.key.resize(static_cast<size_t>(n));
-  s.row.resize(static_cast<size_t>(n));
-  at::parallel_for(0, n, 1 << 14, [&](int64_t b, int64_t e) {
-    for (int64_t i = b; i < e; ++i) {
-      s.key[i] = pack_coord(c[4 * i], c[4 * i + 1], c[4 * i + 2], c[4 * i + 3]);
-      s.row[i] = static_cast<int32_t>(i);
-    }
-  });
-  // Sets made from dense masks (nonzero) come sorted already.
-  if (n > 1 && !std::is_sorted(s.key.begin(), s.key.end())) radix_sort(s.key, s.row);
-  return s;
-}
-
-// Whether the coordinate of `key` moved by d stays inside [kMinCoord, kMaxCoord] on every axis.
-bool shift_in_range(uint64_t key, const int64_t (&d)[3]) {
-  for (int a = 0; a < 3; ++a) {
-    const int64_t field = static_cast<int64_t>((key >> (32 - 16 * a)) & 0xffff) + d[a];
-    if (field < 0 || field > 0xffff) return false;
-  }
-  return true;
+  return {new_set(uc, stride), inverse};
 }
 
 }  // namespace
@@ -204,12 +199,22 @@ int64_t CoordHash::build(const int32_t* coords, int64_t n) {
 }
 
 CoordinateSetPtr make_coordinate_set(const at::Tensor& coords, int64_t stride) {
-  at::Tensor c = checked_coords(coords, stride);
-  auto set = new_set(c, stride);
-  const int64_t distinct = set->hash.build(c.data_ptr<int32_t>(), c.size(0));
-  TORCH_CHECK(distinct == c.size(0), "sparse: coordinates are not unique (", c.size(0),
+  auto set = new_set(checked_coords(coords, stride), stride);
+  const std::vector<uint64_t>& key = set->sorted.key;
+  int64_t distinct = key.empty() ? 0 : 1;
+  for (size_t i = 1; i < key.size(); ++i) distinct += key[i] != key[i - 1];
+  TORCH_CHECK(distinct == set->size(), "sparse: coordinates are not unique (", set->size(),
               " rows, ", distinct, " distinct); construct with a quantization mode instead");
   return set;
+}
+
+const CoordHash& CoordinateSet::hash() const {
+  std::call_once(hash_once_, [this] { hash_.build(coords.data_ptr<int32_t>(), size()); });
+  return hash_;
+}
+
+void CoordinateSet::adopt_hash(CoordHash&& table) {
+  std::call_once(hash_once_, [&] { hash_ = std::move(table); });
 }
 
 Deduplicated deduplicate_coordinates(const at::Tensor& coords, int64_t stride) {
@@ -245,20 +250,18 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   map->nbr = p3d::empty_large({K, n_out}, at::kInt);
   int32_t* nbr = map->nbr.data_ptr<int32_t>();
   const int64_t s = step * sign;
-  // Same set and an odd kernel: offsets k and K-1-k are opposite, so nbr[k, j] = i implies
-  // nbr[K-1-k, i] = j and the centre is the identity; only the first half needs lookups.
-  const bool symmetric = in.id == out.id && kernel_size % 2 == 1;
-  const int64_t looked_up = symmetric ? K / 2 : K;
   // Neighbours by merging sorted packed keys instead of hashing: for a fixed offset the packed
   // keys of out + offset are in the same order as those of out (packing is monotone while no
   // field leaves its range, and such queries are skipped), so each offset is one sequential
   // sweep over both sorted sets. Hash lookups cost a cache miss each once the table outgrows
   // the caches (a 1M-voxel map took 4.4x as long per voxel as a 100k one); the sweeps do not.
-  const SortedKeys in_keys = sorted_keys(in);
-  const SortedKeys out_keys = in.id == out.id ? SortedKeys{} : sorted_keys(out);
-  const SortedKeys& q = in.id == out.id ? in_keys : out_keys;
+  // The pair counts are taken in the same pass, so nbr is written once and never reread here.
+  const SortedKeys& in_keys = in.sorted;
+  const SortedKeys& q = out.sorted;
+  std::vector<std::atomic<int64_t>> counts(static_cast<size_t>(K));
+  for (auto& c : counts) c.store(0, std::memory_order_relaxed);
   at::parallel_for(0, n_out, 4096, [&](int64_t b, int64_t e) {
-    for (int64_t k = 0; k < looked_up; ++k) {
+    for (int64_t k = 0; k < K; ++k) {
       const int64_t d[3] = {offsets[k][0] * s, offsets[k][1] * s, offsets[k][2] * s};
       const int64_t delta = (d[0] << 32) + (d[1] << 16) + d[2];
       int32_t* row = nbr + k * n_out;
@@ -267,49 +270,29 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
       const int64_t first = std::max<int64_t>(0, static_cast<int64_t>(q.key[b]) + delta);
       int64_t i = std::lower_bound(in_keys.key.begin(), in_keys.key.end(), static_cast<uint64_t>(first)) -
                   in_keys.key.begin();
+      int64_t found = 0;
       for (int64_t t = b; t < e; ++t) {
         const uint64_t key = q.key[t];
-        if (!shift_in_range(key, d)) {
-          row[q.row[t]] = -1;
-          continue;
+        int32_t match = -1;
+        if (shift_in_range(key, d)) {
+          const uint64_t target = static_cast<uint64_t>(static_cast<int64_t>(key) + delta);
+          while (i < n_in && in_keys.key[i] < target) ++i;
+          if (i < n_in && in_keys.key[i] == target) match = in_keys.row[i];
         }
-        const uint64_t target = static_cast<uint64_t>(static_cast<int64_t>(key) + delta);
-        while (i < n_in && in_keys.key[i] < target) ++i;
-        row[q.row[t]] = i < n_in && in_keys.key[i] == target ? in_keys.row[i] : -1;
+        row[q.row[t]] = match;
+        found += match >= 0;
       }
-    }
-  });
-  if (symmetric) {
-    const int64_t centre = K / 2;
-    int32_t* mirror = nbr + (centre + 1) * n_out;
-    std::fill(mirror, mirror + (K - centre - 1) * n_out, -1);
-    for (int64_t j = 0; j < n_out; ++j) nbr[centre * n_out + j] = static_cast<int32_t>(j);
-    for (int64_t k = 0; k < centre; ++k)
-      at::parallel_for(0, n_out, 4096, [&](int64_t b, int64_t e) {
-        for (int64_t j = b; j < e; ++j) {
-          const int32_t i = nbr[k * n_out + j];
-          if (i >= 0) nbr[(K - 1 - k) * n_out + i] = static_cast<int32_t>(j);
-        }
-      });
-  }
-  std::vector<int64_t> counts(static_cast<size_t>(K), 0);
-  std::vector<char> ident(static_cast<size_t>(K), 0);
-  at::parallel_for(0, K, 1, [&](int64_t b, int64_t e) {
-    for (int64_t k = b; k < e; ++k) {
-      int64_t c = 0;
-      bool id = n_in == n_out;
-      for (int64_t j = 0; j < n_out; ++j) {
-        const int32_t v = nbr[k * n_out + j];
-        c += v >= 0;
-        id = id && v == j;
-      }
-      counts[k] = c;
-      ident[k] = id;
+      counts[k].fetch_add(found, std::memory_order_relaxed);
     }
   });
   map->pair_begin.assign(static_cast<size_t>(K + 1), 0);
-  for (int64_t k = 0; k < K; ++k) map->pair_begin[k + 1] = map->pair_begin[k] + counts[k];
-  map->identity.assign(ident.begin(), ident.end());
+  for (int64_t k = 0; k < K; ++k) map->pair_begin[k + 1] = map->pair_begin[k] + counts[k].load();
+  // The zero offset of a set onto itself maps every row to itself (nothing else can).
+  map->identity.assign(static_cast<size_t>(K), false);
+  for (int64_t k = 0; k < K; ++k)
+    map->identity[k] = in.id == out.id && offsets[k][0] == 0 && offsets[k][1] == 0 && offsets[k][2] == 0;
+  // Same set and an odd kernel: offsets k and K-1-k are opposite, so rev[k] = nbr[K-1-k].
+  const bool symmetric = in.id == out.id && kernel_size % 2 == 1;
   map->symmetric = symmetric;
   if (!symmetric) {
     // Per offset an input feeds at most one output, so the rows of one offset never collide.
@@ -382,7 +365,7 @@ UnionResult union_coordinates(const CoordinateSet& a, const CoordinateSet& b) {
   const int32_t* pb = b.coords.data_ptr<int32_t>();
   std::vector<int64_t> extra;
   for (int64_t i = 0; i < nb; ++i) {
-    const int32_t r = a.hash.find(pb[4 * i], pb[4 * i + 1], pb[4 * i + 2], pb[4 * i + 3]);
+    const int32_t r = a.hash().find(pb[4 * i], pb[4 * i + 1], pb[4 * i + 2], pb[4 * i + 3]);
     if (r >= 0) {
       rb[i] = r;
     } else {
@@ -395,9 +378,7 @@ UnionResult union_coordinates(const CoordinateSet& a, const CoordinateSet& b) {
     at::Tensor idx = at::from_blob(extra.data(), {static_cast<int64_t>(extra.size())}, at::kLong);
     coords = at::cat({a.coords, b.coords.index_select(0, idx)}, 0);
   }
-  auto set = new_set(coords.contiguous(), a.stride);
-  set->hash.build(set->coords.data_ptr<int32_t>(), set->size());
-  return {set, rows_a, rows_b};
+  return {new_set(coords.contiguous(), a.stride), rows_a, rows_b};
 }
 
 }  // namespace p3d::sparse

@@ -14,6 +14,7 @@
 #include <atomic>
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <vector>
 
 namespace p3d::sparse {
@@ -41,6 +42,8 @@ class CoordHash {
   CoordHash() = default;
   CoordHash(const CoordHash&) = delete;
   CoordHash& operator=(const CoordHash&) = delete;
+  CoordHash(CoordHash&&) = default;
+  CoordHash& operator=(CoordHash&&) = default;
 
   /// Inserts the n rows of `coords` ([n, 4] int32, row-major). When a coordinate occurs several
   /// times its value is the smallest row index. Returns the number of distinct coordinates.
@@ -89,17 +92,33 @@ class CoordHash {
   uint64_t mask_ = 0;
 };
 
+/// Packed keys of a coordinate set in increasing order, and the row of each.
+struct SortedKeys {
+  std::vector<uint64_t> key;
+  std::vector<int32_t> row;
+};
+
 /// The unique coordinates of one sparse tensor.
 ///   coords: [N, 4] int32 CPU contiguous, rows (batch, x, y, z); every spatial coordinate is a
 ///           multiple of `stride` (floor semantics for negatives), rows unique.
 ///   stride: tensor stride in voxels of the finest grid (1, 2, 4, ...).
-/// Immutable once made; `id` is unique per process and keys the caches of the manager.
+///   sorted: the packed coordinates sorted (what kernel maps are built from).
+/// Immutable once made; `id` is unique per process and keys the caches of the manager. The hash
+/// table is built on the first hash() call (thread-safe): kernel maps do not need it, lookups of
+/// arbitrary coordinates (features_at, unions) do.
 struct CoordinateSet {
   at::Tensor coords;
   int64_t stride = 1;
   int64_t id = 0;
-  CoordHash hash;
+  SortedKeys sorted;
   int64_t size() const { return coords.size(0); }
+  const CoordHash& hash() const;
+  /// Installs an already built table of these coordinates (before the set is shared).
+  void adopt_hash(CoordHash&& table);
+
+ private:
+  mutable std::once_flag hash_once_;
+  mutable CoordHash hash_;
 };
 using CoordinateSetPtr = std::shared_ptr<const CoordinateSet>;
 

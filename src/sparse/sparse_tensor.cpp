@@ -206,7 +206,7 @@ std::pair<at::Tensor, at::Tensor> features_at(const SparseTensor& x, const at::T
   at::Tensor idx = at::empty({m}, at::kLong);
   const int64_t* qp = q.data_ptr<int64_t>();
   int64_t* ip = idx.data_ptr<int64_t>();
-  const CoordHash& h = x.coordinate_set()->hash;
+  const CoordHash& h = x.coordinate_set()->hash();
   at::parallel_for(0, m, 4096, [&](int64_t b, int64_t e) {
     for (int64_t i = b; i < e; ++i) {
       const int64_t* c = qp + 4 * i;
