@@ -201,19 +201,21 @@ void BM_KernelMapBuild(benchmark::State& state) {
   state.counters["hash_MiB"] = hash_bytes / 1048576.0;
 }
 
-// n voxels of plane bands: patches of 7 layers x 48 x 48 (a plane's |distance| <= 3 band) on a
-// lattice, rows in scan order. Every patch has the same neighbourhood structure, so the pairs per
-// voxel stay constant from 10k to 1M voxels and time per voxel measures the scaling alone.
+// n voxels of plane bands: patches of 7 layers x 48 x 48 (a plane's |distance| <= 3 band) one
+// after another along x with gaps, the first n in scan order (x, y, z). Every patch has the
+// same neighbourhood structure and the rows between x-neighbours stay 7 * 48 whatever n, so the
+// pairs per voxel and the cache footprint of a row's neighbourhood are constant from 10k to 1M
+// voxels, and time per voxel measures how the engine itself scales. (Locality does depend on
+// that distance: with the same patches side by side along z, 20k rows apart at 1M voxels, the
+// convolution took 1.5x as long per voxel; see docs/sparse.md.)
 torch::Tensor plane_patches(int64_t n) {
-  constexpr int64_t kLayers = 7, kSide = 48, kPerPatch = kLayers * kSide * kSide, kRow = 32;
+  constexpr int64_t kLayers = 7, kSide = 48, kPitch = 64, kPerPatch = kLayers * kSide * kSide;
   auto i = torch::arange(n, torch::kLong);
   auto patch = torch::div(i, kPerPatch, "floor");
   auto r = i - patch * kPerPatch;
   auto x = torch::div(r, kLayers * kSide, "floor");
   auto y = torch::div(r - x * kLayers * kSide, kSide, "floor");
-  auto z = r % kSide;
-  auto px = patch % kRow, pz = torch::div(patch, kRow, "floor");
-  return torch::stack({torch::zeros_like(i), px * 64 + x, y, pz * 64 + z}, 1).to(torch::kInt);
+  return torch::stack({torch::zeros_like(i), patch * kPitch + x, y, r % kSide}, 1).to(torch::kInt);
 }
 
 // Forward 3x3x3, C = 32: coordinate set + kernel map + conv, time per voxel (and per pair) vs N;
