@@ -194,13 +194,16 @@ std::vector<ConvCase> conv_cases(std::vector<int64_t> kernels, std::vector<int64
   if ((b) == ConvBackend::kAvx512 && !avx512_conv_available())      \
   GTEST_SKIP() << "no AVX-512 on this CPU: the BLAS backend is what runs here"
 
-class SparseConv : public TestWithParam<ConvCase> {
+// Seeded, and skipped for a backend this CPU cannot run.
+class ConvCaseTest : public TestWithParam<ConvCase> {
  protected:
   void SetUp() override {
     at::manual_seed(0);
     SKIP_WITHOUT_BACKEND(GetParam().backend);
   }
 };
+
+class SparseConv : public ConvCaseTest {};
 
 // conv3d on several overlapping batch items with negative coordinates, against dense conv3d
 // with padding (k-1)/2 on the active output sites.
@@ -229,13 +232,7 @@ TEST_P(SparseConv, MatchesDenseConv3d) {
 INSTANTIATE_TEST_SUITE_P(KernelsStrides, SparseConv,
                          ::testing::ValuesIn(conv_cases({1, 2, 3, 5}, {1, 2})), case_name);
 
-class SparseConvTranspose : public TestWithParam<ConvCase> {
- protected:
-  void SetUp() override {
-    at::manual_seed(0);
-    SKIP_WITHOUT_BACKEND(GetParam().backend);
-  }
-};
+class SparseConvTranspose : public ConvCaseTest {};
 
 // Transposed conv from a stride-2 set back onto the finer set it came from.
 TEST_P(SparseConvTranspose, OntoParentMatchesDense) {
@@ -512,13 +509,7 @@ INSTANTIATE_TEST_SUITE_P(Algorithms, SparseGrad, ::testing::ValuesIn(algorithm_c
 // partial vectors, channel tails of the weight-gradient tiles), forward and both gradients,
 // against dense conv3d and its autograd on the densified grid.
 
-class SparseConvChannels : public TestWithParam<ConvCase> {
- protected:
-  void SetUp() override {
-    at::manual_seed(0);
-    SKIP_WITHOUT_BACKEND(GetParam().backend);
-  }
-};
+class SparseConvChannels : public ConvCaseTest {};
 
 TEST_P(SparseConvChannels, ForwardAndGradientsMatchDense) {
   const ConvCase p = GetParam();

@@ -92,6 +92,23 @@ void SparseGenerativeConvTranspose3dImpl::pretty_print(std::ostream& stream) con
 
 // ---------------------------------------------------------------------------------------------
 
+namespace {
+// The per-channel scale and shift of the norms: parameters `weight` and `bias` [c] when affine.
+void register_affine(torch::nn::Module& self, int64_t c, bool affine, at::Tensor& weight, at::Tensor& bias) {
+  if (affine) {
+    weight = self.register_parameter("weight", at::empty({c}));
+    bias = self.register_parameter("bias", at::empty({c}));
+  } else {
+    weight = bias = at::Tensor();
+  }
+}
+void reset_affine(at::Tensor& weight, at::Tensor& bias) {
+  at::NoGradGuard guard;
+  if (weight.defined()) weight.fill_(1.0);
+  if (bias.defined()) bias.zero_();
+}
+}  // namespace
+
 SparseBatchNormImpl::SparseBatchNormImpl(SparseBatchNormOptions options) : options(std::move(options)) {
   reset();
 }
@@ -99,12 +116,7 @@ SparseBatchNormImpl::SparseBatchNormImpl(SparseBatchNormOptions options) : optio
 void SparseBatchNormImpl::reset() {
   const int64_t c = options.num_features();
   TORCH_CHECK(c >= 1, "sparse: batch norm features must be >= 1, got ", c);
-  if (options.affine()) {
-    weight = register_parameter("weight", at::empty({c}));
-    bias = register_parameter("bias", at::empty({c}));
-  } else {
-    weight = bias = at::Tensor();
-  }
+  register_affine(*this, c, options.affine(), weight, bias);
   running_mean = register_buffer("running_mean", at::empty({c}));
   running_var = register_buffer("running_var", at::empty({c}));
   num_batches_tracked = register_buffer("num_batches_tracked", at::zeros({}, at::kLong));
@@ -112,9 +124,8 @@ void SparseBatchNormImpl::reset() {
 }
 
 void SparseBatchNormImpl::reset_parameters() {
+  reset_affine(weight, bias);
   at::NoGradGuard guard;
-  if (weight.defined()) weight.fill_(1.0);
-  if (bias.defined()) bias.zero_();
   running_mean.zero_();
   running_var.fill_(1.0);
   num_batches_tracked.zero_();
@@ -144,20 +155,11 @@ SparseInstanceNormImpl::SparseInstanceNormImpl(SparseInstanceNormOptions options
 void SparseInstanceNormImpl::reset() {
   const int64_t c = options.num_features();
   TORCH_CHECK(c >= 1, "sparse: instance norm features must be >= 1, got ", c);
-  if (options.affine()) {
-    weight = register_parameter("weight", at::empty({c}));
-    bias = register_parameter("bias", at::empty({c}));
-  } else {
-    weight = bias = at::Tensor();
-  }
+  register_affine(*this, c, options.affine(), weight, bias);
   reset_parameters();
 }
 
-void SparseInstanceNormImpl::reset_parameters() {
-  at::NoGradGuard guard;
-  if (weight.defined()) weight.fill_(1.0);
-  if (bias.defined()) bias.zero_();
-}
+void SparseInstanceNormImpl::reset_parameters() { reset_affine(weight, bias); }
 
 SparseTensor SparseInstanceNormImpl::forward(const SparseTensor& x) {
   TORCH_CHECK(x.defined() && x.channels() == options.num_features(), "sparse: instance norm of ",
