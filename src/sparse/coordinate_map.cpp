@@ -254,7 +254,7 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   // keys of out + offset are in the same order as those of out (packing is monotone while no
   // field leaves its range, and such queries are skipped), so each offset is one sequential
   // sweep over both sorted sets. Hash lookups cost a cache miss each once the table outgrows
-  // the caches (a 1M-voxel map took 4.4x as long per voxel as a 100k one); the sweeps do not.
+  // the caches (a 1M-voxel map took 1.5x as long per voxel as a 100k one); the sweeps do not.
   // The pair counts are taken in the same pass, so nbr is written once and never reread here.
   const SortedKeys& in_keys = in.sorted;
   const SortedKeys& q = out.sorted;

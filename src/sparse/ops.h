@@ -40,14 +40,15 @@ namespace p3d::sparse {
 /// weights [K*C_in, C_out], missing neighbours counting as zero rows (no scatter, no atomics,
 /// but arithmetic on the missing ones). kPerOffset: per kernel offset, gather the n_k active
 /// pairs, multiply, scatter-add (only active pairs; the pairs of one offset never collide).
-/// kAuto picks per product by the kernel map's fill ratio. The weight gradient always runs over
-/// the active pairs.
+/// kAuto picks per product by the kernel map's fill ratio (and the backend). With kAvx512 the
+/// weight gradient always runs over the active pairs only.
 enum class ConvAlgorithm { kAuto, kFused, kPerOffset };
 
 /// Who does the arithmetic. kBlas: gathered row blocks multiplied by at::mm (OpenBLAS).
 /// kAvx512: register-tiled kernels that read the input rows through the kernel map with no
 /// gathered copy (sparse/conv_kernels.h); an error on CPUs without AVX-512. kAuto: kAvx512 where
-/// the CPU has it, else kBlas. Both give the same values up to summation order.
+/// the CPU has it, else kBlas. Both give the same values up to summation order. (A device
+/// backend would be picked the same way, from the tensors' device, behind the same API.)
 enum class ConvBackend { kAuto, kBlas, kAvx512 };
 
 /// True when ConvBackend::kAvx512 can run in this process.
