@@ -176,29 +176,30 @@ void BM_SparseConv3x3(benchmark::State& state) {
   if (!backward && dense_seconds().count(c)) state.counters["x_dense"] = dense_seconds()[c] / best;
 }
 
-// Kernel-map build (3x3x3 stride 1 and stride 2) on the band, fresh coordinate set each time.
+// Kernel-map build (3x3x3 stride 1 and stride 2) on the band: a fresh coordinate set each time
+// (made outside the timed part: it belongs to the input tensor), the strided output set (stride
+// 2) and the map timed. hash_MiB: the set's hash table, built on demand (not by kernel maps).
 void BM_KernelMapBuild(benchmark::State& state) {
   const int64_t stride = state.range(0);
   const torch::Tensor& coords = band_coords();
-  int64_t bytes = 0, hash_bytes = 0, n_out = 0;
+  int64_t bytes = 0, n_out = 0;
   double best = 1e30;
   for (auto _ : state) {
-    auto t0 = std::chrono::steady_clock::now();
     CoordinateSetPtr in = make_coordinate_set(coords, 1);
+    auto t0 = std::chrono::steady_clock::now();
     CoordinateManager manager;
     CoordinateSetPtr out = stride == 1 ? in : manager.downsample(in, stride);
     KernelMapPtr map = manager.kernel_map(in, out, 3, false);
-    bytes = map->memory_bytes();
-    hash_bytes = in->hash().memory_bytes();
-    n_out = out->size();
     benchmark::DoNotOptimize(map.get());
     best = std::min(best, std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count());
+    bytes = map->memory_bytes();
+    n_out = out->size();
   }
   state.counters["best_ms"] = best * 1e3;
   state.counters["N"] = static_cast<double>(coords.size(0));
   state.counters["N_out"] = static_cast<double>(n_out);
   state.counters["map_MiB"] = bytes / 1048576.0;
-  state.counters["hash_MiB"] = hash_bytes / 1048576.0;
+  state.counters["hash_MiB"] = make_coordinate_set(coords, 1)->hash().memory_bytes() / 1048576.0;
 }
 
 // n voxels of plane bands: patches of 7 layers x 48 x 48 (a plane's |distance| <= 3 band) one
