@@ -626,6 +626,31 @@ TEST_F(Model2dTest, CheckpointRoundTripGivesIdenticalOutputs) {
   const auto pa = model->predict(images), pb = loaded->predict(images);
   EXPECT_TRUE(torch::equal(pa[0].detections.scores, pb[0].detections.scores));
   EXPECT_TRUE(torch::equal(pa[0].masks, pb[0].masks));
+  // float16 file: half the size, outputs within float16 rounding of the float32 weights.
+  save_model2d(model, tiny_config(), dir + "/half.pt", torch::kHalf);
+  EXPECT_LT(fs::file_size(dir + "/half.pt"), 0.6 * fs::file_size(path));
+  Model2d half = load_model2d(dir + "/half.pt");
+  for (const auto& p : half->parameters()) EXPECT_EQ(p.scalar_type(), torch::kFloat);
+  const auto h = half->forward(images);
+  EXPECT_FALSE(torch::equal(h.depth, a.depth));
+  const auto relative = [](const torch::Tensor& x, const torch::Tensor& ref) {
+    return ((x - ref).norm() / ref.norm()).item<double>();
+  };
+  // float16 keeps ~5e-4 of each weight; through this random (untrained) net that grows to ~6e-3.
+  EXPECT_LT(relative(h.depth, a.depth), 2e-2);
+  EXPECT_LT(relative(h.theta, a.theta), 2e-2);
+  // A file of another architecture names the first tensor that does not fit.
+  {
+    nlohmann::json other = tiny_config();
+    Model2d small(Model2dOptions::from_config(Config::from_json(other, "tiny")));
+    torch::serialize::OutputArchive archive;
+    small->save(archive);
+    other["model2d"]["resnet_base_width"] = other["model2d"]["resnet_base_width"].get<int>() * 2;
+    archive.write("config_json", c10::IValue(other.dump()));
+    archive.save_to(dir + "/other.pt");
+    const std::string e = test::input_error_of([&] { load_model2d(dir + "/other.pt"); });
+    EXPECT_NE(e.find("other.pt: tensor encoder.conv1.weight has shape"), std::string::npos) << e;
+  }
   std::ofstream(dir + "/junk.pt") << "not an archive";
   EXPECT_NE(test::input_error_of([&] { load_model2d(dir + "/junk.pt"); }).find("junk.pt"), std::string::npos);
   EXPECT_NE(test::input_error_of([&] { load_model2d(dir + "/missing.pt"); }).find("missing.pt"), std::string::npos);
@@ -728,5 +753,38 @@ TEST_F(Model2dTest, TrainerWritesCheckpointsAndResumes) {
   // The checkpoint is a self-describing model file.
   Model2d model = load_model2d(dir + "/checkpoint.pt");
   EXPECT_EQ(model->options.theta_channels, 24);
+  fs::remove_all(dir);
+}
+
+// The CLI path a user takes: train a few iterations, export float16 weights, evaluate both files;
+// bad model files give a one-line error and a non-zero exit.
+TEST_F(Model2dTest, CliTrainExportEvaluate) {
+  const std::string dir = temp_dir("cli2d");
+  const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
+  std::ofstream(dir + "/tiny.json") << tiny_config().dump();
+  auto r = test::run_cli("train --stage 2d --config " + dir + "/tiny.json --data-root " + root + " --out " + dir +
+                         "/run --iterations 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = test::run_cli("export-2d --checkpoint " + dir + "/run/checkpoint.pt --out " + dir + "/m16.pt");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("(float16)"), std::string::npos) << r.output;
+  EXPECT_LT(fs::file_size(dir + "/m16.pt"), fs::file_size(dir + "/run/checkpoint.pt"));
+  for (const std::string model : {"/run/checkpoint.pt", "/m16.pt"}) {
+    r = test::run_cli("evaluate-2d --model " + dir + model + " --data-root " + root + " --list train_list_3d.txt --json " +
+                      dir + "/m.json");
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    std::ifstream in(dir + "/m.json");
+    const nlohmann::json m = nlohmann::json::parse(in);
+    for (const char* key : {"depth_abs_rel", "depth_rmse", "depth_delta1", "box_ap", "box_ap50", "mask_ap", "mask_ap50"})
+      EXPECT_TRUE(m.contains(key)) << key;
+    EXPECT_EQ(m["num_images"], 1);
+    EXPECT_GT(m["depth_abs_rel"].get<double>(), 0.0);
+  }
+  std::ofstream(dir + "/junk.pt") << "not an archive";
+  r = test::run_cli("evaluate-2d --model " + dir + "/junk.pt --data-root " + root + " --list train_list_3d.txt --json " +
+                    dir + "/j.json");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("junk.pt: not a LibTorch archive"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dir + "/j.json"));
   fs::remove_all(dir);
 }

@@ -44,8 +44,32 @@ Command add_evaluate_2d(CLI::App& app) {
   }};
 }
 
+// Next to evaluate-2d, which reads what it writes (and to keep LibTorch-including files few).
+Command add_export_2d(CLI::App& app) {
+  auto* cmd = app.add_subcommand("export-2d", "Write a 2D model file (weights + config, float16 by default) from a training checkpoint");
+  struct Args {
+    std::string checkpoint, out;
+    bool float32 = false;
+  };
+  auto args = std::make_shared<Args>();
+  cmd->add_option("--checkpoint", args->checkpoint, "Training checkpoint (RUN_DIR/checkpoint.pt) or model file")->required();
+  cmd->add_option("--out", args->out, "Model file to write (e.g. models/model2d_cpu.pt)")->required();
+  cmd->add_flag("--float32", args->float32, "Keep float32 weights (default: float16, half the size)");
+  return {cmd, [args]() {
+    nlohmann::json config_json;
+    model::Model2d model = model::load_model2d(args->checkpoint, &config_json);
+    model::save_model2d(model, config_json, args->out, args->float32 ? torch::kFloat : torch::kHalf);
+    int64_t n = 0;
+    for (const auto& p : model->parameters()) n += p.numel();
+    std::cout << "export-2d: " << n << " parameters (" << (args->float32 ? "float32" : "float16") << ") -> " << args->out
+              << "\n";
+    return 0;
+  }};
+}
+
 }  // namespace
 
 P3D_REGISTER_COMMAND("evaluate-2d", add_evaluate_2d);
+P3D_REGISTER_COMMAND("export-2d", add_export_2d);
 
 }  // namespace p3d::cli

@@ -83,7 +83,7 @@ Command add_synth(CLI::App& app) {
     const int64_t complete = synth::write_file_lists(args->out, opt, args->seed, args->rooms);
     int64_t rejected = 0;
     for (const auto& [why, n] : st.dropped) rejected += n;
-    std::cout << "rooms " << begin << ".." << end << ": " << st.views_kept << " views kept, " << st.views_dropped
+    std::cout << "rooms " << begin << ".." << end - 1 << ": " << st.views_kept << " views kept, " << st.views_dropped
               << " dropped (no passing pose in " << opt.view_attempts << " attempts); " << rejected
               << " camera poses rejected:\n";
     for (const auto& [why, n] : st.dropped) std::cout << "  rejected " << n << ": " << why << "\n";

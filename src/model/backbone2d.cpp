@@ -33,6 +33,14 @@ GroupNorm make_norm(int64_t channels, int64_t max_groups) {
   return GroupNorm(torch::nn::GroupNormOptions(groups, channels));
 }
 
+torch::nn::Sequential make_downsample(int64_t in_channels, int64_t out_channels, int64_t stride) {
+  if (stride == 1 && in_channels == out_channels) return nullptr;
+  torch::nn::Sequential ds;
+  ds->push_back(make_conv(in_channels, out_channels, 1, stride));
+  ds->push_back(make_norm(out_channels));
+  return ds;
+}
+
 BasicBlockImpl::BasicBlockImpl(int64_t in_channels_, int64_t out_channels_, int64_t stride_)
     : in_channels(in_channels_), out_channels(out_channels_), stride(stride_) {
   reset();
@@ -43,12 +51,7 @@ void BasicBlockImpl::reset() {
   bn1 = register_module("bn1", make_norm(out_channels));
   conv2 = register_module("conv2", make_conv(out_channels, out_channels, 3));
   bn2 = register_module("bn2", make_norm(out_channels));
-  if (stride != 1 || in_channels != out_channels) {
-    torch::nn::Sequential ds;
-    ds->push_back(make_conv(in_channels, out_channels, 1, stride));
-    ds->push_back(make_norm(out_channels));
-    downsample = register_module("downsample", ds);
-  }
+  if (auto ds = make_downsample(in_channels, out_channels, stride)) downsample = register_module("downsample", ds);
   // Zero-initialised last norm of each residual branch: every block starts as the identity,
   // which makes from-scratch training markedly more stable (Goyal et al. 2017).
   torch::NoGradGuard no_grad;

@@ -26,6 +26,10 @@ namespace p3d::model {
 /// (group_norm.h: the same function, fast in the channels-last layout the network runs in).
 GroupNorm make_norm(int64_t channels, int64_t max_groups = 32);
 
+/// The projection shortcut of a residual block (`downsample.0` 1x1 conv with the block's stride,
+/// `downsample.1` norm), or nullptr when the block keeps its shape and adds its input directly.
+torch::nn::Sequential make_downsample(int64_t in_channels, int64_t out_channels, int64_t stride);
+
 /// torchvision's BasicBlock: conv3x3(stride) - norm - relu - conv3x3 - norm, + shortcut
 /// (`downsample.0` 1x1 conv, `downsample.1` norm when the shape changes), relu.
 class BasicBlockImpl : public torch::nn::Cloneable<BasicBlockImpl> {

@@ -51,12 +51,7 @@ void BottleneckImpl::reset() {
   bn2 = register_module("bn2", make_norm(mid_channels));
   conv3 = register_module("conv3", make_conv(mid_channels, out_channels, 1));
   bn3 = register_module("bn3", make_norm(out_channels));
-  if (stride != 1 || in_channels != out_channels) {
-    torch::nn::Sequential ds;
-    ds->push_back(make_conv(in_channels, out_channels, 1, stride));
-    ds->push_back(make_norm(out_channels));
-    downsample = register_module("downsample", ds);
-  }
+  if (auto ds = make_downsample(in_channels, out_channels, stride)) downsample = register_module("downsample", ds);
   torch::NoGradGuard no_grad;
   bn3->weight.zero_();  // residual branch starts at zero (see BasicBlock)
 }

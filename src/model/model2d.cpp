@@ -227,9 +227,50 @@ std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images) {
   return preds;
 }
 
-void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path) {
+namespace {
+
+// Module::save/load, with a dtype conversion: torch::nn::Module::load would re-point each
+// parameter at the stored tensor (float16 stays float16), so tensors are read and copied here.
+void write_state(const torch::nn::Module& module, torch::serialize::OutputArchive& archive, torch::Dtype weights) {
+  const auto stored = [&](const torch::Tensor& t) { return t.is_floating_point() ? t.to(weights) : t; };
+  for (const auto& p : module.named_parameters(/*recurse=*/false)) archive.write(p.key(), stored(p.value()));
+  for (const auto& b : module.named_buffers(/*recurse=*/false)) archive.write(b.key(), stored(b.value()), /*is_buffer=*/true);
+  for (const auto& c : module.named_children()) {
+    torch::serialize::OutputArchive child(archive.compilation_unit());
+    write_state(*c.value(), child, weights);
+    archive.write(c.key(), child);
+  }
+}
+
+void read_state(torch::nn::Module& module, torch::serialize::InputArchive& archive, const std::string& path,
+                const std::string& prefix) {
+  torch::NoGradGuard no_grad;
+  const auto read_into = [&](const std::string& key, torch::Tensor& target, bool is_buffer) {
+    torch::Tensor t;
+    P3D_CHECK_INPUT(archive.try_read(key, t, is_buffer), path, ": no tensor ", prefix, key,
+                    " (the file does not hold this model's weights)");
+    P3D_CHECK_INPUT(t.sizes() == target.sizes(), path, ": tensor ", prefix, key, " has shape ", t.sizes(),
+                    ", the stored config builds ", target.sizes());
+    P3D_CHECK_INPUT(t.is_floating_point() == target.is_floating_point(), path, ": tensor ", prefix, key,
+                    " has dtype ", t.scalar_type(), ", expected ", target.scalar_type());
+    target.copy_(t);
+  };
+  for (auto& p : module.named_parameters(/*recurse=*/false)) read_into(p.key(), p.value(), false);
+  for (auto& b : module.named_buffers(/*recurse=*/false)) read_into(b.key(), b.value(), true);
+  for (const auto& c : module.named_children()) {
+    torch::serialize::InputArchive child;
+    P3D_CHECK_INPUT(archive.try_read(c.key(), child), path, ": no module ", prefix, c.key(),
+                    " (the file does not hold this model's weights)");
+    read_state(*c.value(), child, path, prefix + c.key() + ".");
+  }
+}
+
+}  // namespace
+
+void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path, torch::Dtype weights) {
+  TORCH_CHECK(weights == torch::kFloat || weights == torch::kHalf, "save_model2d: weights are stored as float32 or float16");
   torch::serialize::OutputArchive archive;
-  model->save(archive);
+  write_state(*model, archive, weights);
   archive.write("config_json", c10::IValue(config.dump()));
   const std::string tmp = path + ".tmp." + std::to_string(::getpid());
   archive.save_to(tmp);
@@ -246,14 +287,14 @@ Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
   }
   c10::IValue v;
   P3D_CHECK_INPUT(archive.try_read("config_json", v) && v.isString(), path, ": no config_json entry (not a 2D model file)");
-  const nlohmann::json json = nlohmann::json::parse(v.toStringRef());
-  Model2d model(Model2dOptions::from_config(Config::from_json(json, path + ":config_json")));
+  nlohmann::json json;
   try {
-    model->load(archive);
-  } catch (const c10::Error& e) {
-    throw InputError(path + ": weights do not fit the stored config (" +
-                     std::string(e.what_without_backtrace()).substr(0, 200) + ")");
+    json = nlohmann::json::parse(v.toStringRef());
+  } catch (const nlohmann::json::exception& e) {
+    throw InputError(path + ": config_json is not JSON (" + e.what() + ")");
   }
+  Model2d model(Model2dOptions::from_config(Config::from_json(json, path + ":config_json")));
+  read_state(*model, archive, path, "");
   if (config_out) *config_out = json;
   return model;
 }

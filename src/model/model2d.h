@@ -101,10 +101,15 @@ class Model2dImpl : public torch::nn::Cloneable<Model2dImpl> {
 TORCH_MODULE(Model2d);
 
 /// Saves the model's parameters and buffers with the config it was built from (JSON text), so
-/// that a checkpoint is self-describing. Written atomically.
-void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path);
+/// that a checkpoint is self-describing. Written atomically. `weights` is the stored dtype of the
+/// floating-point tensors: kFloat (exact), or kHalf for shipped models (half the size; loading
+/// converts back to float32).
+void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path,
+                  torch::Dtype weights = torch::kFloat);
 /// Loads a file written by save_model2d (or a training checkpoint): builds the model from the
-/// stored config and loads its weights. Throws InputError naming the path when unreadable.
+/// stored config and copies every stored tensor into the model's own (converting float16 to
+/// the model's dtype). Throws InputError naming the path when unreadable, and the tensor when
+/// one is missing or of another shape.
 Model2d load_model2d(const std::string& path, nlohmann::json* config = nullptr);
 
 }  // namespace p3d::model
