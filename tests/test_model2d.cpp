@@ -779,6 +779,17 @@ TEST_F(Model2dTest, CliTrainExportEvaluate) {
       EXPECT_TRUE(m.contains(key)) << key;
     EXPECT_EQ(m["num_images"], 1);
     EXPECT_GT(m["depth_abs_rel"].get<double>(), 0.0);
+    EXPECT_EQ(m["score_threshold"], 0.0);  // tiny_config's
+    EXPECT_EQ(m["max_detections"], 7);
+  }
+  r = test::run_cli("evaluate-2d --model " + dir + "/m16.pt --data-root " + root + " --list train_list_3d.txt --json " +
+                    dir + "/m.json --score-threshold 0.05 --max-detections 3");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  {
+    std::ifstream in(dir + "/m.json");
+    const nlohmann::json m = nlohmann::json::parse(in);
+    EXPECT_EQ(m["score_threshold"], 0.05);
+    EXPECT_EQ(m["max_detections"], 3);
   }
   std::ofstream(dir + "/junk.pt") << "not an archive";
   r = test::run_cli("evaluate-2d --model " + dir + "/junk.pt --data-root " + root + " --list train_list_3d.txt --json " +

@@ -18,7 +18,8 @@ Command add_evaluate_2d(CLI::App& app) {
   auto* cmd = app.add_subcommand("evaluate-2d", "Depth and detection metrics (COCO-style AP) of a 2D model on a file list");
   struct Args {
     std::string model = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt", data_root, list, json_path;
-    int64_t max_images = 0;
+    int64_t max_images = 0, max_detections = 0;
+    double score_threshold = -1;
   };
   auto args = std::make_shared<Args>();
   cmd->add_option("--model", args->model, "2D model or training checkpoint (default: the shipped model)")->capture_default_str();
@@ -26,6 +27,10 @@ Command add_evaluate_2d(CLI::App& app) {
   cmd->add_option("--list", args->list, "File list (scene/image per line)")->required();
   cmd->add_option("--json", args->json_path, "Write the metrics here")->required();
   cmd->add_option("--max-images", args->max_images, "Evaluate at most this many images (0: all)");
+  cmd->add_option("--score-threshold", args->score_threshold,
+                  "Keep detections scoring at least this (default: the model's model2d.detection.score_threshold)");
+  cmd->add_option("--max-detections", args->max_detections,
+                  "Detections per image (default: the model's model2d.detection.max_detections)");
   return {cmd, [args]() {
     warn_if_reference_blas();
     nlohmann::json config_json;
@@ -34,8 +39,15 @@ Command add_evaluate_2d(CLI::App& app) {
     data::DatasetOptions options = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
     options.fields = data::kAll2d;
     const data::Dataset dataset(args->data_root, args->list, options);
+    // COCO-style evaluations usually rank every detection above a low threshold (0.05, up to
+    // 100 per image); the model's own settings are what the 3D stage receives.
+    auto& detection = model->detection->options;
+    if (args->score_threshold >= 0) detection.score_threshold = args->score_threshold;
+    if (args->max_detections > 0) detection.max_detections = args->max_detections;
     nlohmann::json metrics = eval::evaluate_model_2d(*model, dataset, args->max_images);
     metrics["model"] = args->model;
+    metrics["score_threshold"] = detection.score_threshold;
+    metrics["max_detections"] = detection.max_detections;
     write_file_atomic(args->json_path, metrics.dump(2) + "\n");
     std::cout << "evaluate-2d: " << metrics["num_images"] << " images, depth abs-rel " << metrics["depth_abs_rel"]
               << ", box AP50 " << metrics["box_ap50"] << ", mask AP50 " << metrics["mask_ap50"] << " -> "
