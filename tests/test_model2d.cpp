@@ -753,6 +753,52 @@ TEST_F(Model2dTest, TrainerWritesCheckpointsAndResumes) {
   // The checkpoint is a self-describing model file.
   Model2d model = load_model2d(dir + "/checkpoint.pt");
   EXPECT_EQ(model->options.theta_channels, 24);
+  // Resuming with another architecture is refused, naming what differs.
+  nlohmann::json other = tiny_config();
+  other["model2d"]["decoder"]["refine_channels"] = 16;
+  const std::string e = test::input_error_of(
+      [&] { train::train_2d(Config::from_json(other, "other"), root, dir, true, 4); });
+  EXPECT_NE(e.find("trained with another model2d config (differs in: decoder)"), std::string::npos) << e;
+  fs::remove_all(dir);
+}
+
+// SIGTERM (as from `kill`) stops training after the current iteration with a checkpoint of that
+// iteration, exit code 143; --resume continues from it.
+TEST_F(Model2dTest, CliTrainStopsOnSignalWithACheckpoint) {
+  const std::string dir = temp_dir("cli2d_signal");
+  const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
+  nlohmann::json c = tiny_config();
+  c["train2d"]["checkpoint_every"] = 100000;  // only the stop writes one
+  c["train2d"]["validate_every"] = 100000;
+  std::ofstream(dir + "/tiny.json") << c.dump();
+  const std::string train = std::string(P3D_CLI_PATH) + " train --stage 2d --config " + dir + "/tiny.json --data-root " +
+                            root + " --out " + dir + "/run";
+  // Started in the background; killed once three iterations are logged (header + 3 rows).
+  const std::string script = train + " --iterations 100000 > " + dir + "/log.txt 2>&1 & pid=$!; " +
+                             "for i in $(seq 600); do [ \"$(wc -l < " + dir + "/run/losses.csv 2>/dev/null)\" -ge 4 ] && break; " +
+                             "sleep 0.1; done; kill -TERM $pid; wait $pid; echo rc=$?";
+  FILE* pipe = ::popen(("sh -c '" + script + "'").c_str(), "r");
+  ASSERT_NE(pipe, nullptr);
+  std::string out;
+  char buf[256];
+  while (std::fgets(buf, sizeof buf, pipe)) out += buf;
+  ::pclose(pipe);
+  EXPECT_NE(out.find("rc=143"), std::string::npos) << out;
+  std::ifstream log(dir + "/log.txt");
+  const std::string log_text((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  EXPECT_NE(log_text.find("stopped by signal 15"), std::string::npos) << log_text;
+  ASSERT_TRUE(fs::exists(dir + "/run/checkpoint.pt"));
+  torch::serialize::InputArchive archive;
+  archive.load_from(dir + "/run/checkpoint.pt");
+  torch::Tensor it;
+  archive.read("iteration", it);
+  const int64_t stopped = it.item<int64_t>();
+  EXPECT_GE(stopped, 3);
+  EXPECT_LT(stopped, 100000);
+  const auto r = test::run_cli("train --stage 2d --config " + dir + "/tiny.json --data-root " + root + " --out " + dir +
+                               "/run --resume --iterations " + std::to_string(stopped + 1));
+  EXPECT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("at iteration " + std::to_string(stopped)), std::string::npos) << r.output;
   fs::remove_all(dir);
 }
 

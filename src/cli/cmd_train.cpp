@@ -32,7 +32,7 @@ Command add_train(CLI::App& app) {
     std::cout << "train 2d: " << r.iterations_done << " iterations; checkpoint " << args->out_dir << "/checkpoint.pt";
     if (!r.logged_totals.empty()) std::cout << "; last logged total loss " << r.logged_totals.back();
     std::cout << "\n";
-    return 0;
+    return r.stopped_by_signal ? 128 + r.stopped_by_signal : 0;  // the shell's code for a signalled run
   }};
 }
 

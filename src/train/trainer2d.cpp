@@ -4,7 +4,9 @@
 #include <torch/optim/adam.h>
 #include <torch/serialize/archive.h>
 
+#include <atomic>
 #include <chrono>
+#include <csignal>
 #include <filesystem>
 #include <fstream>
 #include <future>
@@ -147,6 +149,34 @@ void truncate_csv(const std::string& path, int64_t iteration) {
   write_file_atomic(path, kept.str());
 }
 
+// SIGINT/SIGTERM during training: finish the step, write the checkpoint, stop. A second signal
+// takes the default action (the handler resets itself).
+std::atomic<int> g_stop_signal{0};
+extern "C" void request_stop(int sig) {
+  g_stop_signal.store(sig);
+  std::signal(sig, SIG_DFL);
+}
+
+/// Installs request_stop for SIGINT and SIGTERM while it lives; restores the previous handlers.
+class StopOnSignal {
+ public:
+  StopOnSignal() {
+    g_stop_signal.store(0);
+    old_int_ = std::signal(SIGINT, request_stop);
+    old_term_ = std::signal(SIGTERM, request_stop);
+  }
+  ~StopOnSignal() {
+    std::signal(SIGINT, old_int_);
+    std::signal(SIGTERM, old_term_);
+  }
+  StopOnSignal(const StopOnSignal&) = delete;
+  StopOnSignal& operator=(const StopOnSignal&) = delete;
+
+ private:
+  void (*old_int_)(int) = SIG_DFL;
+  void (*old_term_)(int) = SIG_DFL;
+};
+
 std::string fmt(double v) {
   std::ostringstream s;
   s.precision(6);
@@ -180,6 +210,17 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
     torch::serialize::InputArchive archive;
     archive.load_from(ckpt);
+    // The weights only fit the architecture they were trained with.
+    c10::IValue stored;
+    P3D_CHECK_INPUT(archive.try_read("config_json", stored) && stored.isString(), ckpt, ": no config_json entry");
+    const nlohmann::json stored_model = nlohmann::json::parse(stored.toStringRef()).value("model2d", nlohmann::json());
+    if (stored_model != config_json["model2d"]) {
+      std::string keys;
+      for (const auto& [k, v] : config_json["model2d"].items())
+        if (!stored_model.contains(k) || stored_model[k] != v) keys += (keys.empty() ? "" : ", ") + k;
+      throw InputError(ckpt + ": trained with another model2d config (differs in: " + keys + "); resume with the run's " +
+                       (fs::path(out_dir) / "config.json").string());
+    }
     model->load(archive);
     torch::serialize::InputArchive opt;
     archive.read("optimizer", opt);
@@ -227,6 +268,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   // Loading and augmenting the next batch (~0.2 s for 4 samples) overlaps the current step.
   std::future<model::Batch2d> next_batch;
   if (start < total_iterations) next_batch = std::async(std::launch::async, prepare_batch, start);
+  const StopOnSignal stop_on_signal;
   for (int64_t it = start; it < total_iterations; ++it) {
     const model::Batch2d batch = next_batch.get();
     if (it + 1 < total_iterations) next_batch = std::async(std::launch::async, prepare_batch, it + 1);
@@ -264,6 +306,13 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
       m["iteration"] = done;
       std::ofstream(val_log, std::ios::app) << m.dump() << "\n";
       log_info("validation @" + std::to_string(done) + ": " + m.dump());
+    }
+    if (const int sig = g_stop_signal.load(); sig != 0 && done < total_iterations) {
+      if (done % to.checkpoint_every != 0) save_checkpoint(model, optimizer, config_json, done, ckpt);
+      result.stopped_by_signal = sig;
+      log_info("train-2d: stopped by signal " + std::to_string(sig) + " at iteration " + std::to_string(done) + "; " + ckpt +
+               " written, --resume continues");
+      return result;
     }
   }
   bar.finish();

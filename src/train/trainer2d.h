@@ -46,6 +46,7 @@ model::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const
 struct Train2dResult {
   int64_t iterations_done = 0;          // iteration reached (including resumed ones)
   std::vector<double> logged_totals;    // the total loss of each log row written in this run
+  int stopped_by_signal = 0;            // SIGINT/SIGTERM that ended the run early (checkpoint written), else 0
 };
 
 /// Trains on `<data_root>/<train_list>` and writes into `out_dir`: checkpoint.pt (model +
@@ -53,7 +54,9 @@ struct Train2dResult {
 /// checkpoint_every iterations and at the end), losses.csv (one row per log_every iterations,
 /// means over the interval), validation.jsonl (every validate_every iterations, on
 /// `<val_list>` when it exists), config.json. `resume` continues from out_dir/checkpoint.pt;
-/// `iterations` > 0 overrides the config's iteration count.
+/// `iterations` > 0 overrides the config's iteration count. Resuming checks that the checkpoint's
+/// model2d config equals `config`'s. SIGINT/SIGTERM stop the run after the current iteration
+/// with a checkpoint (see Train2dResult::stopped_by_signal).
 Train2dResult train_2d(const Config& config, const std::string& data_root, const std::string& out_dir, bool resume,
                        int64_t iterations = 0);
 
