@@ -12,6 +12,7 @@
 
 #include "core/config.h"
 #include "core/error.h"
+#include "core/labels.h"
 #include "data/dataset.h"
 #include "eval/metrics_2d.h"
 #include "model/conv2d.h"
@@ -690,6 +691,17 @@ TEST_F(Model2dTest, DetectionApHandValues) {
   EXPECT_NEAR(ap.ap_at(0.75, false), 51.0 / 101, 1e-9);  // the IoU-0.6 detection no longer matches
   // Thresholds 0.50, 0.55, 0.60 reach 0.835, the seven above 0.6 give 0.505.
   EXPECT_NEAR(ap.ap(false), (3 * (51 + 50 * 2.0 / 3) / 101 + 7 * 51.0 / 101) / 10, 1e-6);
+  // Per class: a chair found exactly, a sofa whose only detection is elsewhere; the mean of
+  // the classes with GT is the AP.
+  eval::DetectionAp two;
+  two.add(gt, torch::tensor({int64_t{3}, int64_t{4}}), gm, boxes.slice(0, 0, 2), scores.slice(0, 0, 2),
+          torch::tensor({int64_t{3}, int64_t{4}}), pm.slice(0, 0, 2));
+  const auto per_class = two.class_ap_at(0.5, true);
+  ASSERT_EQ(per_class.size(), 2u);
+  EXPECT_DOUBLE_EQ(per_class.at(3), 1.0);
+  EXPECT_DOUBLE_EQ(per_class.at(4), 0.0);
+  EXPECT_DOUBLE_EQ(two.ap_at(0.5, true), 0.5);
+  EXPECT_EQ(two.class_gt_counts(), (std::map<int64_t, int64_t>{{3, 1}, {4, 1}}));
   eval::DetectionAp none;
   none.add(torch::zeros({0, 4}), torch::zeros({0}, torch::kLong), torch::Tensor(), boxes, scores, labels, torch::Tensor());
   EXPECT_TRUE(std::isnan(none.ap_at(0.5, false)));
@@ -759,6 +771,16 @@ TEST_F(Model2dTest, TrainerWritesCheckpointsAndResumes) {
   const std::string e = test::input_error_of(
       [&] { train::train_2d(Config::from_json(other, "other"), root, dir, true, 4); });
   EXPECT_NE(e.find("trained with another model2d config (differs in: decoder)"), std::string::npos) << e;
+  // A model file (weights, no optimizer state) is not a checkpoint to resume from.
+  const std::string exported = temp_dir("train_exported");
+  save_model2d(model, tiny_config(), exported + "/checkpoint.pt", torch::kHalf);
+  const std::string e2 = test::input_error_of([&] { train::train_2d(config, root, exported, true, 4); });
+  EXPECT_NE(e2.find("not a training checkpoint"), std::string::npos) << e2;
+  // A damaged checkpoint is named as such.
+  std::ofstream(exported + "/checkpoint.pt", std::ios::trunc) << "PK\x03\x04 truncated";
+  const std::string e3 = test::input_error_of([&] { train::train_2d(config, root, exported, true, 4); });
+  EXPECT_NE(e3.find("checkpoint.pt: not a LibTorch archive"), std::string::npos) << e3;
+  fs::remove_all(exported);
   fs::remove_all(dir);
 }
 
@@ -827,6 +849,14 @@ TEST_F(Model2dTest, CliTrainExportEvaluate) {
     EXPECT_GT(m["depth_abs_rel"].get<double>(), 0.0);
     EXPECT_EQ(m["score_threshold"], 0.0);  // tiny_config's
     EXPECT_EQ(m["max_detections"], 7);
+    // Per class: the classes with GT, named.
+    ASSERT_TRUE(m["per_class"].is_object());
+    EXPECT_EQ(m["per_class"].empty(), m["box_ap"].is_null());
+    for (const auto& [id, c] : m["per_class"].items()) {
+      EXPECT_EQ(c["name"], class_name(std::stoi(id))) << id;
+      EXPECT_GT(c["gt"].get<int64_t>(), 0) << id;
+      EXPECT_TRUE(c.contains("box_ap50") && c.contains("mask_ap50")) << id;
+    }
   }
   r = test::run_cli("evaluate-2d --model " + dir + "/m16.pt --data-root " + root + " --list train_list_3d.txt --json " +
                     dir + "/m.json --score-threshold 0.05 --max-detections 3");

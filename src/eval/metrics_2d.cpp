@@ -1,12 +1,15 @@
 // SPDX-License-Identifier: MIT
 #include "eval/metrics_2d.h"
 
+#include "core/labels.h"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
 #include <map>
 #include <numeric>
 
+#include "core/labels.h"
 #include "core/log.h"
 #include "data/dataset.h"
 #include "model/detection_ops.h"
@@ -59,13 +62,24 @@ void DetectionAp::add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_lab
   images_.push_back(std::move(im));
 }
 
-double DetectionAp::ap_at(double threshold, bool mask) const {
+std::map<int64_t, int64_t> DetectionAp::class_gt_counts() const {
   std::map<int64_t, int64_t> num_gt;
   for (const auto& im : images_)
     for (int64_t l : im.gt_labels) ++num_gt[l];
-  if (num_gt.empty()) return std::nan("");
+  return num_gt;
+}
+
+double DetectionAp::ap_at(double threshold, bool mask) const {
+  const std::map<int64_t, double> per_class = class_ap_at(threshold, mask);
+  if (per_class.empty()) return std::nan("");
   double sum = 0;
-  for (const auto& [cls, n_gt] : num_gt) {
+  for (const auto& [cls, ap] : per_class) sum += ap;
+  return sum / static_cast<double>(per_class.size());
+}
+
+std::map<int64_t, double> DetectionAp::class_ap_at(double threshold, bool mask) const {
+  std::map<int64_t, double> result;
+  for (const auto& [cls, n_gt] : class_gt_counts()) {
     struct Det {
       float score;
       size_t image;
@@ -111,9 +125,9 @@ double DetectionAp::ap_at(double threshold, bool mask) const {
       const auto it = std::lower_bound(recall.begin(), recall.end(), rt - 1e-12);
       if (it != recall.end()) ap += precision[static_cast<size_t>(it - recall.begin())];
     }
-    sum += ap / 101.0;
+    result[cls] = ap / 101.0;
   }
-  return sum / static_cast<double>(num_gt.size());
+  return result;
 }
 
 double DetectionAp::ap(bool mask) const {
@@ -159,6 +173,13 @@ nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset&
   }
   if (progress) bar.finish();
   if (was_training) model.train();
+  nlohmann::json per_class = nlohmann::json::object();
+  const auto box50 = ap.class_ap_at(0.5, false), mask50 = ap.class_ap_at(0.5, true);
+  for (const auto& [cls, n] : ap.class_gt_counts())
+    per_class[std::to_string(cls)] = {{"name", class_name(static_cast<int32_t>(cls))},
+                                      {"gt", n},
+                                      {"box_ap50", box50.at(cls)},
+                                      {"mask_ap50", mask50.at(cls)}};
   return {{"depth_abs_rel", number_or_null(depth.abs_rel())},
           {"depth_rmse", number_or_null(depth.rmse())},
           {"depth_delta1", number_or_null(depth.delta1())},
@@ -166,7 +187,8 @@ nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset&
           {"box_ap50", number_or_null(ap.ap_at(0.5, false))},
           {"mask_ap", number_or_null(ap.ap(true))},
           {"mask_ap50", number_or_null(ap.ap_at(0.5, true))},
-          {"num_images", evaluated}};
+          {"num_images", evaluated},
+          {"per_class", per_class}};
 }
 
 }  // namespace p3d::eval

@@ -5,6 +5,7 @@
 #include <torch/types.h>
 
 #include <cstdint>
+#include <map>
 #include <vector>
 
 namespace p3d::data {
@@ -46,6 +47,10 @@ class DetectionAp {
            const torch::Tensor& masks);
   /// AP at one IoU threshold, on boxes (mask = false) or masks; NaN when no image has GT.
   double ap_at(double iou_threshold, bool mask) const;
+  /// AP at one IoU threshold of each class that has GT (class id -> AP).
+  std::map<int64_t, double> class_ap_at(double iou_threshold, bool mask) const;
+  /// Number of GT instances of each class.
+  std::map<int64_t, int64_t> class_gt_counts() const;
   double ap(bool mask) const;
   int64_t images() const { return static_cast<int64_t>(images_.size()); }
 
@@ -62,8 +67,9 @@ class DetectionAp {
 torch::Tensor mask_iou(const torch::Tensor& a, const torch::Tensor& b);
 
 /// Runs the model on every sample of `dataset` (at most max_images, <= 0: all) and returns
-/// {depth_abs_rel, depth_rmse, depth_delta1, box_ap, box_ap50, mask_ap, mask_ap50, num_images};
-/// AP values are null when the data has no GT instances. Predicted masks binarised at 0.5.
+/// {depth_abs_rel, depth_rmse, depth_delta1, box_ap, box_ap50, mask_ap, mask_ap50, num_images,
+/// per_class: {class id: {name, gt, box_ap50, mask_ap50}}}; AP values are null when the data has no GT
+/// instances (per_class lists the classes that have GT). Predicted masks binarised at 0.5.
 nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images = 0,
                                  bool progress = true);
 

@@ -267,17 +267,15 @@ void read_state(torch::nn::Module& module, torch::serialize::InputArchive& archi
 
 }  // namespace
 
-void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path, torch::Dtype weights) {
-  TORCH_CHECK(weights == torch::kFloat || weights == torch::kHalf, "save_model2d: weights are stored as float32 or float16");
-  torch::serialize::OutputArchive archive;
+void write_model_state(const Model2d& model, torch::serialize::OutputArchive& archive, torch::Dtype weights) {
   write_state(*model, archive, weights);
-  archive.write("config_json", c10::IValue(config.dump()));
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-  archive.save_to(tmp);
-  std::filesystem::rename(tmp, path);
 }
 
-Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
+void read_model_state(Model2d& model, torch::serialize::InputArchive& archive, const std::string& path) {
+  read_state(*model, archive, path, "");
+}
+
+torch::serialize::InputArchive open_model_archive(const std::string& path) {
   P3D_CHECK_INPUT(std::filesystem::is_regular_file(path), path, ": no such model file");
   torch::serialize::InputArchive archive;
   try {
@@ -285,16 +283,34 @@ Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
   } catch (const c10::Error& e) {
     throw InputError(path + ": not a LibTorch archive (" + std::string(e.what_without_backtrace()).substr(0, 200) + ")");
   }
+  return archive;
+}
+
+nlohmann::json read_model_config(torch::serialize::InputArchive& archive, const std::string& path) {
   c10::IValue v;
   P3D_CHECK_INPUT(archive.try_read("config_json", v) && v.isString(), path, ": no config_json entry (not a 2D model file)");
-  nlohmann::json json;
   try {
-    json = nlohmann::json::parse(v.toStringRef());
+    return nlohmann::json::parse(v.toStringRef());
   } catch (const nlohmann::json::exception& e) {
     throw InputError(path + ": config_json is not JSON (" + e.what() + ")");
   }
+}
+
+void save_model2d(Model2d& model, const nlohmann::json& config, const std::string& path, torch::Dtype weights) {
+  TORCH_CHECK(weights == torch::kFloat || weights == torch::kHalf, "save_model2d: weights are stored as float32 or float16");
+  torch::serialize::OutputArchive archive;
+  write_model_state(model, archive, weights);
+  archive.write("config_json", c10::IValue(config.dump()));
+  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
+  archive.save_to(tmp);
+  std::filesystem::rename(tmp, path);
+}
+
+Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
+  torch::serialize::InputArchive archive = open_model_archive(path);
+  const nlohmann::json json = read_model_config(archive, path);
   Model2d model(Model2dOptions::from_config(Config::from_json(json, path + ":config_json")));
-  read_state(*model, archive, path, "");
+  read_model_state(model, archive, path);
   if (config_out) *config_out = json;
   return model;
 }

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 #pragma once
 
+#include <torch/serialize/archive.h>
 #include <torch/types.h>
 
 #include <array>
@@ -111,5 +112,17 @@ void save_model2d(Model2d& model, const nlohmann::json& config, const std::strin
 /// the model's dtype). Throws InputError naming the path when unreadable, and the tensor when
 /// one is missing or of another shape.
 Model2d load_model2d(const std::string& path, nlohmann::json* config = nullptr);
+
+/// The pieces of load_model2d, for readers of files that hold more than the model (training
+/// checkpoints also hold the optimizer). Each throws InputError naming `path`.
+/// Opens a LibTorch archive.
+torch::serialize::InputArchive open_model_archive(const std::string& path);
+/// The config the stored weights were trained with (the `config_json` entry).
+nlohmann::json read_model_config(torch::serialize::InputArchive& archive, const std::string& path);
+/// Copies every stored tensor into the model's own (float16 converted to the model's dtype).
+void read_model_state(Model2d& model, torch::serialize::InputArchive& archive, const std::string& path);
+/// Writes the model's parameters and buffers with floating-point tensors stored as `weights`.
+void write_model_state(const Model2d& model, torch::serialize::OutputArchive& archive,
+                       torch::Dtype weights = torch::kFloat);
 
 }  // namespace p3d::model

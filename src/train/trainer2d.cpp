@@ -122,7 +122,7 @@ const std::vector<std::string> kLossKeys = {"total",         "depth",   "depth_g
 void save_checkpoint(model::Model2d& model, torch::optim::Adam& optimizer, const nlohmann::json& config,
                      int64_t iteration, const std::string& path) {
   torch::serialize::OutputArchive archive;
-  model->save(archive);
+  model::write_model_state(model, archive);
   archive.write("config_json", c10::IValue(config.dump()));
   torch::serialize::OutputArchive opt;
   optimizer.save(opt);
@@ -208,12 +208,9 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   int64_t start = 0;
   if (resume) {
     P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
-    torch::serialize::InputArchive archive;
-    archive.load_from(ckpt);
+    torch::serialize::InputArchive archive = model::open_model_archive(ckpt);
     // The weights only fit the architecture they were trained with.
-    c10::IValue stored;
-    P3D_CHECK_INPUT(archive.try_read("config_json", stored) && stored.isString(), ckpt, ": no config_json entry");
-    const nlohmann::json stored_model = nlohmann::json::parse(stored.toStringRef()).value("model2d", nlohmann::json());
+    const nlohmann::json stored_model = model::read_model_config(archive, ckpt).value("model2d", nlohmann::json());
     if (stored_model != config_json["model2d"]) {
       std::string keys;
       for (const auto& [k, v] : config_json["model2d"].items())
@@ -221,12 +218,12 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
       throw InputError(ckpt + ": trained with another model2d config (differs in: " + keys + "); resume with the run's " +
                        (fs::path(out_dir) / "config.json").string());
     }
-    model->load(archive);
+    model::read_model_state(model, archive, ckpt);
     torch::serialize::InputArchive opt;
-    archive.read("optimizer", opt);
-    optimizer.load(opt);
     torch::Tensor it;
-    archive.read("iteration", it);
+    P3D_CHECK_INPUT(archive.try_read("optimizer", opt) && archive.try_read("iteration", it) && it.numel() == 1, ckpt,
+                    ": no optimizer state or iteration (a model file, not a training checkpoint)");
+    optimizer.load(opt);
     start = it.item<int64_t>();
     truncate_csv(csv, start);
     log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
@@ -305,7 +302,9 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
       nlohmann::json m = eval::evaluate_model_2d(*model, *val_set, to.validation_images, /*progress=*/false);
       m["iteration"] = done;
       std::ofstream(val_log, std::ios::app) << m.dump() << "\n";
-      log_info("validation @" + std::to_string(done) + ": " + m.dump());
+      nlohmann::json summary = m;  // the per-class table stays in the file
+      summary.erase("per_class");
+      log_info("validation @" + std::to_string(done) + ": " + summary.dump());
     }
     if (const int sig = g_stop_signal.load(); sig != 0 && done < total_iterations) {
       if (done % to.checkpoint_every != 0) save_checkpoint(model, optimizer, config_json, done, ckpt);
