@@ -6,6 +6,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -14,7 +15,11 @@
 #include "core/error.h"
 #include "core/labels.h"
 #include "data/dataset.h"
+#include "data/tensor_convert.h"
 #include "eval/metrics_2d.h"
+#include "io/exr.h"
+#include "io/image.h"
+#include "io/npy.h"
 #include "model/conv2d.h"
 #include "model/detection_ops.h"
 #include "model/group_norm.h"
@@ -873,5 +878,90 @@ TEST_F(Model2dTest, CliTrainExportEvaluate) {
   EXPECT_NE(r.exit_code, 0);
   EXPECT_NE(r.output.find("junk.pt: not a LibTorch archive"), std::string::npos) << r.output;
   EXPECT_FALSE(fs::exists(dir + "/j.json"));
+  fs::remove_all(dir);
+}
+
+// predict-2d writes what the model predicts: depth (EXR) equal to the in-process prediction,
+// an instance map consistent with instances.json and semantics.png, θ of the model's shape;
+// another photo size is resized; a missing or corrupt photo is a one-line error.
+TEST_F(Model2dTest, CliPredict2dWritesTheModelsPrediction) {
+  const std::string dir = temp_dir("predict2d");
+  torch::manual_seed(3);
+  Model2d model(tiny_options());
+  save_model2d(model, tiny_config(), dir + "/m.pt");
+  const std::string photo = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom/boxroom-1/rgb_0001.png";
+  auto r = test::run_cli("predict-2d " + photo + " --model " + dir + "/m.pt --out " + dir + "/p --theta");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+
+  model->eval();
+  const io::Image8 img = io::read_image_rgb8(photo);
+  const torch::Tensor rgb = torch::from_blob(const_cast<uint8_t*>(img.data.data()), {img.height, img.width, 3}, torch::kUInt8);
+  const Prediction2d p = model->predict(data::normalize_rgb(rgb).unsqueeze(0)).at(0);
+  const io::ImageF depth = io::read_exr_depth(dir + "/p/depth.exr");
+  ASSERT_EQ(depth.width, 32);
+  ASSERT_EQ(depth.height, 24);
+  const torch::Tensor d = torch::from_blob(const_cast<float*>(depth.data.data()), {24, 32}, torch::kFloat);
+  EXPECT_TRUE(torch::allclose(d, p.depth, 1e-5, 1e-5));
+  const io::NdArray theta = io::read_npy(dir + "/p/theta.npy");
+  EXPECT_EQ(theta.shape, (std::vector<int64_t>{24, 24, 32}));
+
+  std::ifstream in(dir + "/p/instances.json");
+  const nlohmann::json j = nlohmann::json::parse(in);
+  const int64_t D = p.detections.scores.size(0);
+  ASSERT_GT(D, 0);  // score threshold 0: the untrained model detects something
+  ASSERT_EQ(static_cast<int64_t>(j["instances"].size()), D);
+  EXPECT_EQ(j["width"], 320);
+  EXPECT_EQ(j["resized"], false);
+  const io::Image16 ids = io::read_png_u16(dir + "/p/instances.png");
+  const io::Image8 classes = io::read_image_rgb8(dir + "/p/semantics.png");
+  ASSERT_EQ(ids.width, 320);
+  ASSERT_EQ(ids.height, 240);
+  std::vector<int64_t> pixels(static_cast<size_t>(D) + 1, 0);
+  for (int y = 0; y < ids.height; ++y)
+    for (int x = 0; x < ids.width; ++x) {
+      const uint16_t id = ids.at(y, x);
+      ASSERT_LE(id, D);
+      ++pixels[id];
+      const int64_t cls = id == 0 ? 0 : j["instances"][id - 1]["class"].get<int64_t>();
+      ASSERT_EQ(classes.at(y, x, 0), cls) << x << "," << y;
+    }
+  for (int64_t k = 0; k < D; ++k) {
+    const auto& inst = j["instances"][static_cast<size_t>(k)];
+    EXPECT_EQ(inst["id"], k + 1);
+    EXPECT_EQ(inst["pixels"], pixels[static_cast<size_t>(k) + 1]);
+    EXPECT_NEAR(inst["score"].get<double>(), p.detections.scores[k].item<double>(), 1e-6);
+    EXPECT_EQ(inst["name"], class_name(inst["class"].get<int32_t>()));
+    // A pixel belongs to the best-scoring detection whose mask covers it.
+    if (k == 0) {
+      const int64_t covered = (p.masks[0] >= 0.5).sum().item<int64_t>();
+      EXPECT_EQ(inst["pixels"], covered);
+    }
+  }
+
+  // Twice the size: resized to the model's 320x240 image.
+  io::Image8 big(640, 480, 3);
+  for (int y = 0; y < 480; ++y)
+    for (int x = 0; x < 640; ++x)
+      for (int c = 0; c < 3; ++c) big.at(y, x, c) = img.at(y / 2, x / 2, c);
+  io::write_png(dir + "/big.png", big);
+  r = test::run_cli("predict-2d " + dir + "/big.png --model " + dir + "/m.pt --out " + dir + "/q");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream in2(dir + "/q/instances.json");
+  const nlohmann::json j2 = nlohmann::json::parse(in2);
+  EXPECT_EQ(j2["resized"], true);
+  EXPECT_EQ(j2["width"], 320);
+  EXPECT_EQ(io::read_png_u16(dir + "/q/instances.png").width, 320);
+  EXPECT_FALSE(fs::exists(dir + "/q/theta.npy"));
+
+  // Bad input: one line naming the file, non-zero exit, nothing written.
+  r = test::run_cli("predict-2d " + dir + "/none.png --model " + dir + "/m.pt --out " + dir + "/x");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("none.png"), std::string::npos) << r.output;
+  std::ofstream(dir + "/bad.png") << "\x89PNG\r\n\x1a\n garbage";
+  r = test::run_cli("predict-2d " + dir + "/bad.png --model " + dir + "/m.pt --out " + dir + "/x");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("bad.png"), std::string::npos) << r.output;
+  EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << r.output;
+  EXPECT_FALSE(fs::exists(dir + "/x"));
   fs::remove_all(dir);
 }

@@ -356,9 +356,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     P3D_CHECK_INPUT(rgb.width == w && rgb.height == h, paths.color, ": expected a ", w, "x", h, " image, got ",
                     rgb.width, "x", rgb.height);
     s.color_u8 = torch::from_blob(rgb.data.data(), {h, w, 3}, torch::kUInt8).clone();
-    const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({3, 1, 1});
-    const auto std = torch::tensor({0.229f, 0.224f, 0.225f}).view({3, 1, 1});
-    s.color = (s.color_u8.permute({2, 0, 1}).to(torch::kFloat32) / 255.0f - mean) / std;
+    s.color = normalize_rgb(s.color_u8);
   }
 
   if (fields & kDepth) {

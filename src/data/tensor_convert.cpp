@@ -68,4 +68,12 @@ io::NdArray tensor_to_ndarray(const torch::Tensor& tensor) {
   return out;
 }
 
+torch::Tensor normalize_rgb(const torch::Tensor& rgb_hwc_u8) {
+  TORCH_CHECK(rgb_hwc_u8.dim() == 3 && rgb_hwc_u8.size(2) == 3 && rgb_hwc_u8.scalar_type() == torch::kUInt8,
+              "normalize_rgb: expected [H, W, 3] uint8, got ", rgb_hwc_u8.sizes(), " ", rgb_hwc_u8.scalar_type());
+  const auto mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({3, 1, 1});
+  const auto std = torch::tensor({0.229f, 0.224f, 0.225f}).view({3, 1, 1});
+  return (rgb_hwc_u8.permute({2, 0, 1}).to(torch::kFloat32) / 255.0f - mean) / std;
+}
+
 }  // namespace p3d::data

@@ -17,6 +17,10 @@ torch::Tensor ndarray_to_tensor(io::NdArray&& array);
 /// machine with 4 KiB pages, far more than the work done on them; huge pages remove most of it.
 torch::Tensor empty_volume(const std::vector<int64_t>& shape, torch::ScalarType dtype);
 
+/// [H, W, 3] uint8 RGB -> [3, H, W] float32 with ImageNet's mean and std taken out: the 2D
+/// stage's input (the normalisation torchvision's ResNets use, kept for imported weights).
+torch::Tensor normalize_rgb(const torch::Tensor& rgb_hwc_u8);
+
 /// Copies a CPU tensor (any supported dtype, made contiguous) into an NdArray.
 io::NdArray tensor_to_ndarray(const torch::Tensor& tensor);
 
