@@ -712,6 +712,48 @@ TEST_F(Model2dTest, DetectionApHandValues) {
   EXPECT_TRUE(std::isnan(none.ap_at(0.5, false)));
 }
 
+// COCO's area ranges (pycocotools): GT outside the range is ignored, a detection matched to it
+// counts neither way, unmatched detections outside the range are ignored.
+TEST_F(Model2dTest, DetectionApAreaRanges) {
+  using eval::AreaRange;
+  // Masks: a small GT (10 x 10 = 100 px) and a large one (100 x 100), class 1. Detections: an
+  // unmatched 5 x 5 box (0.95), the large GT exactly (0.9), the small GT exactly (0.8).
+  eval::DetectionAp ap;
+  const auto gt = torch::tensor({0.f, 0.f, 10.f, 10.f, 0.f, 0.f, 100.f, 100.f}).view({2, 4});
+  auto gm = torch::zeros({2, 100, 100}, torch::kBool);
+  gm[0].slice(0, 0, 10).slice(1, 0, 10).fill_(true);
+  gm[1].fill_(true);
+  const auto boxes = torch::tensor({90.f, 0.f, 95.f, 5.f, 0.f, 0.f, 100.f, 100.f, 0.f, 0.f, 10.f, 10.f}).view({3, 4});
+  auto pm = torch::zeros({3, 100, 100}, torch::kBool);
+  pm[0].slice(0, 0, 5).slice(1, 90, 95).fill_(true);
+  pm[1] = gm[1];
+  pm[2] = gm[0];
+  const auto ones = torch::ones({3}, torch::kLong);
+  ap.add(gt, ones.slice(0, 0, 2), gm, boxes, torch::tensor({0.95f, 0.9f, 0.8f}), ones, pm);
+  for (const bool mask : {false, true}) {
+    // All: FP, TP, TP -> precision 2/3 at every recall.
+    EXPECT_NEAR(ap.ap_at(0.5, mask), 2.0 / 3, 1e-9) << mask;
+    // Small: the FP (25 px) counts, the large match is ignored: precision 1/2 at recall 1.
+    EXPECT_NEAR(ap.ap_at(0.5, mask, AreaRange::kSmall), 0.5, 1e-9) << mask;
+    // Large: the small FP and the small match are ignored.
+    EXPECT_NEAR(ap.ap_at(0.5, mask, AreaRange::kLarge), 1.0, 1e-9) << mask;
+    EXPECT_TRUE(std::isnan(ap.ap_at(0.5, mask, AreaRange::kMedium))) << mask;
+  }
+  EXPECT_EQ(ap.class_gt_counts(AreaRange::kSmall), (std::map<int64_t, int64_t>{{1, 1}}));
+  EXPECT_TRUE(ap.class_gt_counts(AreaRange::kMedium).empty());
+
+  // A GT inside the range is preferred over a better-overlapping one outside it. Boxes only (GT
+  // area = box area): a medium GT (40 x 40) around a small one (30 x 30); the detection
+  // (36 x 36) has IoU 0.81 with the medium and 0.69 with the small one.
+  eval::DetectionAp nested;
+  nested.add(torch::tensor({0.f, 0.f, 40.f, 40.f, 0.f, 0.f, 30.f, 30.f}).view({2, 4}), ones.slice(0, 0, 2),
+             torch::Tensor(), torch::tensor({0.f, 0.f, 36.f, 36.f}).view({1, 4}), torch::tensor({0.9f}), ones.slice(0, 0, 1),
+             torch::Tensor());
+  EXPECT_NEAR(nested.ap_at(0.5, false, AreaRange::kSmall), 1.0, 1e-9);
+  EXPECT_NEAR(nested.ap_at(0.5, false, AreaRange::kMedium), 1.0, 1e-9);
+  EXPECT_NEAR(nested.ap_at(0.5, false), 51.0 / 101, 1e-9);  // matched the medium GT; recall 1/2
+}
+
 // ---------------- trainer ----------------
 
 TEST_F(Model2dTest, FlipKeepsImageDepthAndInstancesConsistent) {

@@ -8,6 +8,7 @@
 #include <limits>
 #include <map>
 #include <numeric>
+#include <utility>
 
 #include "core/labels.h"
 #include "core/log.h"
@@ -57,29 +58,57 @@ void DetectionAp::add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_lab
   im.scores.assign(s.data_ptr<float>(), s.data_ptr<float>() + s.numel());
   TORCH_CHECK(im.labels.size() == im.scores.size() && boxes.size(0) == s.numel(), "DetectionAp: ", boxes.size(0),
               " boxes, ", im.scores.size(), " scores, ", im.labels.size(), " labels");
+  const auto box_areas = [](const torch::Tensor& b) {
+    const torch::Tensor f = b.to(torch::kDouble).reshape({-1, 4});
+    const torch::Tensor a = ((f.select(1, 2) - f.select(1, 0)) * (f.select(1, 3) - f.select(1, 1))).contiguous();
+    return std::vector<double>(a.data_ptr<double>(), a.data_ptr<double>() + a.numel());
+  };
+  const auto pixel_counts = [](const torch::Tensor& m) {
+    const torch::Tensor a = m.reshape({m.size(0), -1}).to(torch::kDouble).sum(1).contiguous();
+    return std::vector<double>(a.data_ptr<double>(), a.data_ptr<double>() + a.numel());
+  };
+  im.box_areas = box_areas(boxes);
+  im.gt_areas = gt_masks.defined() && gt_masks.size(0) == gt_boxes.reshape({-1, 4}).size(0) ? pixel_counts(gt_masks)
+                                                                                           : box_areas(gt_boxes);
+  if (masks.defined()) im.mask_areas = pixel_counts(masks);
   im.box_iou = model::box_iou(boxes.to(torch::kFloat).reshape({-1, 4}), gt_boxes.to(torch::kFloat).reshape({-1, 4}));
   if (masks.defined() && gt_masks.defined()) im.mask_iou = mask_iou(masks, gt_masks);
   images_.push_back(std::move(im));
 }
 
-std::map<int64_t, int64_t> DetectionAp::class_gt_counts() const {
+namespace {
+
+bool in_range(double area, AreaRange range) {
+  switch (range) {
+    case AreaRange::kSmall: return area < 32.0 * 32.0;
+    case AreaRange::kMedium: return area >= 32.0 * 32.0 && area < 96.0 * 96.0;
+    case AreaRange::kLarge: return area >= 96.0 * 96.0;
+    case AreaRange::kAll: break;
+  }
+  return true;
+}
+
+}  // namespace
+
+std::map<int64_t, int64_t> DetectionAp::class_gt_counts(AreaRange range) const {
   std::map<int64_t, int64_t> num_gt;
   for (const auto& im : images_)
-    for (int64_t l : im.gt_labels) ++num_gt[l];
+    for (size_t g = 0; g < im.gt_labels.size(); ++g)
+      if (in_range(im.gt_areas[g], range)) ++num_gt[im.gt_labels[g]];
   return num_gt;
 }
 
-double DetectionAp::ap_at(double threshold, bool mask) const {
-  const std::map<int64_t, double> per_class = class_ap_at(threshold, mask);
+double DetectionAp::ap_at(double threshold, bool mask, AreaRange range) const {
+  const std::map<int64_t, double> per_class = class_ap_at(threshold, mask, range);
   if (per_class.empty()) return std::nan("");
   double sum = 0;
   for (const auto& [cls, ap] : per_class) sum += ap;
   return sum / static_cast<double>(per_class.size());
 }
 
-std::map<int64_t, double> DetectionAp::class_ap_at(double threshold, bool mask) const {
+std::map<int64_t, double> DetectionAp::class_ap_at(double threshold, bool mask, AreaRange range) const {
   std::map<int64_t, double> result;
-  for (const auto& [cls, n_gt] : class_gt_counts()) {
+  for (const auto& [cls, n_gt] : class_gt_counts(range)) {
     struct Det {
       float score;
       size_t image;
@@ -100,19 +129,29 @@ std::map<int64_t, double> DetectionAp::class_ap_at(double threshold, bool mask) 
       TORCH_CHECK(iou_m.defined(), "DetectionAp: mask AP requested but masks were not added");
       const auto row = iou_m[det.index].contiguous();
       const float* iou = row.data_ptr<float>();
+      // Best unmatched GT of the class at IoU >= threshold, GT inside the range first: one
+      // outside it is taken only when none inside qualifies.
       int64_t best = -1;
+      bool best_ignored = true;
       double best_iou = threshold;
       for (size_t g = 0; g < im.gt_labels.size(); ++g) {
         if (im.gt_labels[g] != cls || used[det.image][g]) continue;
-        if (iou[g] >= best_iou) {
+        const bool ignored = !in_range(im.gt_areas[g], range);
+        if (best >= 0 && !best_ignored && ignored) continue;
+        if ((best >= 0 && best_ignored && !ignored) ? iou[g] >= threshold : iou[g] >= best_iou) {
           best_iou = iou[g];
           best = static_cast<int64_t>(g);
+          best_ignored = ignored;
         }
       }
       if (best >= 0) {
         used[det.image][static_cast<size_t>(best)] = 1;
+        if (best_ignored) continue;  // matched GT outside the range: counts neither way
         ++tp;
       } else {
+        const double area = mask ? im.mask_areas.at(static_cast<size_t>(det.index))
+                                 : im.box_areas.at(static_cast<size_t>(det.index));
+        if (!in_range(area, range)) continue;
         ++fp;
       }
       precision.push_back(static_cast<double>(tp) / (tp + fp));
@@ -130,9 +169,9 @@ std::map<int64_t, double> DetectionAp::class_ap_at(double threshold, bool mask) 
   return result;
 }
 
-double DetectionAp::ap(bool mask) const {
+double DetectionAp::ap(bool mask, AreaRange range) const {
   double s = 0;
-  for (int i = 0; i < 10; ++i) s += ap_at(0.5 + 0.05 * i, mask);
+  for (int i = 0; i < 10; ++i) s += ap_at(0.5 + 0.05 * i, mask, range);
   return s / 10;
 }
 
@@ -180,6 +219,17 @@ nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset&
                                       {"gt", n},
                                       {"box_ap50", box50.at(cls)},
                                       {"mask_ap50", mask50.at(cls)}};
+  nlohmann::json by_size = nlohmann::json::object();
+  for (const auto& [name, range] : {std::pair{"small", AreaRange::kSmall}, std::pair{"medium", AreaRange::kMedium},
+                                    std::pair{"large", AreaRange::kLarge}}) {
+    int64_t gt = 0;
+    for (const auto& [cls, n] : ap.class_gt_counts(range)) gt += n;
+    by_size[name] = {{"gt", gt},
+                     {"box_ap", number_or_null(ap.ap(false, range))},
+                     {"box_ap50", number_or_null(ap.ap_at(0.5, false, range))},
+                     {"mask_ap", number_or_null(ap.ap(true, range))},
+                     {"mask_ap50", number_or_null(ap.ap_at(0.5, true, range))}};
+  }
   return {{"depth_abs_rel", number_or_null(depth.abs_rel())},
           {"depth_rmse", number_or_null(depth.rmse())},
           {"depth_delta1", number_or_null(depth.delta1())},
@@ -188,7 +238,8 @@ nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset&
           {"mask_ap", number_or_null(ap.ap(true))},
           {"mask_ap50", number_or_null(ap.ap_at(0.5, true))},
           {"num_images", evaluated},
-          {"per_class", per_class}};
+          {"per_class", per_class},
+          {"by_size", by_size}};
 }
 
 }  // namespace p3d::eval

@@ -34,10 +34,17 @@ class DepthMetrics {
   int64_t delta1_count_ = 0, count_ = 0;
 };
 
-/// COCO-style AP: per class and IoU threshold, detections of all images sorted by score are
-/// greedily matched to the unmatched GT of the same class with the highest IoU (>= threshold);
-/// precision is made monotone and sampled at the 101 recall points 0, 0.01, ..., 1; AP is the
-/// mean over classes that have GT. `ap()` averages the thresholds 0.50:0.05:0.95.
+/// COCO's object-size ranges, on the GT area (mask pixels when masks are given, else box area)
+/// in pixels of the evaluated image: small < 32², medium 32²..96², large >= 96².
+enum class AreaRange { kAll, kSmall, kMedium, kLarge };
+
+/// COCO-style AP (pycocotools' evaluation): per class and IoU threshold, detections of all images
+/// sorted by score are greedily matched to the unmatched GT of the same class with the highest
+/// IoU (>= threshold); precision is made monotone and sampled at the 101 recall points 0, 0.01,
+/// ..., 1; AP is the mean over classes that have GT. `ap()` averages the thresholds
+/// 0.50:0.05:0.95. For an area range, GT outside it is ignored (a detection matched to it counts
+/// neither way; matches to GT inside the range are preferred) and so are unmatched detections
+/// whose own area (box, or mask pixels for mask AP) lies outside it.
 class DetectionAp {
  public:
   /// One image: GT boxes [G, 4], labels [G] int64, masks [G, H, W] bool; predicted boxes [D, 4],
@@ -46,18 +53,19 @@ class DetectionAp {
            const torch::Tensor& boxes, const torch::Tensor& scores, const torch::Tensor& labels,
            const torch::Tensor& masks);
   /// AP at one IoU threshold, on boxes (mask = false) or masks; NaN when no image has GT.
-  double ap_at(double iou_threshold, bool mask) const;
-  /// AP at one IoU threshold of each class that has GT (class id -> AP).
-  std::map<int64_t, double> class_ap_at(double iou_threshold, bool mask) const;
-  /// Number of GT instances of each class.
-  std::map<int64_t, int64_t> class_gt_counts() const;
-  double ap(bool mask) const;
+  double ap_at(double iou_threshold, bool mask, AreaRange range = AreaRange::kAll) const;
+  double ap(bool mask, AreaRange range = AreaRange::kAll) const;
+  /// AP at one IoU threshold of each class that has GT in the range (class id -> AP).
+  std::map<int64_t, double> class_ap_at(double iou_threshold, bool mask, AreaRange range = AreaRange::kAll) const;
+  /// Number of GT instances of each class (in the range).
+  std::map<int64_t, int64_t> class_gt_counts(AreaRange range = AreaRange::kAll) const;
   int64_t images() const { return static_cast<int64_t>(images_.size()); }
 
  private:
   struct Image {
     std::vector<int64_t> gt_labels, labels;
     std::vector<float> scores;
+    std::vector<double> gt_areas, box_areas, mask_areas;
     torch::Tensor box_iou, mask_iou;  // [D, G] float
   };
   std::vector<Image> images_;
@@ -68,7 +76,8 @@ torch::Tensor mask_iou(const torch::Tensor& a, const torch::Tensor& b);
 
 /// Runs the model on every sample of `dataset` (at most max_images, <= 0: all) and returns
 /// {depth_abs_rel, depth_rmse, depth_delta1, box_ap, box_ap50, mask_ap, mask_ap50, num_images,
-/// per_class: {class id: {name, gt, box_ap50, mask_ap50}}}; AP values are null when the data has no GT
+/// per_class: {class id: {name, gt, box_ap50, mask_ap50}}, by_size: {small|medium|large: {gt,
+/// box_ap, box_ap50, mask_ap, mask_ap50}}}; AP values are null when the data has no GT
 /// instances (per_class lists the classes that have GT). Predicted masks binarised at 0.5.
 nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images = 0,
                                  bool progress = true);

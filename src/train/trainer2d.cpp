@@ -302,8 +302,9 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
       nlohmann::json m = eval::evaluate_model_2d(*model, *val_set, to.validation_images, /*progress=*/false);
       m["iteration"] = done;
       std::ofstream(val_log, std::ios::app) << m.dump() << "\n";
-      nlohmann::json summary = m;  // the per-class table stays in the file
+      nlohmann::json summary = m;  // the per-class and per-size tables stay in the file
       summary.erase("per_class");
+      summary.erase("by_size");
       log_info("validation @" + std::to_string(done) + ": " + summary.dump());
     }
     if (const int sig = g_stop_signal.load(); sig != 0 && done < total_iterations) {
