@@ -6,6 +6,8 @@ JOBS ?= 2
 SAMPLE_ROOT := data/samples/front3d-boxroom
 SAMPLE := boxroom-1/0001
 DEMO_OUT := out/demo
+# A view of a room of another seed than the training set's (seed 1).
+DEMO_PHOTO := data/samples/front3d-furniture/synth-4-00000/rgb_0000.png
 FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
@@ -31,7 +33,9 @@ demo: setup configure
 	@mkdir -p $(DEMO_OUT)
 	$(BUILD)/panoptic3d inspect --data-root $(SAMPLE_ROOT) --sample $(SAMPLE) --json $(DEMO_OUT)/inspect.json --out $(DEMO_OUT)
 	$(BUILD)/panoptic3d view $(DEMO_OUT) --out $(DEMO_OUT)/viewer.html
+	$(BUILD)/panoptic3d predict-2d $(DEMO_PHOTO) --out $(DEMO_OUT)/predict-2d
 	@echo "demo: summary in $(DEMO_OUT)/inspect.json, point clouds in $(DEMO_OUT)/*.ply"
+	@echo "demo: 2D stage (models/model2d_cpu.pt) on $(DEMO_PHOTO): $(DEMO_OUT)/predict-2d/overlay.png, depth.exr, instances.json"
 	@echo "demo: open $(CURDIR)/$(DEMO_OUT)/viewer.html in a browser"
 
 test: build

@@ -739,7 +739,14 @@ TEST_F(Model2dTest, DetectionApAreaRanges) {
     EXPECT_NEAR(ap.ap_at(0.5, mask, AreaRange::kLarge), 1.0, 1e-9) << mask;
     EXPECT_TRUE(std::isnan(ap.ap_at(0.5, mask, AreaRange::kMedium))) << mask;
   }
-  EXPECT_EQ(ap.class_gt_counts(AreaRange::kSmall), (std::map<int64_t, int64_t>{{1, 1}}));
+  // An image without detections (masks [0, H, W]) and one without GT change nothing.
+  ap.add(gt, ones.slice(0, 0, 2), gm, torch::zeros({0, 4}), torch::zeros({0}), torch::zeros({0}, torch::kLong),
+         torch::zeros({0, 100, 100}, torch::kBool));
+  ap.add(torch::zeros({0, 4}), torch::zeros({0}, torch::kLong), torch::zeros({0, 100, 100}, torch::kBool),
+         torch::zeros({0, 4}), torch::zeros({0}), torch::zeros({0}, torch::kLong), torch::zeros({0, 100, 100}, torch::kBool));
+  // Its two GT are missed: recall reaches 1/2, precision 2/3 up to it.
+  EXPECT_NEAR(ap.ap_at(0.5, true), 51 * (2.0 / 3) / 101, 1e-9);
+  EXPECT_EQ(ap.class_gt_counts(AreaRange::kSmall), (std::map<int64_t, int64_t>{{1, 2}}));
   EXPECT_TRUE(ap.class_gt_counts(AreaRange::kMedium).empty());
 
   // A GT inside the range is preferred over a better-overlapping one outside it. Boxes only (GT

@@ -64,7 +64,7 @@ void DetectionAp::add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_lab
     return std::vector<double>(a.data_ptr<double>(), a.data_ptr<double>() + a.numel());
   };
   const auto pixel_counts = [](const torch::Tensor& m) {
-    const torch::Tensor a = m.reshape({m.size(0), -1}).to(torch::kDouble).sum(1).contiguous();
+    const torch::Tensor a = m.flatten(1).to(torch::kDouble).sum(1).contiguous();  // [0, H, W] too
     return std::vector<double>(a.data_ptr<double>(), a.data_ptr<double>() + a.numel());
   };
   im.box_areas = box_areas(boxes);

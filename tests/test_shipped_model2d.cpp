@@ -1,0 +1,47 @@
+// The shipped 2D model (models/model2d_cpu.pt) on the shipped furniture sample, a room of another
+// seed than the training set: it loads as the `cpu` config in float32, predicts deterministically
+// and reaches the accuracy measured when it was committed (README, "The shipped 2D model"), so a
+// change to the reader, the normalisation or the network that breaks it does not pass unnoticed.
+#include <gtest/gtest.h>
+#include <torch/types.h>
+
+#include <string>
+
+#include "core/config.h"
+#include "data/dataset.h"
+#include "eval/metrics_2d.h"
+#include "model/model2d.h"
+
+using namespace p3d;
+
+namespace {
+const std::string kModel = std::string(P3D_SAMPLES_DIR) + "/../../models/model2d_cpu.pt";
+const std::string kSample = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
+}  // namespace
+
+TEST(ShippedModel2d, LoadsAndReachesItsMeasuredAccuracyOnTheSample) {
+  nlohmann::json config_json;
+  model::Model2d model = model::load_model2d(kModel, &config_json);
+  EXPECT_EQ(config_json["name"], "cpu");
+  for (const auto& p : model->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
+  const Config config = Config::from_json(config_json, kModel);
+  data::DatasetOptions options = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+  options.fields = data::kAll2d;
+  const data::Dataset dataset(kSample, "train_list_3d.txt", options);
+  ASSERT_EQ(dataset.size(), 1u);
+  const nlohmann::json m = eval::evaluate_model_2d(*model, dataset, 0, /*progress=*/false);
+  // Measured when committed (evaluate-2d on this sample): abs-rel 0.3703, δ1 0.3124, box AP50
+  // 0.0416 (one chair of five found); the bounds leave room for rounding on other CPUs only. An
+  // untrained network of this config gives abs-rel ~0.99 and no AP.
+  EXPECT_LT(m["depth_abs_rel"].get<double>(), 0.38) << m.dump();
+  EXPECT_GT(m["depth_delta1"].get<double>(), 0.30) << m.dump();
+  EXPECT_GT(m["box_ap50"].get<double>(), 0.03) << m.dump();
+
+  // Deterministic: the same image twice gives the same prediction.
+  model->eval();
+  const auto sample = dataset.load(0);
+  const auto a = model->predict(sample.color.unsqueeze(0)).at(0);
+  const auto b = model->predict(sample.color.unsqueeze(0)).at(0);
+  EXPECT_TRUE(torch::equal(a.depth, b.depth));
+  EXPECT_TRUE(torch::equal(a.detections.scores, b.detections.scores));
+}
