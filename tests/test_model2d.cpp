@@ -761,6 +761,14 @@ TEST_F(Model2dTest, DetectionApAreaRanges) {
   EXPECT_NEAR(nested.ap_at(0.5, false), 51.0 / 101, 1e-9);  // matched the medium GT; recall 1/2
 }
 
+TEST_F(Model2dTest, EvaluationSubsetIsSpreadOverTheList) {
+  EXPECT_EQ(eval::evenly_spaced(10, 3), (std::vector<size_t>{0, 3, 6}));
+  EXPECT_EQ(eval::evenly_spaced(2182, 4), (std::vector<size_t>{0, 545, 1091, 1636}));
+  EXPECT_EQ(eval::evenly_spaced(4, 0), (std::vector<size_t>{0, 1, 2, 3}));
+  EXPECT_EQ(eval::evenly_spaced(4, 9), (std::vector<size_t>{0, 1, 2, 3}));
+  EXPECT_TRUE(eval::evenly_spaced(0, 5).empty());
+}
+
 // ---------------- trainer ----------------
 
 TEST_F(Model2dTest, FlipKeepsImageDepthAndInstancesConsistent) {

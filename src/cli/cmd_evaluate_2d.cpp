@@ -26,7 +26,7 @@ Command add_evaluate_2d(CLI::App& app) {
   cmd->add_option("--data-root", args->data_root, "Dataset root holding <scene_id>/ folders")->required();
   cmd->add_option("--list", args->list, "File list (scene/image per line)")->required();
   cmd->add_option("--json", args->json_path, "Write the metrics here")->required();
-  cmd->add_option("--max-images", args->max_images, "Evaluate at most this many images (0: all)");
+  cmd->add_option("--max-images", args->max_images, "Evaluate this many images spread evenly over the list (0: all)");
   cmd->add_option("--score-threshold", args->score_threshold,
                   "Keep detections scoring at least this (default: the model's model2d.detection.score_threshold)");
   cmd->add_option("--max-detections", args->max_detections,

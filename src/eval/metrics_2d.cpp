@@ -179,17 +179,24 @@ namespace {
 nlohmann::json number_or_null(double v) { return std::isfinite(v) ? nlohmann::json(v) : nlohmann::json(nullptr); }
 }  // namespace
 
+std::vector<size_t> evenly_spaced(size_t total, int64_t n) {
+  const size_t k = n > 0 ? std::min(total, static_cast<size_t>(n)) : total;
+  std::vector<size_t> indices(k);
+  for (size_t j = 0; j < k; ++j) indices[j] = j * total / k;
+  return indices;
+}
+
 nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images,
                                  bool progress) {
   const bool was_training = model.is_training();
   model.eval();
-  const auto n = static_cast<int64_t>(max_images > 0 ? std::min<size_t>(dataset.size(), max_images) : dataset.size());
+  const std::vector<size_t> indices = evenly_spaced(dataset.size(), max_images);
   DepthMetrics depth;
   DetectionAp ap;
-  Progress bar("evaluate-2d", n);
+  Progress bar("evaluate-2d", static_cast<int64_t>(indices.size()));
   int64_t evaluated = 0;
-  for (int64_t i = 0; i < n; ++i) {
-    const auto sample = dataset.try_load(static_cast<size_t>(i));
+  for (const size_t i : indices) {
+    const auto sample = dataset.try_load(i);
     if (progress) bar.advance();
     if (!sample) continue;
     const auto pred = model.predict(sample->color.unsqueeze(0)).at(0);

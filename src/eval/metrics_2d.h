@@ -74,7 +74,12 @@ class DetectionAp {
 /// Pairwise IoU of binary masks a [N, H, W] and b [M, H, W] -> [N, M] float.
 torch::Tensor mask_iou(const torch::Tensor& a, const torch::Tensor& b);
 
-/// Runs the model on every sample of `dataset` (at most max_images, <= 0: all) and returns
+/// n indices spread evenly over 0..total-1 (floor(j * total / n)); all of them when n <= 0 or
+/// n >= total. Lists are ordered by room, so the first n views would be a few rooms only.
+std::vector<size_t> evenly_spaced(size_t total, int64_t n);
+
+/// Runs the model on the samples of `dataset` (max_images of them spread evenly over the list,
+/// see evenly_spaced; <= 0: all) and returns
 /// {depth_abs_rel, depth_rmse, depth_delta1, box_ap, box_ap50, mask_ap, mask_ap50, num_images,
 /// per_class: {class id: {name, gt, box_ap50, mask_ap50}}, by_size: {small|medium|large: {gt,
 /// box_ap, box_ap50, mask_ap, mask_ap50}}}; AP values are null when the data has no GT
