@@ -1,8 +1,6 @@
 // SPDX-License-Identifier: MIT
 #include "eval/metrics_2d.h"
 
-#include "core/labels.h"
-
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -59,8 +57,7 @@ void DetectionAp::add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_lab
   TORCH_CHECK(im.labels.size() == im.scores.size() && boxes.size(0) == s.numel(), "DetectionAp: ", boxes.size(0),
               " boxes, ", im.scores.size(), " scores, ", im.labels.size(), " labels");
   const auto box_areas = [](const torch::Tensor& b) {
-    const torch::Tensor f = b.to(torch::kDouble).reshape({-1, 4});
-    const torch::Tensor a = ((f.select(1, 2) - f.select(1, 0)) * (f.select(1, 3) - f.select(1, 1))).contiguous();
+    const torch::Tensor a = model::box_area(b.to(torch::kDouble).reshape({-1, 4})).contiguous();
     return std::vector<double>(a.data_ptr<double>(), a.data_ptr<double>() + a.numel());
   };
   const auto pixel_counts = [](const torch::Tensor& m) {

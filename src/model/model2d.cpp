@@ -8,8 +8,8 @@
 
 #include <cmath>
 #include <filesystem>
-#include <unistd.h>
 
+#include "core/atomic_file.h"
 #include "core/error.h"
 
 namespace p3d::model {
@@ -301,9 +301,7 @@ void save_model2d(Model2d& model, const nlohmann::json& config, const std::strin
   torch::serialize::OutputArchive archive;
   write_model_state(model, archive, weights);
   archive.write("config_json", c10::IValue(config.dump()));
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-  archive.save_to(tmp);
-  std::filesystem::rename(tmp, path);
+  write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
 }
 
 Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {

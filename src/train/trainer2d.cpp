@@ -12,7 +12,6 @@
 #include <future>
 #include <optional>
 #include <sstream>
-#include <unistd.h>
 
 #include "core/atomic_file.h"
 #include "core/error.h"
@@ -128,9 +127,7 @@ void save_checkpoint(model::Model2d& model, torch::optim::Adam& optimizer, const
   optimizer.save(opt);
   archive.write("optimizer", opt);
   archive.write("iteration", torch::tensor(iteration, torch::kLong));
-  const std::string tmp = path + ".tmp." + std::to_string(::getpid());
-  archive.save_to(tmp);
-  fs::rename(tmp, path);
+  write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
 }
 
 /// Keeps the header and the rows of iterations <= `iteration` (rows written after the
