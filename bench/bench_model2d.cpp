@@ -21,16 +21,16 @@
 #include "core/config.h"
 #include "core/runtime.h"
 #include "data/dataset.h"
-#include "model/detection_ops.h"
-#include "model/model2d.h"
+#include "model2d/detection_ops.h"
+#include "model2d/model2d.h"
 #include "train/trainer2d.h"
 
 using namespace p3d;
 
 namespace {
 
-model::Model2dOptions options_of(const char* config) {
-  model::Model2dOptions o = model::Model2dOptions::from_config(Config::load(config));
+model2d::Model2dOptions options_of(const char* config) {
+  model2d::Model2dOptions o = model2d::Model2dOptions::from_config(Config::load(config));
   o.detection.score_threshold = 0.0;
   return o;
 }
@@ -47,7 +47,7 @@ void BM_ResNet18Forward(benchmark::State& state) {
   at::set_num_threads(static_cast<int>(state.range(0)));
   torch::manual_seed(0);
   torch::NoGradGuard no_grad;
-  model::ResNet18 net;
+  model2d::ResNet18 net;
   net->eval();
   net->forward(image_320x240());  // warm-up
   for (auto _ : state) benchmark::DoNotOptimize(net->forward(image_320x240()).layer4);
@@ -56,7 +56,7 @@ void BM_ResNet18Forward(benchmark::State& state) {
 void bench_model(benchmark::State& state, const char* config) {
   at::set_num_threads(static_cast<int>(state.range(0)));
   torch::manual_seed(0);
-  model::Model2d m(options_of(config));
+  model2d::Model2d m(options_of(config));
   m->eval();
   m->predict(image_320x240());  // warm-up
   int64_t dets = 0;
@@ -73,19 +73,19 @@ void BM_Model2dCpu(benchmark::State& state) { bench_model(state, "cpu"); }
 
 /// The cpu model and the inputs of each of its stages on the benchmark image.
 struct CpuStages {
-  model::Model2d model{nullptr};
+  model2d::Model2d model{nullptr};
   torch::Tensor input;                 // model input
-  model::EncoderFeatures features;
+  model2d::EncoderFeatures features;
   std::array<int64_t, 2> size{};       // model input {height, width}
   torch::Tensor proposals, detections;  // RoIs [R, 5]
-  model::Detections dets;
+  model2d::Detections dets;
 
   static CpuStages& get() {
     static CpuStages s = [] {
       torch::NoGradGuard no_grad;
       CpuStages c;
       torch::manual_seed(0);
-      c.model = model::Model2d(options_of("cpu"));
+      c.model = model2d::Model2d(options_of("cpu"));
       c.model->eval();
       const auto& o = c.model->options;
       c.size = {o.input_height, o.input_width};
@@ -136,7 +136,7 @@ void BM_CpuDetect(benchmark::State& st) {
 }
 void BM_CpuPasteMasks(benchmark::State& st) {
   bench_stage(st, [](CpuStages& s) {
-    benchmark::DoNotOptimize(model::paste_masks(s.dets.mask_probs, s.dets.boxes, 240, 320, 2.0));
+    benchmark::DoNotOptimize(model2d::paste_masks(s.dets.mask_probs, s.dets.boxes, 240, 320, 2.0));
   });
 }
 
@@ -156,9 +156,9 @@ void BM_Train2dCpuIteration(benchmark::State& state) {
   const std::vector<const data::Sample*> samples(static_cast<size_t>(to.batch_size), &*sample);
   std::vector<bool> flip;
   for (int64_t b = 0; b < to.batch_size; ++b) flip.push_back(b % 2 == 1);
-  const model::Batch2d batch = train::make_batch(samples, flip);
+  const model2d::Batch2d batch = train::make_batch(samples, flip);
   torch::manual_seed(0);
-  model::Model2d m(model::Model2dOptions::from_config(config));
+  model2d::Model2d m(model2d::Model2dOptions::from_config(config));
   m->train();
   torch::optim::Adam optimizer(m->parameters(), torch::optim::AdamOptions(to.learning_rate));
   auto iteration = [&] {

@@ -20,15 +20,15 @@
 #include "io/exr.h"
 #include "io/image.h"
 #include "io/npy.h"
-#include "model/conv2d.h"
-#include "model/detection_ops.h"
-#include "model/group_norm.h"
-#include "model/model2d.h"
+#include "model2d/conv2d.h"
+#include "model2d/detection_ops.h"
+#include "model2d/group_norm.h"
+#include "model2d/model2d.h"
 #include "test_util.h"
 #include "train/trainer2d.h"
 
 using namespace p3d;
-using namespace p3d::model;
+using namespace p3d::model2d;
 namespace fs = std::filesystem;
 
 namespace {
@@ -1021,4 +1021,28 @@ TEST_F(Model2dTest, CliPredict2dWritesTheModelsPrediction) {
   EXPECT_EQ(std::count(r.output.begin(), r.output.end(), '\n'), 1) << r.output;
   EXPECT_FALSE(fs::exists(dir + "/x"));
   fs::remove_all(dir);
+}
+
+// Resume proven by equality: 2 iterations, stop, resume for 2 more give the weights of 4 straight.
+TEST_F(Model2dTest, ResumedTrainingEqualsStraightTraining) {
+  const Config config = Config::from_json(tiny_config(), "tiny");
+  const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
+  const std::string straight = temp_dir("train_straight"), resumed = temp_dir("train_resumed");
+  train::train_2d(config, root, straight, false, 4);
+  train::train_2d(config, root, resumed, false, 2);
+  Model2d mid = load_model2d(resumed + "/checkpoint.pt");
+  const auto r = train::train_2d(config, root, resumed, true, 4);
+  EXPECT_EQ(r.iterations_done, 4);
+  Model2d a = load_model2d(straight + "/checkpoint.pt"), b = load_model2d(resumed + "/checkpoint.pt");
+  const auto pa = a->named_parameters(), pb = b->named_parameters();
+  ASSERT_EQ(pa.size(), pb.size());
+  double max_diff = 0;
+  for (const auto& p : pa) max_diff = std::max(max_diff, (p.value() - pb[p.key()]).abs().max().item<double>());
+  EXPECT_LT(max_diff, 1e-6);
+  // The resumed iterations did change the weights (so the equality is not that of untouched ones).
+  double moved = 0;
+  for (const auto& p : pa) moved = std::max(moved, (p.value() - mid->named_parameters()[p.key()]).abs().max().item<double>());
+  EXPECT_GT(moved, 1e-5);
+  fs::remove_all(straight);
+  fs::remove_all(resumed);
 }

@@ -10,7 +10,7 @@
 #include "core/config.h"
 #include "data/dataset.h"
 #include "eval/metrics_2d.h"
-#include "model/model2d.h"
+#include "model2d/model2d.h"
 
 using namespace p3d;
 
@@ -21,7 +21,7 @@ const std::string kSample = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
 
 TEST(ShippedModel2d, LoadsAndReachesItsMeasuredAccuracyOnTheSample) {
   nlohmann::json config_json;
-  model::Model2d model = model::load_model2d(kModel, &config_json);
+  model2d::Model2d model = model2d::load_model2d(kModel, &config_json);
   EXPECT_EQ(config_json["name"], "cpu");
   for (const auto& p : model->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
   const Config config = Config::from_json(config_json, kModel);

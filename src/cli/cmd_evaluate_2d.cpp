@@ -8,7 +8,7 @@
 #include "core/error.h"
 #include "data/dataset.h"
 #include "eval/metrics_2d.h"
-#include "model/model2d.h"
+#include "model2d/model2d.h"
 
 namespace p3d::cli {
 
@@ -34,7 +34,7 @@ Command add_evaluate_2d(CLI::App& app) {
   return {cmd, [args]() {
     warn_if_reference_blas();
     nlohmann::json config_json;
-    model::Model2d model = model::load_model2d(args->model, &config_json);
+    model2d::Model2d model = model2d::load_model2d(args->model, &config_json);
     const Config config = Config::from_json(config_json, args->model + ":config_json");
     data::DatasetOptions options = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
     options.fields = data::kAll2d;
@@ -69,8 +69,8 @@ Command add_export_2d(CLI::App& app) {
   cmd->add_flag("--float32", args->float32, "Keep float32 weights (default: float16, half the size)");
   return {cmd, [args]() {
     nlohmann::json config_json;
-    model::Model2d model = model::load_model2d(args->checkpoint, &config_json);
-    model::save_model2d(model, config_json, args->out, args->float32 ? torch::kFloat : torch::kHalf);
+    model2d::Model2d model = model2d::load_model2d(args->checkpoint, &config_json);
+    model2d::save_model2d(model, config_json, args->out, args->float32 ? torch::kFloat : torch::kHalf);
     int64_t n = 0;
     for (const auto& p : model->parameters()) n += p.numel();
     std::cout << "export-2d: " << n << " parameters (" << (args->float32 ? "float32" : "float16") << ") -> " << args->out

@@ -11,8 +11,8 @@
 #include "core/labels.h"
 #include "core/log.h"
 #include "data/dataset.h"
-#include "model/detection_ops.h"
-#include "model/model2d.h"
+#include "model2d/detection_ops.h"
+#include "model2d/model2d.h"
 
 namespace p3d::eval {
 
@@ -57,7 +57,7 @@ void DetectionAp::add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_lab
   TORCH_CHECK(im.labels.size() == im.scores.size() && boxes.size(0) == s.numel(), "DetectionAp: ", boxes.size(0),
               " boxes, ", im.scores.size(), " scores, ", im.labels.size(), " labels");
   const auto box_areas = [](const torch::Tensor& b) {
-    const torch::Tensor a = model::box_area(b.to(torch::kDouble).reshape({-1, 4})).contiguous();
+    const torch::Tensor a = model2d::box_area(b.to(torch::kDouble).reshape({-1, 4})).contiguous();
     return std::vector<double>(a.data_ptr<double>(), a.data_ptr<double>() + a.numel());
   };
   const auto pixel_counts = [](const torch::Tensor& m) {
@@ -68,7 +68,7 @@ void DetectionAp::add(const torch::Tensor& gt_boxes, const torch::Tensor& gt_lab
   im.gt_areas = gt_masks.defined() && gt_masks.size(0) == gt_boxes.reshape({-1, 4}).size(0) ? pixel_counts(gt_masks)
                                                                                            : box_areas(gt_boxes);
   if (masks.defined()) im.mask_areas = pixel_counts(masks);
-  im.box_iou = model::box_iou(boxes.to(torch::kFloat).reshape({-1, 4}), gt_boxes.to(torch::kFloat).reshape({-1, 4}));
+  im.box_iou = model2d::box_iou(boxes.to(torch::kFloat).reshape({-1, 4}), gt_boxes.to(torch::kFloat).reshape({-1, 4}));
   if (masks.defined() && gt_masks.defined()) im.mask_iou = mask_iou(masks, gt_masks);
   images_.push_back(std::move(im));
 }
@@ -183,7 +183,7 @@ std::vector<size_t> evenly_spaced(size_t total, int64_t n) {
   return indices;
 }
 
-nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images,
+nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images,
                                  bool progress) {
   const bool was_training = model.is_training();
   model.eval();

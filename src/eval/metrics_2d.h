@@ -11,7 +11,7 @@
 namespace p3d::data {
 class Dataset;
 }
-namespace p3d::model {
+namespace p3d::model2d {
 class Model2dImpl;
 }
 
@@ -84,7 +84,7 @@ std::vector<size_t> evenly_spaced(size_t total, int64_t n);
 /// per_class: {class id: {name, gt, box_ap50, mask_ap50}}, by_size: {small|medium|large: {gt,
 /// box_ap, box_ap50, mask_ap, mask_ap50}}}; AP values are null when the data has no GT
 /// instances (per_class lists the classes that have GT). Predicted masks binarised at 0.5.
-nlohmann::json evaluate_model_2d(model::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images = 0,
+nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images = 0,
                                  bool progress = true);
 
 }  // namespace p3d::eval

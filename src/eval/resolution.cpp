@@ -1,11 +1,10 @@
 // SPDX-License-Identifier: MIT
 #include "eval/resolution.h"
 
-#include <ATen/Parallel.h>
-
 #include <cmath>
 
 #include "core/error.h"
+#include "geometry/volume_blocks.h"
 
 namespace p3d::eval {
 
@@ -38,35 +37,12 @@ void check_factor(const torch::Tensor& t, int factor, const char* what) {
                     factor);
 }
 
-template <class Sem, class Ins>
-void downsample_blocks(const float* dist, const Sem* sem, const Ins* ins, const std::array<int64_t, 3>& fine,
-                       int f, float threshold, float* out_dist, int32_t* out_sem, int32_t* out_ins) {
-  const std::array<int64_t, 3> coarse{fine[0] / f, fine[1] / f, fine[2] / f};
-  at::parallel_for(0, coarse[0], 1, [&](int64_t x0, int64_t x1) {
-    for (int64_t x = x0; x < x1; ++x)
-      for (int64_t y = 0; y < coarse[1]; ++y)
-        for (int64_t z = 0; z < coarse[2]; ++z) {
-          int64_t best = -1;
-          float best_abs = 0;
-          for (int dx = 0; dx < f; ++dx)
-            for (int dy = 0; dy < f; ++dy) {
-              const int64_t row = ((x * f + dx) * fine[1] + y * f + dy) * fine[2] + z * f;
-              for (int dz = 0; dz < f; ++dz) {
-                const float a = std::abs(dist[row + dz]);
-                // Strictly smaller: ties keep the first voxel in block order.
-                if (best < 0 || a < best_abs) {
-                  best = row + dz;
-                  best_abs = a;
-                }
-              }
-            }
-          const int64_t o = (x * coarse[1] + y) * coarse[2] + z;
-          out_dist[o] = dist[best] / static_cast<float>(f);
-          const bool surface = best_abs < threshold;
-          out_sem[o] = surface ? static_cast<int32_t>(sem[best]) : 0;
-          out_ins[o] = surface ? static_cast<int32_t>(ins[best]) : 0;
-        }
-  });
+// Labels of the block's voxel nearest to the surface, when that voxel is a fine surface voxel.
+template <class Label>
+void gather_labels(const Label* labels, const int64_t* best, const float* dist, int64_t n, float threshold,
+                   int32_t* out) {
+  for (int64_t o = 0; o < n; ++o)
+    out[o] = std::abs(dist[best[o]]) < threshold ? static_cast<int32_t>(labels[best[o]]) : 0;
 }
 
 template <class Fn>
@@ -92,16 +68,16 @@ PanopticVolume downsample_volume(const PanopticVolume& volume, int factor, doubl
     return {volume.distance, volume.semantic.to(torch::kInt32), volume.instance.to(torch::kInt32)};
   const torch::Tensor dist = volume.distance.contiguous();
   const torch::Tensor sem = volume.semantic.contiguous(), ins = volume.instance.contiguous();
-  const std::array<int64_t, 3> fine{dist.size(0), dist.size(1), dist.size(2)};
-  const std::vector<int64_t> coarse{fine[0] / factor, fine[1] / factor, fine[2] / factor};
-  PanopticVolume out{torch::empty(coarse, torch::kFloat32), torch::empty(coarse, torch::kInt32),
-                     torch::empty(coarse, torch::kInt32)};
+  const torch::Tensor best = geometry::nearest_surface_in_blocks(dist, factor);
+  const int64_t n = best.numel();
+  PanopticVolume out{dist.view({-1}).index_select(0, best.view({-1})).div_(static_cast<float>(factor)).view(best.sizes()),
+                     torch::empty(best.sizes(), torch::kInt32), torch::empty(best.sizes(), torch::kInt32)};
+  const float thr = static_cast<float>(surface_threshold);
   with_label_type(sem, "semantic", [&](const auto* s) {
-    with_label_type(ins, "instance", [&](const auto* i) {
-      downsample_blocks(dist.data_ptr<float>(), s, i, fine, factor, static_cast<float>(surface_threshold),
-                        out.distance.data_ptr<float>(),
-                        out.semantic.data_ptr<int32_t>(), out.instance.data_ptr<int32_t>());
-    });
+    gather_labels(s, best.data_ptr<int64_t>(), dist.data_ptr<float>(), n, thr, out.semantic.data_ptr<int32_t>());
+  });
+  with_label_type(ins, "instance", [&](const auto* i) {
+    gather_labels(i, best.data_ptr<int64_t>(), dist.data_ptr<float>(), n, thr, out.instance.data_ptr<int32_t>());
   });
   return out;
 }
@@ -109,13 +85,7 @@ PanopticVolume downsample_volume(const PanopticVolume& volume, int factor, doubl
 torch::Tensor downsample_mask(const torch::Tensor& mask, int factor) {
   check_factor(mask, factor, "frustum mask");
   TORCH_CHECK(mask.scalar_type() == torch::kBool, "downsample: frustum mask must be bool, got ", mask.scalar_type());
-  if (factor == 1) return mask;
-  const int64_t f = factor;
-  return mask.reshape({mask.size(0) / f, f, mask.size(1) / f, f, mask.size(2) / f, f})
-      .any(5)
-      .any(3)
-      .any(1)
-      .contiguous();
+  return geometry::any_in_blocks(mask, factor);
 }
 
 }  // namespace p3d::eval

@@ -4,12 +4,8 @@
 #include <torch/optim/adam.h>
 #include <torch/serialize/archive.h>
 
-#include <atomic>
-#include <chrono>
-#include <csignal>
 #include <filesystem>
 #include <fstream>
-#include <future>
 #include <optional>
 #include <sstream>
 
@@ -17,6 +13,7 @@
 #include "core/error.h"
 #include "core/log.h"
 #include "eval/metrics_2d.h"
+#include "train/loop.h"
 
 namespace p3d::train {
 
@@ -48,12 +45,7 @@ Train2dOptions Train2dOptions::from_config(const Config& c) {
   return o;
 }
 
-double Train2dOptions::lr_at(int64_t iteration) const {
-  double lr = learning_rate;
-  for (int64_t s : lr_steps)
-    if (iteration >= s) lr *= lr_gamma;
-  return lr;
-}
+double Train2dOptions::lr_at(int64_t iteration) const { return step_lr(learning_rate, lr_steps, lr_gamma, iteration); }
 
 namespace {
 const torch::Tensor& imagenet_mean() {
@@ -80,8 +72,8 @@ torch::Tensor color_jitter(const torch::Tensor& color, double brightness, double
   return (x - imagenet_mean()) / imagenet_std();
 }
 
-model::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const std::vector<bool>& flip) {
-  model::Batch2d batch;
+model2d::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const std::vector<bool>& flip) {
+  model2d::Batch2d batch;
   std::vector<torch::Tensor> images, depths;
   for (size_t b = 0; b < samples.size(); ++b) {
     const data::Sample& s = *samples[b];
@@ -90,7 +82,7 @@ model::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const
     const int64_t W = s.color.size(2), H = s.color.size(1);
     images.push_back(f ? s.color.flip({2}) : s.color);
     depths.push_back(f ? s.depth.flip({1}) : s.depth);
-    model::InstanceTargets t;
+    model2d::InstanceTargets t;
     const auto K = static_cast<int64_t>(s.instances2d.size());
     t.boxes = torch::zeros({K, 4});
     t.labels = torch::zeros({K}, torch::kLong);
@@ -118,67 +110,16 @@ namespace {
 const std::vector<std::string> kLossKeys = {"total",         "depth",   "depth_gradient", "depth_normal", "rpn_objectness",
                                             "rpn_box",       "roi_class", "roi_box",      "mask"};
 
-void save_checkpoint(model::Model2d& model, torch::optim::Adam& optimizer, const nlohmann::json& config,
+void save_checkpoint(model2d::Model2d& model, torch::optim::Adam& optimizer, const nlohmann::json& config,
                      int64_t iteration, const std::string& path) {
   torch::serialize::OutputArchive archive;
-  model::write_model_state(model, archive);
+  model2d::write_model_state(model, archive);
   archive.write("config_json", c10::IValue(config.dump()));
   torch::serialize::OutputArchive opt;
   optimizer.save(opt);
   archive.write("optimizer", opt);
   archive.write("iteration", torch::tensor(iteration, torch::kLong));
   write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
-}
-
-/// Keeps the header and the rows of iterations <= `iteration` (rows written after the
-/// checkpoint that is resumed from would otherwise appear twice).
-void truncate_csv(const std::string& path, int64_t iteration) {
-  std::ifstream in(path);
-  if (!in) return;
-  std::ostringstream kept;
-  std::string line;
-  bool header = true;
-  while (std::getline(in, line)) {
-    if (header || std::stoll(line.substr(0, line.find(','))) <= iteration) kept << line << "\n";
-    header = false;
-  }
-  in.close();
-  write_file_atomic(path, kept.str());
-}
-
-// SIGINT/SIGTERM during training: finish the step, write the checkpoint, stop. A second signal
-// takes the default action (the handler resets itself).
-std::atomic<int> g_stop_signal{0};
-extern "C" void request_stop(int sig) {
-  g_stop_signal.store(sig);
-  std::signal(sig, SIG_DFL);
-}
-
-/// Installs request_stop for SIGINT and SIGTERM while it lives; restores the previous handlers.
-class StopOnSignal {
- public:
-  StopOnSignal() {
-    g_stop_signal.store(0);
-    old_int_ = std::signal(SIGINT, request_stop);
-    old_term_ = std::signal(SIGTERM, request_stop);
-  }
-  ~StopOnSignal() {
-    std::signal(SIGINT, old_int_);
-    std::signal(SIGTERM, old_term_);
-  }
-  StopOnSignal(const StopOnSignal&) = delete;
-  StopOnSignal& operator=(const StopOnSignal&) = delete;
-
- private:
-  void (*old_int_)(int) = SIG_DFL;
-  void (*old_term_)(int) = SIG_DFL;
-};
-
-std::string fmt(double v) {
-  std::ostringstream s;
-  s.precision(6);
-  s << v;
-  return s.str();
 }
 
 }  // namespace
@@ -200,14 +141,14 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
 
   torch::manual_seed(to.seed);
   nlohmann::json config_json = config.json();
-  model::Model2d model(model::Model2dOptions::from_config(config));
+  model2d::Model2d model(model2d::Model2dOptions::from_config(config));
   torch::optim::Adam optimizer(model->parameters(), torch::optim::AdamOptions(to.learning_rate));
   int64_t start = 0;
   if (resume) {
     P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
-    torch::serialize::InputArchive archive = model::open_model_archive(ckpt);
+    torch::serialize::InputArchive archive = model2d::open_model_archive(ckpt);
     // The weights only fit the architecture they were trained with.
-    const nlohmann::json stored_model = model::read_model_config(archive, ckpt).value("model2d", nlohmann::json());
+    const nlohmann::json stored_model = model2d::read_model_config(archive, ckpt).value("model2d", nlohmann::json());
     if (stored_model != config_json["model2d"]) {
       std::string keys;
       for (const auto& [k, v] : config_json["model2d"].items())
@@ -215,7 +156,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
       throw InputError(ckpt + ": trained with another model2d config (differs in: " + keys + "); resume with the run's " +
                        (fs::path(out_dir) / "config.json").string());
     }
-    model::read_model_state(model, archive, ckpt);
+    model2d::read_model_state(model, archive, ckpt);
     torch::serialize::InputArchive opt;
     torch::Tensor it;
     P3D_CHECK_INPUT(archive.try_read("optimizer", opt) && archive.try_read("iteration", it) && it.numel() == 1, ckpt,
@@ -225,21 +166,11 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     truncate_csv(csv, start);
     log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
   } else {
-    write_file_atomic(csv, [](std::ostream& o) {
-      o << "iteration,lr";
-      for (const auto& k : kLossKeys) o << "," << k;
-      o << ",seconds_per_iteration\n";
-    });
+    write_csv_header(csv, kLossKeys);
   }
   write_file_atomic((fs::path(out_dir) / "config.json").string(), config_json.dump(2) + "\n");
   model->train();
 
-  Train2dResult result;
-  result.iterations_done = start;
-  std::map<std::string, double> sums;
-  int64_t in_interval = 0;
-  auto interval_start = std::chrono::steady_clock::now();
-  Progress bar("train-2d", total_iterations - start);
   // The batch of an iteration, from the iteration alone: every random choice of its samples and
   // augmentation derives from (seed, iteration), so resuming replays it.
   auto prepare_batch = [&](int64_t it) {
@@ -259,13 +190,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     }
     return make_batch(ptrs, flip);
   };
-  // Loading and augmenting the next batch (~0.2 s for 4 samples) overlaps the current step.
-  std::future<model::Batch2d> next_batch;
-  if (start < total_iterations) next_batch = std::async(std::launch::async, prepare_batch, start);
-  const StopOnSignal stop_on_signal;
-  for (int64_t it = start; it < total_iterations; ++it) {
-    const model::Batch2d batch = next_batch.get();
-    if (it + 1 < total_iterations) next_batch = std::async(std::launch::async, prepare_batch, it + 1);
+  auto step = [&](model2d::Batch2d& batch, int64_t it) {
     torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
     const double lr = to.lr_at(it);
     for (auto& g : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
@@ -275,44 +200,35 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     P3D_CHECK_INPUT(std::isfinite(total.item<double>()), "train-2d: loss is not finite at iteration ", it);
     total.backward();
     optimizer.step();
-    for (const auto& k : kLossKeys) sums[k] += losses[k].item<double>();
-    ++in_interval;
-    const int64_t done = it + 1;
-    result.iterations_done = done;
-    bar.advance();
-    if (done % to.log_every == 0 || done == total_iterations) {
-      const double secs =
-          std::chrono::duration<double>(std::chrono::steady_clock::now() - interval_start).count() / in_interval;
-      std::ostringstream row;
-      row << done << "," << fmt(lr);
-      for (const auto& k : kLossKeys) row << "," << fmt(sums[k] / in_interval);
-      row << "," << fmt(secs) << "\n";
-      std::ofstream(csv, std::ios::app) << row.str();
-      result.logged_totals.push_back(sums["total"] / in_interval);
-      sums.clear();
-      in_interval = 0;
-      interval_start = std::chrono::steady_clock::now();
-    }
-    if (done % to.checkpoint_every == 0 || done == total_iterations)
-      save_checkpoint(model, optimizer, config_json, done, ckpt);
-    if (val_set && (done % to.validate_every == 0 || done == total_iterations)) {
-      nlohmann::json m = eval::evaluate_model_2d(*model, *val_set, to.validation_images, /*progress=*/false);
-      m["iteration"] = done;
-      std::ofstream(val_log, std::ios::app) << m.dump() << "\n";
-      nlohmann::json summary = m;  // the per-class and per-size tables stay in the file
-      summary.erase("per_class");
-      summary.erase("by_size");
-      log_info("validation @" + std::to_string(done) + ": " + summary.dump());
-    }
-    if (const int sig = g_stop_signal.load(); sig != 0 && done < total_iterations) {
-      if (done % to.checkpoint_every != 0) save_checkpoint(model, optimizer, config_json, done, ckpt);
-      result.stopped_by_signal = sig;
-      log_info("train-2d: stopped by signal " + std::to_string(sig) + " at iteration " + std::to_string(done) + "; " + ckpt +
-               " written, --resume continues");
-      return result;
-    }
-  }
-  bar.finish();
+    std::map<std::string, double> values{{"lr", lr}};
+    for (const auto& k : kLossKeys) values[k] = losses[k].item<double>();
+    return values;
+  };
+  auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, config_json, done, ckpt); };
+  auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
+    if (!val_set) return std::nullopt;
+    nlohmann::json m = eval::evaluate_model_2d(*model, *val_set, to.validation_images, /*progress=*/false);
+    nlohmann::json summary = m;  // the per-class and per-size tables stay in the file
+    summary.erase("per_class");
+    summary.erase("by_size");
+    log_info("validation @" + std::to_string(done) + ": " + summary.dump());
+    return m;
+  };
+  LoopOptions lo;
+  lo.name = "train-2d";
+  lo.start = start;
+  lo.total = total_iterations;
+  lo.log_every = to.log_every;
+  lo.checkpoint_every = to.checkpoint_every;
+  lo.validate_every = to.validate_every;
+  lo.csv_path = csv;
+  lo.validation_path = val_log;
+  lo.loss_keys = kLossKeys;
+  const LoopResult r = run_training_loop<model2d::Batch2d>(lo, prepare_batch, step, checkpoint, validate);
+  Train2dResult result;
+  result.iterations_done = r.iterations_done;
+  result.logged_totals = r.logged_totals;
+  result.stopped_by_signal = r.stopped_by_signal;
   return result;
 }
 

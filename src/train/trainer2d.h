@@ -9,7 +9,7 @@
 
 #include "core/config.h"
 #include "data/dataset.h"
-#include "model/model2d.h"
+#include "model2d/model2d.h"
 
 /// Training of the 2D stage (`panoptic3d train --stage 2d`).
 namespace p3d::train {
@@ -41,7 +41,7 @@ torch::Tensor color_jitter(const torch::Tensor& color, double brightness, double
 /// (x_min, y_min, x_max + 1, y_max + 1), labels the instances' semantic classes. With `flip`
 /// [B] (may be empty: no flip) image b is mirrored horizontally together with its depth,
 /// masks and boxes.
-model::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const std::vector<bool>& flip = {});
+model2d::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const std::vector<bool>& flip = {});
 
 struct Train2dResult {
   int64_t iterations_done = 0;          // iteration reached (including resumed ones)

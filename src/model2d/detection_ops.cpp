@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: MIT
-#include "model/detection_ops.h"
+#include "model2d/detection_ops.h"
 
 #include <ATen/Parallel.h>
 #include <torch/csrc/autograd/custom_function.h>
@@ -8,7 +8,7 @@
 #include <cmath>
 #include <numeric>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 torch::Tensor box_area(const torch::Tensor& b) {
   return (b.select(1, 2) - b.select(1, 0)) * (b.select(1, 3) - b.select(1, 1));
@@ -327,4 +327,4 @@ std::pair<torch::Tensor, torch::Tensor> sample_labels(const torch::Tensor& label
   return {p, n};
 }
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -9,7 +9,7 @@
 /// Box and region operations of the Mask R-CNN stage. Boxes are [N, 4] float (x1, y1, x2, y2) in
 /// continuous pixel coordinates: pixel (i, j) covers [i, i + 1) x [j, j + 1), so an inclusive
 /// pixel box (x_min .. x_max) is (x_min, y_min, x_max + 1, y_max + 1).
-namespace p3d::model {
+namespace p3d::model2d {
 
 /// Area of each box: [N] = (x2 - x1) * (y2 - y1).
 torch::Tensor box_area(const torch::Tensor& boxes);
@@ -65,4 +65,4 @@ torch::Tensor match_boxes(const torch::Tensor& iou, int64_t num_columns, double 
 std::pair<torch::Tensor, torch::Tensor> sample_labels(const torch::Tensor& labels, int64_t batch,
                                                       double positive_fraction);
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: MIT
-#include "model/group_norm.h"
+#include "model2d/group_norm.h"
 
 #include <ATen/Dispatch.h>
 #include <ATen/Parallel.h>
@@ -9,7 +9,7 @@
 #include <cmath>
 #include <vector>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 namespace {
 
@@ -212,4 +212,4 @@ torch::Tensor GroupNormImpl::forward(const torch::Tensor& x) {
   return group_norm(x, options.num_groups(), weight, bias, options.eps());
 }
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -7,22 +7,22 @@
 #include <torch/nn/modules/container/modulelist.h>
 #include <torch/nn/modules/container/sequential.h>
 #include <torch/nn/modules/conv.h>
-#include "model/conv2d.h"
-#include "model/group_norm.h"
+#include "model2d/conv2d.h"
+#include "model2d/group_norm.h"
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
 #include <array>
 #include <vector>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 /// Normalisation used everywhere in the 2D stage: GroupNorm. Training starts from scratch (no
 /// ImageNet weights) at batch sizes of 4-8 on CPU, where BatchNorm statistics are noisy and
 /// differ between training and inference; GroupNorm has neither problem. The number of groups is
 /// the largest divisor of `channels` that is <= `max_groups`. Parameter names stay those of
 /// BatchNorm in torchvision (`bn1.weight`, `bn1.bias`): a torchvision checkpoint maps onto it
-/// except for the running statistics, which GroupNorm has none of. The module is model::GroupNorm
+/// except for the running statistics, which GroupNorm has none of. The module is model2d::GroupNorm
 /// (group_norm.h: the same function, fast in the channels-last layout the network runs in).
 GroupNorm make_norm(int64_t channels, int64_t max_groups = 32);
 
@@ -141,4 +141,4 @@ class DepthDecoderImpl : public torch::nn::Cloneable<DepthDecoderImpl> {
 };
 TORCH_MODULE(DepthDecoder);
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

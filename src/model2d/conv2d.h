@@ -5,7 +5,7 @@
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 /// torch::nn::Conv2d (same options, parameters and names; `as<torch::nn::Conv2d>()` finds it)
 /// for the channels-last network, with two differences that change no value beyond float
@@ -26,4 +26,4 @@ TORCH_MODULE(ChannelsLastConv2d);
 /// A k x k convolution with "same" padding (k / 2), the building block of the 2D stage.
 ChannelsLastConv2d make_conv(int64_t in, int64_t out, int64_t k, int64_t stride = 1, bool bias = false);
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: MIT
-#include "model/model2d.h"
+#include "model2d/model2d.h"
 
 #include <torch/nn/functional/conv.h>
 #include <torch/nn/functional/padding.h>
@@ -11,8 +11,9 @@
 
 #include "core/atomic_file.h"
 #include "core/error.h"
+#include "core/module_state.h"
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 namespace F = torch::nn::functional;
 
@@ -227,64 +228,15 @@ std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images) {
   return preds;
 }
 
-namespace {
-
-// Module::save/load, with a dtype conversion: torch::nn::Module::load would re-point each
-// parameter at the stored tensor (float16 stays float16), so tensors are read and copied here.
-void write_state(const torch::nn::Module& module, torch::serialize::OutputArchive& archive, torch::Dtype weights) {
-  const auto stored = [&](const torch::Tensor& t) { return t.is_floating_point() ? t.to(weights) : t; };
-  for (const auto& p : module.named_parameters(/*recurse=*/false)) archive.write(p.key(), stored(p.value()));
-  for (const auto& b : module.named_buffers(/*recurse=*/false)) archive.write(b.key(), stored(b.value()), /*is_buffer=*/true);
-  for (const auto& c : module.named_children()) {
-    torch::serialize::OutputArchive child(archive.compilation_unit());
-    write_state(*c.value(), child, weights);
-    archive.write(c.key(), child);
-  }
-}
-
-void read_state(torch::nn::Module& module, torch::serialize::InputArchive& archive, const std::string& path,
-                const std::string& prefix) {
-  torch::NoGradGuard no_grad;
-  const auto read_into = [&](const std::string& key, torch::Tensor& target, bool is_buffer) {
-    torch::Tensor t;
-    P3D_CHECK_INPUT(archive.try_read(key, t, is_buffer), path, ": no tensor ", prefix, key,
-                    " (the file does not hold this model's weights)");
-    P3D_CHECK_INPUT(t.sizes() == target.sizes(), path, ": tensor ", prefix, key, " has shape ", t.sizes(),
-                    ", the stored config builds ", target.sizes());
-    P3D_CHECK_INPUT(t.is_floating_point() == target.is_floating_point(), path, ": tensor ", prefix, key,
-                    " has dtype ", t.scalar_type(), ", expected ", target.scalar_type());
-    target.copy_(t);
-  };
-  for (auto& p : module.named_parameters(/*recurse=*/false)) read_into(p.key(), p.value(), false);
-  for (auto& b : module.named_buffers(/*recurse=*/false)) read_into(b.key(), b.value(), true);
-  for (const auto& c : module.named_children()) {
-    torch::serialize::InputArchive child;
-    P3D_CHECK_INPUT(archive.try_read(c.key(), child), path, ": no module ", prefix, c.key(),
-                    " (the file does not hold this model's weights)");
-    read_state(*c.value(), child, path, prefix + c.key() + ".");
-  }
-}
-
-}  // namespace
-
 void write_model_state(const Model2d& model, torch::serialize::OutputArchive& archive, torch::Dtype weights) {
-  write_state(*model, archive, weights);
+  write_module_state(*model, archive, weights);
 }
 
 void read_model_state(Model2d& model, torch::serialize::InputArchive& archive, const std::string& path) {
-  read_state(*model, archive, path, "");
+  read_module_state(*model, archive, path);
 }
 
-torch::serialize::InputArchive open_model_archive(const std::string& path) {
-  P3D_CHECK_INPUT(std::filesystem::is_regular_file(path), path, ": no such model file");
-  torch::serialize::InputArchive archive;
-  try {
-    archive.load_from(path);
-  } catch (const c10::Error& e) {
-    throw InputError(path + ": not a LibTorch archive (" + std::string(e.what_without_backtrace()).substr(0, 200) + ")");
-  }
-  return archive;
-}
+torch::serialize::InputArchive open_model_archive(const std::string& path) { return open_archive(path); }
 
 nlohmann::json read_model_config(torch::serialize::InputArchive& archive, const std::string& path) {
   c10::IValue v;
@@ -313,4 +265,4 @@ Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
   return model;
 }
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

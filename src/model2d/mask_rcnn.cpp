@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: MIT
-#include "model/mask_rcnn.h"
+#include "model2d/mask_rcnn.h"
 
 #include <torch/nn/functional/loss.h>
 #include <torch/nn/init.h>
@@ -9,10 +9,10 @@
 #include <algorithm>
 #include <cmath>
 
-#include "model/backbone2d.h"
-#include "model/detection_ops.h"
+#include "model2d/backbone2d.h"
+#include "model2d/detection_ops.h"
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 namespace F = torch::nn::functional;
 
@@ -388,4 +388,4 @@ std::vector<Detections> MaskRcnnImpl::detect(const torch::Tensor& c4, std::array
   return out;
 }
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -1,10 +1,10 @@
 // SPDX-License-Identifier: MIT
-#include "model/conv2d.h"
+#include "model2d/conv2d.h"
 
 #include <ATen/Context.h>
 #include <torch/csrc/autograd/grad_mode.h>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 namespace {
 void store_channels_last(torch::Tensor& weight) {
@@ -37,4 +37,4 @@ ChannelsLastConv2d make_conv(int64_t in, int64_t out, int64_t k, int64_t stride,
   return ChannelsLastConv2d(torch::nn::Conv2dOptions(in, out, k).stride(stride).padding(k / 2).bias(bias));
 }
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -10,10 +10,10 @@
 #include <vector>
 
 #include "core/config.h"
-#include "model/backbone2d.h"
-#include "model/mask_rcnn.h"
+#include "model2d/backbone2d.h"
+#include "model2d/mask_rcnn.h"
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 /// Weights of the 2D losses (config `model2d.loss_weights`).
 struct Loss2dWeights {
@@ -125,4 +125,4 @@ void read_model_state(Model2d& model, torch::serialize::InputArchive& archive, c
 void write_model_state(const Model2d& model, torch::serialize::OutputArchive& archive,
                        torch::Dtype weights = torch::kFloat);
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -7,7 +7,7 @@
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 /// GroupNorm of x [N, C, H, W] float/double with `groups` groups of C / groups channels:
 /// y = (x - mean) / sqrt(var + eps) * weight[c] + bias[c], mean and (biased) var over each
@@ -35,4 +35,4 @@ class GroupNormImpl : public torch::nn::Cloneable<GroupNormImpl> {
 };
 TORCH_MODULE(GroupNorm);
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -1,10 +1,10 @@
 // SPDX-License-Identifier: MIT
-#include "model/backbone2d.h"
+#include "model2d/backbone2d.h"
 
 #include <torch/nn/functional/activation.h>
 #include <torch/nn/functional/upsampling.h>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 namespace F = torch::nn::functional;
 
@@ -182,4 +182,4 @@ DepthOutput DepthDecoderImpl::forward(const EncoderFeatures& f) {
   return out;
 }
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -6,8 +6,8 @@
 #include <torch/nn/modules/container/sequential.h>
 #include <torch/nn/modules/conv.h>
 #include <torch/nn/modules/linear.h>
-#include "model/conv2d.h"
-#include "model/group_norm.h"
+#include "model2d/conv2d.h"
+#include "model2d/group_norm.h"
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
@@ -16,7 +16,7 @@
 #include <string>
 #include <vector>
 
-namespace p3d::model {
+namespace p3d::model2d {
 
 /// Mask R-CNN in the C4 layout (no FPN) on ResNet layer3 features (ARCHITECTURE.md). All sizes
 /// come from the config (`model2d.detection`, see Model2dOptions::from_config).
@@ -145,4 +145,4 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
 };
 TORCH_MODULE(MaskRcnn);
 
-}  // namespace p3d::model
+}  // namespace p3d::model2d

@@ -1,0 +1,303 @@
+// SPDX-License-Identifier: MIT
+// panoptic3d reconstruct: the whole method on photos (a labelled mesh, the evaluable volume, the 2D
+// results, a summary and a viewer per photo), or on a file list for `evaluate`.
+#include <torch/torch.h>
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <optional>
+#include <sstream>
+
+#include "cli/commands.h"
+#include "cli/photo_outputs.h"
+#include "core/atomic_file.h"
+#include "core/blas_check.h"
+#include "core/config.h"
+#include "core/error.h"
+#include "core/labels.h"
+#include "core/log.h"
+#include "data/dataset.h"
+#include "data/tensor_convert.h"
+#include "eval/prediction.h"
+#include "geometry/panoptic_mesh.h"
+#include "io/exr.h"
+#include "io/image.h"
+#include "io/npy.h"
+#include "reconstruct/model_file.h"
+#include "reconstruct/reconstruct.h"
+#include "viewer/viewer.h"
+
+namespace p3d::cli {
+
+namespace {
+
+namespace fs = std::filesystem;
+
+/// fx, fy, cx, cy from "fx,fy,cx,cy".
+geometry::Intrinsics parse_intrinsics(const std::string& text) {
+  std::vector<double> v;
+  std::stringstream ss(text);
+  std::string item;
+  while (std::getline(ss, item, ',')) {
+    try {
+      size_t used = 0;
+      v.push_back(std::stod(item, &used));
+      P3D_CHECK_INPUT(used == item.size(), "");
+    } catch (const std::exception&) {
+      throw InputError("--intrinsics: '" + text + "' is not fx,fy,cx,cy (numbers)");
+    }
+  }
+  P3D_CHECK_INPUT(v.size() == 4 && v[0] > 0 && v[1] > 0, "--intrinsics: '", text,
+                  "' must be four numbers fx,fy,cx,cy with positive focal lengths");
+  return {v[0], v[1], v[2], v[3], 0, 0};
+}
+
+/// A 3x3 or 4x4 matrix from K.npy, or from K.json ({"fx", "fy", "cx", "cy"} or a nested matrix).
+geometry::Intrinsics read_intrinsics_file(const std::string& path) {
+  P3D_CHECK_INPUT(fs::is_regular_file(path), path, ": no such intrinsics file");
+  std::vector<double> m;
+  int64_t rows = 0;
+  if (path.size() > 4 && path.substr(path.size() - 4) == ".npy") {
+    const io::NdArray a = io::read_npy(path).cast(io::DType::kFloat64);
+    P3D_CHECK_INPUT(a.shape.size() == 2 && a.shape[0] == a.shape[1] && (a.shape[0] == 3 || a.shape[0] == 4), path,
+                    ": expected a 3x3 or 4x4 intrinsic matrix");
+    rows = a.shape[0];
+    m.assign(a.ptr<double>(), a.ptr<double>() + rows * rows);
+  } else {
+    nlohmann::json j;
+    try {
+      j = nlohmann::json::parse(std::ifstream(path));
+    } catch (const nlohmann::json::exception& e) {
+      throw InputError(path + ": not JSON (" + e.what() + ")");
+    }
+    if (j.is_object() && j.contains("fx")) {
+      try {
+        return {j.at("fx").get<double>(), j.at("fy").get<double>(), j.at("cx").get<double>(), j.at("cy").get<double>(), 0, 0};
+      } catch (const nlohmann::json::exception& e) {
+        throw InputError(path + ": fx, fy, cx, cy must be numbers (" + e.what() + ")");
+      }
+    }
+    const nlohmann::json& mat = j.is_object() && j.contains("matrix") ? j["matrix"] : j;
+    P3D_CHECK_INPUT(mat.is_array() && (mat.size() == 3 || mat.size() == 4), path,
+                    ": expected {fx, fy, cx, cy}, a 3x3 / 4x4 matrix or {\"matrix\": ...}");
+    rows = static_cast<int64_t>(mat.size());
+    for (const auto& r : mat) {
+      P3D_CHECK_INPUT(r.is_array() && static_cast<int64_t>(r.size()) == rows, path, ": matrix rows must have ", rows,
+                      " numbers");
+      for (const auto& x : r) {
+        P3D_CHECK_INPUT(x.is_number(), path, ": matrix entries must be numbers");
+        m.push_back(x.get<double>());
+      }
+    }
+  }
+  geometry::Mat4 k{};
+  k[15] = 1;
+  for (int64_t r = 0; r < 3; ++r)
+    for (int64_t c = 0; c < 3; ++c) k[static_cast<size_t>(r * 4 + c)] = m[static_cast<size_t>(r * rows + c)];
+  k[10] = 1;
+  return geometry::Intrinsics::from_matrix(k, 1, 1, path);
+}
+
+/// Photos of a folder (PNG / JPEG, sorted) or the one given.
+std::vector<std::string> list_photos(const std::string& input) {
+  P3D_CHECK_INPUT(fs::exists(input), input, ": no such photo or folder");
+  if (!fs::is_directory(input)) return {input};
+  std::vector<std::string> photos;
+  for (const auto& e : fs::directory_iterator(input)) {
+    std::string ext = e.path().extension().string();
+    std::transform(ext.begin(), ext.end(), ext.begin(), ::tolower);
+    if (e.is_regular_file() && (ext == ".png" || ext == ".jpg" || ext == ".jpeg")) photos.push_back(e.path().string());
+  }
+  std::sort(photos.begin(), photos.end());
+  P3D_CHECK_INPUT(!photos.empty(), input, ": no PNG or JPEG photo in the folder");
+  return photos;
+}
+
+/// Writes every result of one photo into `dir` (which must not exist yet).
+void write_results(const std::string& dir, const std::string& photo, const torch::Tensor& rgb, bool resized,
+                   const geometry::Intrinsics& k, const reconstruct::Reconstruction& r, const Config& config,
+                   const std::string& model_path) {
+  const fs::path out(dir);
+  fs::create_directories(out);
+  const auto& p2 = r.prediction2d;
+  const torch::Tensor depth = p2.depth.contiguous();
+  io::ImageF depth_img(static_cast<int>(depth.size(1)), static_cast<int>(depth.size(0)), 1);
+  std::copy(depth.data_ptr<float>(), depth.data_ptr<float>() + depth.numel(), depth_img.data.begin());
+  io::write_exr_depth((out / "depth.exr").string(), depth_img);
+  io::write_png((out / "depth.png").string(), depth_preview(depth));
+  const auto& det = p2.detections;
+  const int64_t D = det.scores.size(0);
+  const torch::Tensor ids = D > 0 ? instance_map(p2.masks, det.scores) : torch::zeros({rgb.size(0), rgb.size(1)}, torch::kLong);
+  io::write_png((out / "overlay.png").string(), overlay(rgb, ids, det.boxes.contiguous()));
+  io::Image8 input(static_cast<int>(rgb.size(1)), static_cast<int>(rgb.size(0)), 3);
+  std::copy(rgb.data_ptr<uint8_t>(), rgb.data_ptr<uint8_t>() + rgb.numel(), input.data.begin());
+  io::write_png((out / "input.png").string(), input);
+  write_file_atomic((out / "camera.json").string(),
+                    nlohmann::json{{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy}, {"width", k.width}, {"height", k.height}}
+                            .dump(2) +
+                        "\n");
+  eval::write_prediction((out / "prediction.npz").string(), r.panoptic.volume);
+  geometry::write_panoptic_meshes((out / "mesh").string(), r.mesh);
+
+  // Objects: each kept instance with its 2D detection, voxel count and box (metres, camera space).
+  const auto grid = reconstruct::model_grid(config, k.rescaled(static_cast<int>(depth.size(1)), static_cast<int>(depth.size(0))));
+  nlohmann::json objects = nlohmann::json::array();
+  const torch::Tensor inst = r.panoptic.volume.instance;
+  for (const auto& [id, cls] : r.panoptic.instance_classes) {
+    nlohmann::json o{{"id", id}, {"class", cls}, {"name", class_name(cls)}, {"voxels", r.panoptic.instance_voxels.at(id)}};
+    for (int64_t d = 0; d < D; ++d)
+      if (r.channels[static_cast<size_t>(d)] == id) {
+        o["detection"] = d;
+        o["score"] = det.scores[d].item<double>();
+        o["detected_class"] = det.labels[d].item<int64_t>();
+      }
+    const torch::Tensor vox = inst.eq(id).nonzero().to(torch::kDouble);
+    if (vox.size(0) > 0) {
+      const torch::Tensor lo = std::get<0>(vox.min(0)) - 0.5, hi = std::get<0>(vox.max(0)) + 0.5;
+      const auto a = grid.grid_to_camera({lo[0].item<double>(), lo[1].item<double>(), lo[2].item<double>()});
+      const auto b = grid.grid_to_camera({hi[0].item<double>(), hi[1].item<double>(), hi[2].item<double>()});
+      o["box_min"] = {a[0], a[1], a[2]};
+      o["box_max"] = {b[0], b[1], b[2]};
+    }
+    objects.push_back(o);
+  }
+  nlohmann::json detections = nlohmann::json::array();
+  for (int64_t d = 0; d < D; ++d)
+    detections.push_back({{"class", det.labels[d].item<int64_t>()},
+                          {"name", class_name(static_cast<int32_t>(det.labels[d].item<int64_t>()))},
+                          {"score", det.scores[d].item<double>()},
+                          {"channel", r.channels[static_cast<size_t>(d)]}});
+  const nlohmann::json summary{{"photo", photo},
+                               {"resized", resized},
+                               {"intrinsics", {{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy}, {"width", k.width}, {"height", k.height}}},
+                               {"model", model_path},
+                               {"config", config.json().value("name", "")},
+                               {"grid", {{"dims", grid.grid_dims()}, {"voxel_size", grid.voxel_size()}}},
+                               {"lifted_voxels", r.lifted_voxels},
+                               {"triangles", r.mesh.faces.size()},
+                               {"objects", objects},
+                               {"detections", detections},
+                               {"seconds", r.seconds}};
+  write_file_atomic((out / "summary.json").string(), summary.dump(2) + "\n");
+  if (viewer::viewer_available()) write_file_atomic((out / "viewer.html").string(), viewer::build_viewer_html(dir));
+}
+
+Command add_reconstruct(CLI::App& app) {
+  auto* cmd = app.add_subcommand("reconstruct", "Panoptic 3D reconstruction of photos: labelled meshes, the evaluable volume, 2D results");
+  struct Args {
+    std::string input, intrinsics, intrinsics_file, model = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt", out;
+    std::string pred_root, list, data_root;
+    int threads = 0;
+  };
+  auto args = std::make_shared<Args>();
+  cmd->add_option("input", args->input, "A photo (PNG/JPEG) or a folder of photos");
+  cmd->add_option("--intrinsics", args->intrinsics, "fx,fy,cx,cy at the photo's size (default: the 3D-Front camera)");
+  cmd->add_option("--intrinsics-file", args->intrinsics_file, "K.npy (3x3 / 4x4) or K.json ({fx, fy, cx, cy} or a matrix)");
+  cmd->add_option("--model", args->model, "Panoptic model file (2D + 3D weights; default: the shipped one)")->capture_default_str();
+  cmd->add_option("--out", args->out, "Folder for the results: OUT/<photo name>/");
+  cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
+  cmd->add_option("--pred-root", args->pred_root, "Instead of photos: write ROOT/<scene>/prediction_<image>.npz for --list");
+  cmd->add_option("--list", args->list, "File list of --data-root (with --pred-root)");
+  cmd->add_option("--data-root", args->data_root, "Dataset root (with --pred-root)");
+  return {cmd, [args]() {
+    warn_if_reference_blas();
+    if (args->threads > 0) at::set_num_threads(args->threads);
+    reconstruct::PanopticModel m = reconstruct::load_panoptic_model(args->model);
+    const Config config = Config::from_json(m.config, args->model + ":config_json");
+    reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+    const data::DatasetOptions data = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+
+    if (!args->pred_root.empty()) {
+      P3D_CHECK_INPUT(!args->list.empty() && !args->data_root.empty(), "--pred-root needs --list and --data-root");
+      data::DatasetOptions o = data;
+      o.fields = data::kColor;
+      const data::Dataset ds(args->data_root, args->list, o);
+      Progress bar("reconstruct", static_cast<int64_t>(ds.size()));
+      for (size_t i = 0; i < ds.size(); ++i) {
+        const auto s = ds.try_load(i);
+        bar.advance();
+        if (!s) continue;
+        const auto r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, i);
+        eval::write_prediction(eval::prediction_path(args->pred_root, s->name), r.panoptic.volume);
+      }
+      bar.finish();
+      std::cout << "reconstruct: " << ds.size() << " predictions -> " << args->pred_root << "\n";
+      return 0;
+    }
+
+    P3D_CHECK_INPUT(!args->input.empty() && !args->out.empty(), "reconstruct: give a photo or folder and --out");
+    P3D_CHECK_INPUT(args->intrinsics.empty() || args->intrinsics_file.empty(), "give --intrinsics or --intrinsics-file, not both");
+    std::optional<geometry::Intrinsics> given;
+    if (!args->intrinsics.empty()) given = parse_intrinsics(args->intrinsics);
+    if (!args->intrinsics_file.empty()) given = read_intrinsics_file(args->intrinsics_file);
+    if (!given) log_info("reconstruct: no intrinsics given; using the 3D-Front camera (fx = fy = 277.13 at 320x240)");
+    const std::vector<std::string> photos = list_photos(args->input);
+    Progress bar("reconstruct", static_cast<int64_t>(photos.size()));
+    int failed = 0;
+    for (const auto& photo : photos) {
+      bar.advance();
+      const std::string name = fs::path(photo).stem().string();
+      const std::string dir = (fs::path(args->out) / name).string();
+      const std::string tmp = dir + ".tmp." + std::to_string(::getpid());
+      try {
+        io::Image8 probe = io::read_image_rgb8(photo);  // the photo's own size, for its intrinsics
+        bool resized = false;
+        const torch::Tensor rgb = load_photo(photo, data.image_width, data.image_height, &resized, "reconstruct");
+        geometry::Intrinsics k = geometry::Intrinsics::front3d().rescaled(data.image_width, data.image_height);
+        if (given) {
+          geometry::Intrinsics g = *given;
+          g.width = probe.width;
+          g.height = probe.height;
+          k = g.rescaled(data.image_width, data.image_height);
+        }
+        const auto r = rec.run(data::normalize_rgb(rgb), k);
+        fs::remove_all(tmp);
+        write_results(tmp, photo, rgb, resized, k, r, config, args->model);
+        fs::remove_all(dir);
+        fs::rename(tmp, dir);
+        std::cout << "reconstruct: " << photo << ": " << r.panoptic.instance_classes.size() << " objects, "
+                  << r.mesh.faces.size() << " triangles -> " << dir << "\n";
+      } catch (const InputError& e) {
+        fs::remove_all(tmp);
+        std::cerr << "panoptic3d: error: " << e.what() << "\n";
+        ++failed;
+      }
+    }
+    bar.finish();
+    return failed == 0 ? 0 : 2;
+  }};
+}
+
+// Next to reconstruct, which reads what it writes (and to keep LibTorch-including files few).
+Command add_export_3d(CLI::App& app) {
+  auto* cmd = app.add_subcommand("export-3d", "Write a panoptic model file (2D + 3D weights + config, float16 by default) from a 3D training checkpoint");
+  struct Args {
+    std::string checkpoint, out;
+    bool float32 = false;
+  };
+  auto args = std::make_shared<Args>();
+  cmd->add_option("--checkpoint", args->checkpoint, "Training checkpoint (RUN_DIR/checkpoint.pt) or model file")->required();
+  cmd->add_option("--out", args->out, "Model file to write (e.g. models/panoptic_cpu.pt)")->required();
+  cmd->add_flag("--float32", args->float32, "Keep float32 weights (default: float16, half the size)");
+  return {cmd, [args]() {
+    const reconstruct::PanopticModel m = reconstruct::load_panoptic_model(args->checkpoint);
+    reconstruct::save_panoptic_model(m, args->out, args->float32 ? torch::kFloat : torch::kHalf);
+    int64_t n2 = 0, n3 = 0;
+    for (const auto& p : m.model2d->parameters()) n2 += p.numel();
+    for (const auto& p : m.model3d->parameters()) n3 += p.numel();
+    std::cout << "export-3d: " << n2 << " 2D + " << n3 << " 3D parameters (" << (args->float32 ? "float32" : "float16")
+              << ") -> " << args->out << "\n";
+    return 0;
+  }};
+}
+
+}  // namespace
+
+P3D_REGISTER_COMMAND("reconstruct", add_reconstruct);
+P3D_REGISTER_COMMAND("export-3d", add_export_3d);
+
+}  // namespace p3d::cli

@@ -1,0 +1,28 @@
+// SPDX-License-Identifier: MIT
+// Reading and writing a LibTorch module's parameters and buffers by name, with the stored dtype
+// chosen (float16 model files) and errors naming the file and the tensor. torch::nn::Module::load
+// would re-point each parameter at the stored tensor (float16 would stay float16), so tensors are
+// read and copied into the module's own here.
+#pragma once
+
+#include <torch/nn/module.h>
+#include <torch/serialize/archive.h>
+
+#include <string>
+
+namespace p3d {
+
+/// Writes every parameter and buffer of `module` (recursively, one sub-archive per child),
+/// floating-point tensors as `weights` (kFloat or kHalf).
+void write_module_state(const torch::nn::Module& module, torch::serialize::OutputArchive& archive,
+                        torch::Dtype weights = torch::kFloat);
+/// Copies every stored tensor into the module's own (converting float16 to the module's dtype).
+/// Throws InputError naming `path` and the tensor (`prefix` + name) when one is missing or of
+/// another shape or kind.
+void read_module_state(torch::nn::Module& module, torch::serialize::InputArchive& archive, const std::string& path,
+                       const std::string& prefix = "");
+
+/// Opens a LibTorch archive; InputError naming `path` when it is missing or not an archive.
+torch::serialize::InputArchive open_archive(const std::string& path);
+
+}  // namespace p3d

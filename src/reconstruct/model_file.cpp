@@ -1,0 +1,47 @@
+// SPDX-License-Identifier: MIT
+#include "reconstruct/model_file.h"
+
+#include "core/atomic_file.h"
+#include "core/config.h"
+#include "core/error.h"
+#include "core/module_state.h"
+
+namespace p3d::reconstruct {
+
+void write_panoptic_model(const PanopticModel& model, torch::serialize::OutputArchive& archive, torch::Dtype weights) {
+  TORCH_CHECK(weights == torch::kFloat || weights == torch::kHalf, "model file: weights are stored as float32 or float16");
+  torch::serialize::OutputArchive m2(archive.compilation_unit()), m3(archive.compilation_unit());
+  write_module_state(*model.model2d, m2, weights);
+  write_module_state(*model.model3d, m3, weights);
+  archive.write("model2d", m2);
+  archive.write("model3d", m3);
+  archive.write("config_json", c10::IValue(model.config.dump()));
+}
+
+void save_panoptic_model(const PanopticModel& model, const std::string& path, torch::Dtype weights) {
+  torch::serialize::OutputArchive archive;
+  write_panoptic_model(model, archive, weights);
+  write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
+}
+
+PanopticModel read_panoptic_model(torch::serialize::InputArchive& archive, const std::string& path) {
+  PanopticModel m;
+  m.config = model2d::read_model_config(archive, path);
+  const Config config = Config::from_json(m.config, path + ":config_json");
+  P3D_CHECK_INPUT(config.has("model3d"), path, ": its config has no model3d section (a 2D model file, not a panoptic model)");
+  m.model2d = model2d::Model2d(model2d::Model2dOptions::from_config(config));
+  m.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(config));
+  torch::serialize::InputArchive a2, a3;
+  P3D_CHECK_INPUT(archive.try_read("model2d", a2) && archive.try_read("model3d", a3), path,
+                  ": no model2d/model3d weights (not a panoptic model file)");
+  read_module_state(*m.model2d, a2, path, "model2d.");
+  read_module_state(*m.model3d, a3, path, "model3d.");
+  return m;
+}
+
+PanopticModel load_panoptic_model(const std::string& path) {
+  torch::serialize::InputArchive archive = open_archive(path);
+  return read_panoptic_model(archive, path);
+}
+
+}  // namespace p3d::reconstruct

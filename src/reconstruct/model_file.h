@@ -1,0 +1,35 @@
+// SPDX-License-Identifier: MIT
+// The panoptic model file: the 2D and 3D weights together with the config they were built from
+// (one LibTorch archive: `model2d` and `model3d` sub-archives and `config_json`), what
+// `panoptic3d reconstruct --model` reads and `train --stage 3d` checkpoints extend (optimizer,
+// iteration).
+#pragma once
+
+#include <nlohmann/json.hpp>
+#include <torch/serialize/archive.h>
+
+#include <string>
+
+#include "model2d/model2d.h"
+#include "model3d/model3d.h"
+
+namespace p3d::reconstruct {
+
+struct PanopticModel {
+  model2d::Model2d model2d{nullptr};
+  model3d::Model3d model3d{nullptr};
+  nlohmann::json config;  ///< the whole config (model2d, model3d, data, grid, ...)
+};
+
+/// Writes both models and the config into `archive` (floating-point weights as `weights`).
+void write_panoptic_model(const PanopticModel& model, torch::serialize::OutputArchive& archive,
+                          torch::Dtype weights = torch::kFloat);
+/// Saves a model file atomically.
+void save_panoptic_model(const PanopticModel& model, const std::string& path, torch::Dtype weights = torch::kHalf);
+/// Builds both models from the stored config and reads their weights (float32 in memory).
+/// Throws InputError naming `path` when it is no model file, a tensor is missing or of another
+/// shape (e.g. a file of another config).
+PanopticModel read_panoptic_model(torch::serialize::InputArchive& archive, const std::string& path);
+PanopticModel load_panoptic_model(const std::string& path);
+
+}  // namespace p3d::reconstruct

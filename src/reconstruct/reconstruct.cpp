@@ -1,0 +1,134 @@
+// SPDX-License-Identifier: MIT
+#include "reconstruct/reconstruct.h"
+
+#include <chrono>
+
+#include "core/error.h"
+#include "data/dataset.h"
+#include "geometry/panoptic_mesh.h"
+#include "geometry/volume_blocks.h"
+#include "lifting/lifting.h"
+#include "panoptic/clustering.h"
+#include "panoptic/fusion.h"
+
+namespace p3d::reconstruct {
+
+geometry::FrustumGrid data_grid(const Config& config, const geometry::Intrinsics& depth_intrinsics) {
+  geometry::FrustumGridOptions o = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d).grid;
+  o.intrinsics = depth_intrinsics;
+  return geometry::FrustumGrid(o);
+}
+
+geometry::FrustumGrid model_grid(const Config& config, const geometry::Intrinsics& depth_intrinsics) {
+  return data_grid(config, depth_intrinsics).downsampled(static_cast<int>(config.get_int("model3d.grid_factor")));
+}
+
+namespace {
+/// Flat indices (x * Y + y) * Z + z of the voxels of a batch-1 sparse tensor.
+torch::Tensor flat_indices(const sparse::SparseTensor& x, const c10::IntArrayRef dims) {
+  const torch::Tensor c = x.coordinates().to(torch::kLong);
+  TORCH_CHECK(c.size(0) == 0 || c.select(1, 0).max().item<int64_t>() == 0, "reconstruct: one image at a time");
+  const int64_t s = x.stride();
+  return (c.select(1, 1).div(s, "floor") * dims[1] + c.select(1, 2).div(s, "floor")) * dims[2] +
+         c.select(1, 3).div(s, "floor");
+}
+}  // namespace
+
+PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const model3d::Model3dOptions& options,
+                                        const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels) {
+  TORCH_CHECK(frustum.dim() == 3 && frustum.scalar_type() == torch::kBool, "reconstruct: frustum must be [X, Y, Z] bool");
+  const auto dims = frustum.sizes();
+  torch::Tensor distance = torch::full(dims, static_cast<float>(options.truncation), torch::kFloat);
+  torch::Tensor semantic = torch::zeros(dims, torch::kInt32), instance = torch::zeros(dims, torch::kInt32);
+  const bool complete = static_cast<int64_t>(output.levels.size()) == options.levels;
+  if (complete && output.levels.back().distance.defined() && output.levels.back().distance.size() > 0) {
+    torch::NoGradGuard no_grad;
+    const model3d::LevelOutput& lo = output.levels.back();
+    const torch::Tensor flat = flat_indices(lo.distance, dims);
+    distance.view({-1}).index_put_({flat}, lo.distance.features().select(1, 0).clamp(0, options.truncation));
+    semantic.view({-1}).index_put_({flat}, lo.semantic.features().argmax(1).to(torch::kInt32));
+    if (lo.instance.defined()) instance.view({-1}).index_put_({flat}, lo.instance.features().argmax(1).to(torch::kInt32));
+  }
+  std::vector<int32_t> kept;
+  if (options.use_instances) {
+    // {0} keeps no instance when no detection was lifted (an empty list would keep all).
+    kept.push_back(0);
+    for (int64_t c : lifted_channels)
+      if (c > 0) kept.push_back(static_cast<int32_t>(c));
+  } else {
+    instance = panoptic::cluster_instances(distance, semantic).instance;
+  }
+  const panoptic::FusionResult fused = panoptic::panoptic_fusion(distance, semantic, instance, kept, frustum);
+  PanopticPrediction p;
+  p.volume = {distance, fused.semantic, fused.instance};
+  p.instance_classes = fused.instance_classes;
+  const torch::Tensor ids = fused.instance.reshape({-1});
+  for (const auto& [id, cls] : fused.instance_classes) p.instance_voxels[id] = ids.eq(id).sum().item<int64_t>();
+  return p;
+}
+
+Reconstructor::Reconstructor(model2d::Model2d model2d, model3d::Model3d model3d, Config config)
+    : model2d_(std::move(model2d)), model3d_(std::move(model3d)), config_(std::move(config)) {
+  model2d_->eval();
+  model3d_->eval();
+}
+
+const torch::Tensor& Reconstructor::frustum_mask(const geometry::Intrinsics& k) {
+  for (const auto& [ki, mask] : masks_)
+    if (ki.fx == k.fx && ki.fy == k.fy && ki.cx == k.cx && ki.cy == k.cy && ki.width == k.width && ki.height == k.height)
+      return mask;
+  const geometry::FrustumGrid grid = data_grid(config_, k);
+  std::vector<uint8_t> m = grid.compute_frustum_mask();
+  const auto& d = grid.grid_dims();
+  const torch::Tensor fine = torch::from_blob(m.data(), {d[0], d[1], d[2]}, torch::kUInt8).to(torch::kBool);
+  masks_.emplace_back(k, geometry::any_in_blocks(fine, model3d_->options.grid_factor));
+  return masks_.back().second;
+}
+
+Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::Intrinsics& intrinsics, bool with_mesh,
+                                  uint64_t seed) {
+  torch::NoGradGuard no_grad;
+  using clock = std::chrono::steady_clock;
+  auto t0 = clock::now();
+  auto lap = [&](const char* stage) {
+    const auto t1 = clock::now();
+    const double s = std::chrono::duration<double>(t1 - t0).count();
+    t0 = t1;
+    return std::make_pair(std::string(stage), s);
+  };
+  const model3d::Model3dOptions& o = model3d_->options;
+  Reconstruction r;
+  r.prediction2d = model2d_->predict(image.unsqueeze(0)).at(0);
+  r.seconds.insert(lap("2d"));
+
+  const auto& p2 = r.prediction2d;
+  const int64_t h = p2.depth.size(0), w = p2.depth.size(1);
+  const geometry::Intrinsics k = intrinsics.rescaled(static_cast<int>(w), static_cast<int>(h));
+  const geometry::FrustumGrid grid = model_grid(config_, k);
+  const torch::Tensor& frustum = frustum_mask(k);
+  r.channels = lifting::inference_channels(p2.detections.scores, o.lift_score_threshold, o.max_instances);
+  const torch::Tensor maps = o.use_instances ? lifting::instance_maps(p2.masks, r.channels, o.max_instances, h, w)
+                                             : torch::Tensor();
+  const lifting::LiftedVolume lifted =
+      lifting::lift(grid, p2.depth, o.use_features ? p2.theta : torch::Tensor(), maps, static_cast<int64_t>(o.truncation),
+                    seed, frustum);
+  r.lifted_voxels = lifted.coords.size(0);
+  r.seconds.insert(lap("lifting"));
+
+  model3d::Output3d out;
+  if (r.lifted_voxels > 0)
+    out = model3d_->forward(lifting::to_sparse({lifted}), model3d::frustum_pyramid(frustum, o));
+  r.seconds.insert(lap("3d"));
+  r.panoptic = panoptic_from_output(out, o, frustum, r.channels);
+  r.seconds.insert(lap("fusion"));
+  if (with_mesh) {
+    const eval::PanopticVolume& v = r.panoptic.volume;
+    r.mesh = geometry::extract_panoptic_mesh(v.distance.contiguous().data_ptr<float>(),
+                                             v.semantic.contiguous().data_ptr<int32_t>(),
+                                             v.instance.contiguous().data_ptr<int32_t>(), grid);
+    r.seconds.insert(lap("mesh"));
+  }
+  return r;
+}
+
+}  // namespace p3d::reconstruct

@@ -1,0 +1,73 @@
+// SPDX-License-Identifier: MIT
+// The whole method on one image: 2D stage -> lifting -> 3D stage -> panoptic fusion -> mesh, and
+// the conversion of the 3D stage's sparse output to the evaluable panoptic volume.
+#pragma once
+
+#include <torch/types.h>
+
+#include <map>
+#include <string>
+#include <vector>
+
+#include "core/config.h"
+#include "eval/panoptic_quality.h"
+#include "geometry/camera.h"
+#include "geometry/frustum_grid.h"
+#include "io/mesh.h"
+#include "model2d/model2d.h"
+#include "model3d/model3d.h"
+
+namespace p3d::reconstruct {
+
+/// The data grid (the stored volumes' grid, config `grid`) for a camera whose intrinsics are
+/// given at the lifting resolution, and the model grid (data grid / model3d.grid_factor).
+geometry::FrustumGrid data_grid(const Config& config, const geometry::Intrinsics& depth_intrinsics);
+geometry::FrustumGrid model_grid(const Config& config, const geometry::Intrinsics& depth_intrinsics);
+
+/// The fused prediction at the model grid, all [X, Y, Z].
+struct PanopticPrediction {
+  eval::PanopticVolume volume;  ///< distance float32 (truncation where no voxel), semantic, instance int32
+  std::map<int32_t, int32_t> instance_classes;  ///< kept instance id -> class
+  std::map<int32_t, int64_t> instance_voxels;   ///< kept instance id -> surface voxels
+};
+
+/// The finest level densified (distance clamped to [0, truncation], default truncation;
+/// semantic / instance argmax, default 0) and fused (panoptic/fusion: stuff precedence, instances
+/// whose channel is in `lifted_channels`, nearest-label fill, nothing outside `frustum`).
+/// Without instance propagation (use_instances = false) instances come from
+/// panoptic/clustering of the thing labels. An output that never reached the finest level gives
+/// an empty prediction (free space everywhere). `frustum`: [X, Y, Z] bool of the model grid.
+PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const model3d::Model3dOptions& options,
+                                        const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels);
+
+/// One image's reconstruction.
+struct Reconstruction {
+  model2d::Prediction2d prediction2d;
+  std::vector<int64_t> channels;  ///< instance channel of each 2D detection (-1: not lifted)
+  int64_t lifted_voxels = 0;
+  PanopticPrediction panoptic;
+  io::Mesh mesh;                          ///< camera space, metres, labelled vertices
+  std::map<std::string, double> seconds;  ///< per stage: 2d, lifting, 3d, fusion, mesh
+};
+
+/// Runs the models on images. Frustum masks are computed once per camera and kept.
+class Reconstructor {
+ public:
+  Reconstructor(model2d::Model2d model2d, model3d::Model3d model3d, Config config);
+  /// `image` [3, H, W] ImageNet-normalised (data::normalize_rgb), `intrinsics` at H x W.
+  /// `with_mesh` = false skips marching cubes (evaluation needs only the volume).
+  Reconstruction run(const torch::Tensor& image, const geometry::Intrinsics& intrinsics, bool with_mesh = true,
+                     uint64_t seed = 0);
+  /// The model grid and its frustum mask ([X, Y, Z] bool, any voxel of each block of the data
+  /// grid's mask) for a camera given at the lifting resolution.
+  const torch::Tensor& frustum_mask(const geometry::Intrinsics& depth_intrinsics);
+  const Config& config() const { return config_; }
+
+ private:
+  model2d::Model2d model2d_;
+  model3d::Model3d model3d_;
+  Config config_;
+  std::vector<std::pair<geometry::Intrinsics, torch::Tensor>> masks_;
+};
+
+}  // namespace p3d::reconstruct

@@ -1,0 +1,276 @@
+// SPDX-License-Identifier: MIT
+#include "train/trainer3d.h"
+
+#include <torch/optim/adam.h>
+#include <torch/serialize/archive.h>
+
+#include <filesystem>
+#include <optional>
+#include <random>
+
+#include "core/atomic_file.h"
+#include "core/error.h"
+#include "core/log.h"
+#include "core/module_state.h"
+#include "eval/metrics_2d.h"
+#include "eval/panoptic_quality.h"
+#include "eval/resolution.h"
+#include "lifting/lifting.h"
+#include "model3d/targets.h"
+#include "reconstruct/model_file.h"
+#include "reconstruct/reconstruct.h"
+#include "train/loop.h"
+
+namespace p3d::train {
+
+namespace fs = std::filesystem;
+
+Train3dOptions Train3dOptions::from_config(const Config& c) {
+  Train3dOptions o;
+  const std::string p = "train3d.";
+  o.batch_size = c.get_int(p + "batch_size");
+  o.learning_rate = c.get_double(p + "learning_rate");
+  o.iterations = c.get_int(p + "iterations");
+  o.lr_steps = c.get_int_list(p + "lr_steps");
+  o.lr_gamma = c.get_double(p + "lr_gamma");
+  o.level_start = c.get_int_list(p + "level_start", static_cast<size_t>(c.get_int("model3d.levels")));
+  o.checkpoint_every = c.get_int(p + "checkpoint_every");
+  o.log_every = c.get_int(p + "log_every");
+  o.validate_every = c.get_int(p + "validate_every");
+  o.validation_images = c.get_int(p + "validation_images");
+  o.train_list = c.get_string(p + "train_list");
+  o.val_list = c.get_string(p + "val_list");
+  o.seed = static_cast<uint64_t>(c.get_int(p + "seed"));
+  P3D_CHECK_INPUT(o.batch_size > 0 && o.iterations > 0 && o.checkpoint_every > 0 && o.log_every > 0 &&
+                      o.validate_every > 0 && o.learning_rate > 0,
+                  c.source(), ": train3d: batch_size, iterations, checkpoint_every, log_every, validate_every and "
+                              "learning_rate must be positive");
+  P3D_CHECK_INPUT(o.level_start[0] == 0 && std::is_sorted(o.level_start.begin(), o.level_start.end()), c.source(),
+                  ": train3d.level_start must start at 0 and not decrease");
+  return o;
+}
+
+double Train3dOptions::lr_at(int64_t iteration) const { return step_lr(learning_rate, lr_steps, lr_gamma, iteration); }
+
+int64_t Train3dOptions::active_levels(int64_t iteration) const {
+  int64_t n = 0;
+  for (int64_t s : level_start)
+    if (iteration >= s) ++n;
+  return n;
+}
+
+Batch3d make_batch_3d(model2d::Model2d& model2d, const model3d::Model3dOptions& o, const Config& config,
+                      const data::Dataset& dataset, int64_t batch_size, uint64_t seed, int64_t iteration) {
+  std::mt19937 rng(static_cast<uint32_t>(seed * 1000003u + static_cast<uint64_t>(iteration)));
+  std::uniform_int_distribution<size_t> pick(0, dataset.size() - 1);
+  std::vector<lifting::LiftedVolume> lifted;
+  std::vector<std::vector<torch::Tensor>> pyramids;
+  Batch3d batch;
+  for (int tries = 0; static_cast<int64_t>(lifted.size()) < batch_size && tries < 4 * batch_size; ++tries) {
+    std::optional<data::Sample> s = dataset.try_load(pick(rng), &rng);
+    if (!s) continue;
+    model2d::Prediction2d p;
+    {
+      torch::NoGradGuard no_grad;
+      p = model2d->predict(s->color.unsqueeze(0)).at(0);
+    }
+    std::vector<int32_t> gt_ids;
+    for (const auto& inst : s->instances2d) gt_ids.push_back(inst.id);
+    const auto channels = lifting::training_channels(p.masks, s->instance_masks2d, gt_ids, o.instance_match_iou);
+    std::vector<int32_t> lifted_ids;
+    for (int64_t c : channels)
+      if (c > 0) lifted_ids.push_back(static_cast<int32_t>(c));
+    const int64_t h = p.depth.size(0), w = p.depth.size(1);
+    const torch::Tensor frustum = model3d::model_frustum_mask(s->frustum_mask, o);
+    const torch::Tensor maps =
+        o.use_instances ? lifting::instance_maps(p.masks, channels, o.max_instances, h, w) : torch::Tensor();
+    const auto grid = reconstruct::model_grid(config, s->depth_intrinsics);
+    lifting::LiftedVolume v = lifting::lift(grid, p.depth, o.use_features ? p.theta : torch::Tensor(), maps,
+                                            static_cast<int64_t>(o.truncation), rng(), frustum);
+    if (v.coords.size(0) == 0) continue;  // no depth inside the frustum: nothing to learn from
+    lifted.push_back(std::move(v));
+    pyramids.push_back(model3d::frustum_pyramid(frustum, o));
+    batch.targets.push_back(model3d::make_targets(*s, o, lifted_ids));
+    batch.names.push_back(s->name);
+  }
+  P3D_CHECK_INPUT(!lifted.empty(), dataset.root(), ": no training sample could be loaded and lifted");
+  batch.input = lifting::to_sparse(lifted);
+  batch.frustum = model3d::stack_pyramids(pyramids);
+  return batch;
+}
+
+std::vector<std::string> loss_keys_3d(const model3d::Model3dOptions& o, const Config& config) {
+  const int64_t dim = config.get_int_list("grid.dims", 3)[0] / o.grid_factor;
+  std::vector<std::string> keys{"total"};
+  for (int64_t l = 0; l < o.levels; ++l) {
+    const std::string d = std::to_string(dim / o.stride(l));
+    keys.push_back("occupancy_" + d);
+    keys.push_back("semantic_" + d);
+    if (o.use_instances) keys.push_back("instance_" + d);
+    if (l == o.levels - 1) keys.push_back("distance_" + d);
+  }
+  return keys;
+}
+
+nlohmann::json evaluate_model_3d(model2d::Model2d& model2d, model3d::Model3d& model3d, const Config& config,
+                                 const data::Dataset& dataset, int64_t max_images, bool progress) {
+  const bool was_training = model3d->is_training();
+  reconstruct::Reconstructor rec(model2d, model3d, config);
+  const int factor = static_cast<int>(model3d->options.grid_factor);
+  eval::PanopticAccumulator acc(eval::PanopticQualityOptions::for_dataset("front3d"));
+  const std::vector<size_t> picks = eval::evenly_spaced(dataset.size(), max_images);
+  std::optional<Progress> bar;
+  if (progress) bar.emplace("evaluate-3d", static_cast<int64_t>(picks.size()));
+  for (size_t i : picks) {
+    if (bar) bar->advance();
+    const std::optional<data::Sample> s = dataset.try_load(i);
+    if (!s) continue;
+    const auto r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i);
+    const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);
+    acc.add(eval::evaluate_image(gt, &r.panoptic.volume, eval::downsample_mask(s->frustum_mask, factor), acc.options(),
+                                 s->name));
+  }
+  if (bar) bar->finish();
+  if (was_training) model3d->train();
+  const eval::PanopticSummary m = acc.summary();
+  return {{"prq", 100 * m.prq},
+          {"rsq", 100 * m.rsq},
+          {"rrq", 100 * m.rrq},
+          {"prq_things", 100 * m.prq_things},
+          {"rsq_things", 100 * m.rsq_things},
+          {"rrq_things", 100 * m.rrq_things},
+          {"prq_stuff", 100 * m.prq_stuff},
+          {"rsq_stuff", 100 * m.rsq_stuff},
+          {"rrq_stuff", 100 * m.rrq_stuff},
+          {"num_images", acc.images().size()},
+          {"voxel_size", config.get_double("grid.voxel_size") * factor}};
+}
+
+namespace {
+
+void save_checkpoint(const reconstruct::PanopticModel& model, torch::optim::Adam& optimizer, int64_t iteration,
+                     const std::string& path) {
+  torch::serialize::OutputArchive archive;
+  reconstruct::write_panoptic_model(model, archive);
+  torch::serialize::OutputArchive opt;
+  optimizer.save(opt);
+  archive.write("optimizer", opt);
+  archive.write("iteration", torch::tensor(iteration, torch::kLong));
+  write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
+}
+
+}  // namespace
+
+Train3dResult train_3d(const Config& run_config, const std::string& model2d_path, const std::string& data_root,
+                       const std::string& out_dir, bool resume, int64_t iterations) {
+  const Train3dOptions to = Train3dOptions::from_config(run_config);
+  const int64_t total_iterations = iterations > 0 ? iterations : to.iterations;
+  make_directories(out_dir);
+  const std::string ckpt = (fs::path(out_dir) / "checkpoint.pt").string();
+  const std::string csv = (fs::path(out_dir) / "losses.csv").string();
+  const std::string val_log = (fs::path(out_dir) / "validation.jsonl").string();
+
+  // The 2D stage comes from its file with the config it was trained with; the run's config takes
+  // that model2d section, so the checkpoint describes both stages exactly.
+  reconstruct::PanopticModel model;
+  torch::optim::Adam* optimizer_ptr = nullptr;
+  int64_t start = 0;
+  std::optional<torch::serialize::InputArchive> resumed;
+  if (resume) {
+    P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
+    resumed.emplace(open_archive(ckpt));
+    model = reconstruct::read_panoptic_model(*resumed, ckpt);
+    if (model.config["model3d"] != run_config.json()["model3d"]) {
+      std::string keys;
+      for (const auto& [k, v] : run_config.json()["model3d"].items())
+        if (!model.config["model3d"].contains(k) || model.config["model3d"][k] != v) keys += (keys.empty() ? "" : ", ") + k;
+      throw InputError(ckpt + ": trained with another model3d config (differs in: " + keys + "); resume with the run's " +
+                       (fs::path(out_dir) / "config.json").string());
+    }
+  } else {
+    nlohmann::json config2d;
+    model.model2d = model2d::load_model2d(model2d_path, &config2d);
+    model.config = run_config.json();
+    model.config["model2d"] = config2d["model2d"];
+    torch::manual_seed(to.seed);
+    model.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(Config::from_json(model.config, run_config.source())));
+  }
+  const Config config = Config::from_json(model.config, run_config.source());
+  const model3d::Model3dOptions& o = model.model3d->options;
+  torch::optim::Adam optimizer(model.model3d->parameters(), torch::optim::AdamOptions(to.learning_rate));
+  optimizer_ptr = &optimizer;
+  const std::vector<std::string> keys = loss_keys_3d(o, config);
+  if (resumed) {
+    torch::serialize::InputArchive opt;
+    torch::Tensor it;
+    P3D_CHECK_INPUT(resumed->try_read("optimizer", opt) && resumed->try_read("iteration", it) && it.numel() == 1, ckpt,
+                    ": no optimizer state or iteration (a model file, not a training checkpoint)");
+    optimizer.load(opt);
+    start = it.item<int64_t>();
+    truncate_csv(csv, start);
+    log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
+  } else {
+    write_csv_header(csv, keys);
+  }
+  write_file_atomic((fs::path(out_dir) / "config.json").string(), model.config.dump(2) + "\n");
+
+  data::DatasetOptions dopts = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+  dopts.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d | data::kWeighting;
+  dopts.shuffle_instance_ids = true;
+  const data::Dataset train_set(data_root, to.train_list, dopts);
+  P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");
+  std::optional<data::Dataset> val_set;
+  if (fs::exists(fs::path(data_root) / to.val_list)) {
+    data::DatasetOptions vopts = dopts;
+    vopts.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d;
+    vopts.shuffle_instance_ids = false;
+    vopts.keep_all_instances3d = true;
+    val_set.emplace(data_root, to.val_list, vopts);
+  }
+
+  model.model2d->eval();  // frozen: the paper trains the 3D stage on a fixed 2D stage
+  for (auto& p : model.model2d->parameters()) p.set_requires_grad(false);
+  model.model3d->train();
+
+  auto prepare = [&](int64_t it) {
+    return make_batch_3d(model.model2d, o, config, train_set, to.batch_size, to.seed, it);
+  };
+  auto step = [&](Batch3d& batch, int64_t it) {
+    torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
+    const double lr = to.lr_at(it);
+    for (auto& g : optimizer_ptr->param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
+    optimizer_ptr->zero_grad();
+    const model3d::Output3d out = model.model3d->forward(batch.input, batch.frustum, to.active_levels(it));
+    auto losses = model.model3d->losses(out, batch.targets);
+    const torch::Tensor total = losses.at("total");
+    P3D_CHECK_INPUT(std::isfinite(total.item<double>()), "train-3d: loss is not finite at iteration ", it, " (",
+                    batch.names.empty() ? "" : batch.names[0], ")");
+    if (total.requires_grad()) total.backward();
+    optimizer_ptr->step();
+    std::map<std::string, double> values{{"lr", lr}};
+    for (const auto& [k, v] : losses) values[k] = v.item<double>();
+    return values;
+  };
+  auto checkpoint = [&](int64_t done) { save_checkpoint(model, *optimizer_ptr, done, ckpt); };
+  auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
+    if (!val_set || to.validation_images == 0) return std::nullopt;
+    nlohmann::json m = evaluate_model_3d(model.model2d, model.model3d, config, *val_set, to.validation_images);
+    m["active_levels"] = to.active_levels(done - 1);
+    log_info("validation @" + std::to_string(done) + ": " + m.dump());
+    return m;
+  };
+  LoopOptions lo;
+  lo.name = "train-3d";
+  lo.start = start;
+  lo.total = total_iterations;
+  lo.log_every = to.log_every;
+  lo.checkpoint_every = to.checkpoint_every;
+  lo.validate_every = to.validate_every;
+  lo.csv_path = csv;
+  lo.validation_path = val_log;
+  lo.loss_keys = keys;
+  const LoopResult r = run_training_loop<Batch3d>(lo, prepare, step, checkpoint, validate);
+  return {r.iterations_done, r.logged_totals, r.stopped_by_signal};
+}
+
+}  // namespace p3d::train

@@ -1,0 +1,119 @@
+// SPDX-License-Identifier: MIT
+// Training of the 3D stage (src/train/trainer3d) and the panoptic model file: resume equals
+// straight training, logs and checkpoints, refusal of another config, and the model file's round
+// trip.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "core/config.h"
+#include "reconstruct/model_file.h"
+#include "test_util.h"
+#include "train/trainer3d.h"
+
+using namespace p3d;
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::string kRoot = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
+const std::string kModel2d = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt";
+
+nlohmann::json tiny_config() {
+  nlohmann::json j = Config::load("cpu").json();
+  auto& m = j["model3d"];
+  m["grid_factor"] = 4;
+  m["widths"] = {{"input_encoder", 4}, {"encoder", {6, 8}}, {"dense", {8, 8}}, {"decoder", {8, 6}}};
+  auto& t = j["train3d"];
+  t["level_start"] = {0, 1, 2};
+  t["checkpoint_every"] = 1;
+  t["log_every"] = 1;
+  t["validate_every"] = 1000;
+  t["validation_images"] = 1;
+  t["train_list"] = "train_list_3d.txt";
+  t["val_list"] = "train_list_3d.txt";
+  return j;
+}
+
+std::string temp_dir(const std::string& name) {
+  const std::string d = ::testing::TempDir() + "/p3d_train3d_" + name;
+  fs::remove_all(d);
+  fs::create_directories(d);
+  return d;
+}
+
+double max_difference(const model3d::Model3d& a, const model3d::Model3d& b) {
+  double m = 0;
+  const auto pb = b->named_parameters();
+  for (const auto& p : a->named_parameters()) m = std::max(m, (p.value() - pb[p.key()]).abs().max().item<double>());
+  return m;
+}
+
+}  // namespace
+
+TEST(Train3d, ResumedTrainingEqualsStraightTraining) {
+  const Config config = Config::from_json(tiny_config(), "tiny");
+  const std::string straight = temp_dir("straight"), resumed = temp_dir("resumed");
+  const auto full = train::train_3d(config, kModel2d, kRoot, straight, false, 4);
+  EXPECT_EQ(full.iterations_done, 4);
+  train::train_3d(config, kModel2d, kRoot, resumed, false, 2);
+  const auto mid = reconstruct::load_panoptic_model(resumed + "/checkpoint.pt");
+  const auto r = train::train_3d(config, kModel2d, kRoot, resumed, true, 4);
+  EXPECT_EQ(r.iterations_done, 4);
+  const auto a = reconstruct::load_panoptic_model(straight + "/checkpoint.pt");
+  const auto b = reconstruct::load_panoptic_model(resumed + "/checkpoint.pt");
+  EXPECT_LT(max_difference(a.model3d, b.model3d), 1e-6);
+  EXPECT_GT(max_difference(b.model3d, mid.model3d), 1e-5);  // the resumed iterations did train
+  // losses.csv: header + 4 rows, with the per-level columns of the 16/32/64 grid.
+  std::ifstream csv(resumed + "/losses.csv");
+  std::string header, line;
+  std::getline(csv, header);
+  int rows = 0;
+  while (std::getline(csv, line)) ++rows;
+  EXPECT_EQ(rows, 4);
+  for (const char* k : {"occupancy_16", "semantic_32", "instance_64", "distance_64"})
+    EXPECT_NE(header.find(k), std::string::npos) << header;
+  // Validation at the end of each run, with the paper's metric.
+  std::ifstream val(resumed + "/validation.jsonl");
+  std::vector<nlohmann::json> rows_v;
+  while (std::getline(val, line)) rows_v.push_back(nlohmann::json::parse(line));
+  ASSERT_EQ(rows_v.size(), 2u);
+  for (const char* k : {"prq", "rsq", "rrq", "prq_things", "prq_stuff"}) EXPECT_TRUE(rows_v[1].contains(k)) << k;
+  EXPECT_EQ(rows_v[1]["iteration"], 4);
+  // Another model3d config is refused by name.
+  nlohmann::json other = tiny_config();
+  other["model3d"]["widths"]["decoder"] = {8, 8};
+  const std::string e = test::input_error_of(
+      [&] { train::train_3d(Config::from_json(other, "other"), kModel2d, kRoot, resumed, true, 5); });
+  EXPECT_NE(e.find("trained with another model3d config (differs in: widths)"), std::string::npos) << e;
+  fs::remove_all(straight);
+  fs::remove_all(resumed);
+}
+
+TEST(Train3d, ModelFileRoundTripsInFloat16AndNamesWrongFiles) {
+  const Config config = Config::from_json(tiny_config(), "tiny");
+  reconstruct::PanopticModel m;
+  m.model2d = model2d::load_model2d(kModel2d);
+  m.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(config));
+  m.config = config.json();
+  const std::string dir = temp_dir("model_file");
+  reconstruct::save_panoptic_model(m, dir + "/m.pt", torch::kHalf);
+  const auto back = reconstruct::load_panoptic_model(dir + "/m.pt");
+  for (const auto& p : back.model3d->parameters()) EXPECT_EQ(p.scalar_type(), torch::kFloat);
+  const double err = max_difference(m.model3d, back.model3d);
+  EXPECT_GT(err, 0);     // float16 rounding happened
+  EXPECT_LT(err, 2e-2);  // but only that
+  EXPECT_EQ(back.config["model3d"], m.config["model3d"]);
+  // A 2D model file is not a panoptic model.
+  const std::string e = test::input_error_of([&] { reconstruct::load_panoptic_model(kModel2d); });
+  EXPECT_NE(e.find("no model3d section"), std::string::npos) << e;
+  // A missing file and a damaged one are named.
+  EXPECT_NE(test::input_error_of([&] { reconstruct::load_panoptic_model(dir + "/none.pt"); }).find("no such model file"),
+            std::string::npos);
+  std::ofstream(dir + "/bad.pt") << "not an archive";
+  EXPECT_NE(test::input_error_of([&] { reconstruct::load_panoptic_model(dir + "/bad.pt"); }).find("not a LibTorch archive"),
+            std::string::npos);
+  fs::remove_all(dir);
+}
