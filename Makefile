@@ -12,7 +12,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset clean
+.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset train-3d clean
 
 all: build
 
@@ -61,6 +61,14 @@ DATASET_ROOT ?= runs/synth
 dataset: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	$(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms 300 --seed 1 --threads $(JOBS)
+
+# The cpu 3D stage on the dataset, from the shipped 2D model (resumable: rerun continues from the
+# run folder's checkpoint).
+TRAIN3D_OUT ?= runs/train3d_cpu
+train-3d: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d train --stage 3d --config cpu --data-root $(DATASET_ROOT) --out $(TRAIN3D_OUT) \
+	  $$([ -f $(TRAIN3D_OUT)/checkpoint.pt ] && echo --resume)
 
 # libFuzzer targets of every file reader: FUZZ_SECONDS each, seeds from tests/fuzz/<target>/,
 # new interesting inputs collected in $(FUZZ_BUILD)/corpus/<target>/.

@@ -273,7 +273,10 @@ void dispatch_dtype(const io::NdArray& a, const std::string& what, const Fn& fn)
   }
 }
 
-torch::Tensor trilinear_resize(const torch::Tensor& volume, int64_t factor) {
+}  // namespace
+
+torch::Tensor downscale_trilinear(const torch::Tensor& volume, int64_t factor) {
+  if (factor == 1) return volume;
   const auto s = volume.sizes();
   // The reference resizes with align_corners = true at a fixed scale factor.
   return F::interpolate(volume.unsqueeze(0).unsqueeze(0),
@@ -284,9 +287,6 @@ torch::Tensor trilinear_resize(const torch::Tensor& volume, int64_t factor) {
       .squeeze(0)
       .squeeze(0);
 }
-
-
-}  // namespace
 
 // 3D max-pool of a uint8 label volume, as torch's max_pool3d(kernel, stride, pad) with padding
 // that never wins. Max is separable, so three 1D passes (z, y, x) cost O(N k) instead of O(N k^3):
@@ -441,8 +441,8 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     P3D_CHECK_INPUT(nan_at < 0, paths.geometry, ": key 'data' contains NaN");
     if (fields & kHierarchy) {
       const torch::Tensor tdf = s.distance.abs();
-      s.occupancy_128 = trilinear_resize(tdf, 2).lt(options_.occupancy_thresholds[1]);
-      s.occupancy_64 = trilinear_resize(tdf, 4).lt(options_.occupancy_thresholds[2]);
+      s.occupancy_128 = downscale_trilinear(tdf, 2).lt(options_.occupancy_thresholds[1]);
+      s.occupancy_64 = downscale_trilinear(tdf, 4).lt(options_.occupancy_thresholds[2]);
     }
     if (options_.kind == DatasetKind::kMatterport) {
       // Matterport volumes carry their own validity mask (true = outside the frustum / unknown).
@@ -510,8 +510,8 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
       for_each_flipped(dims, [&](int64_t g, int64_t st) { dst[g] = static_cast<float>(src[st]); });
     });
     if (fields & kHierarchy) {
-      s.weighting3d_128 = trilinear_resize(s.weighting3d, 2);
-      s.weighting3d_64 = trilinear_resize(s.weighting3d, 4);
+      s.weighting3d_128 = downscale_trilinear(s.weighting3d, 2);
+      s.weighting3d_64 = downscale_trilinear(s.weighting3d, 4);
     }
   }
 

@@ -146,6 +146,10 @@ std::vector<float> resize_nearest(const float* src, int width, int height, int n
 /// (padding never wins); how the 128^3 / 64^3 label targets are made ((4, 2, 1) and (8, 4, 2)).
 torch::Tensor max_pool_labels(const torch::Tensor& labels, int64_t kernel, int64_t stride, int64_t pad);
 
+/// The reference's trilinear downscale of a [D0, D1, D2] float volume by an integer factor
+/// (align_corners = true, output size = input / factor): the 128^3 / 64^3 occupancy and weights.
+torch::Tensor downscale_trilinear(const torch::Tensor& volume, int64_t factor);
+
 /// Reads the list file: one "scene/image" per line; blank lines and '#' comments skipped.
 std::vector<std::string> read_file_list(const std::string& path);
 

@@ -31,6 +31,7 @@ Model3dOptions Model3dOptions::from_config(const Config& c) {
   o.use_features = c.get_bool(p + "use_features");
   o.use_instances = c.get_bool(p + "use_instances");
   o.hierarchy = c.get_bool(p + "hierarchy");
+  o.finest_occupancy_block = c.get_bool(p + "finest_occupancy_block");
   o.input_encoder = c.get_int(p + "widths.input_encoder");
   o.encoder = c.get_int_list(p + "widths.encoder", L - 1);
   o.dense = c.get_int_list(p + "widths.dense");
@@ -245,8 +246,12 @@ void Model3dImpl::reset() {
         if (heads) m.occupancy = register_module(n + "occupancy", conv(w, 1, 1, 1, true));
         feat = w + skip_width(l);
       } else {
-        m.occupancy_blocks.push_back(register_module(n + "occupancy_block", SparseBasicBlock(w, w)));
-        m.occupancy = register_module(n + "occupancy", conv(w, 1, 3, 1, true));
+        if (o.finest_occupancy_block) {
+          m.occupancy_blocks.push_back(register_module(n + "occupancy_block", SparseBasicBlock(w, w)));
+          m.occupancy = register_module(n + "occupancy", conv(w, 1, 3, 1, true));
+        } else {
+          m.occupancy = register_module(n + "occupancy", conv(w, 1, 1, 1, true));
+        }
         m.distance_blocks.push_back(register_module(n + "distance_block", SparseBasicBlock(w, w)));
         m.distance = register_module(n + "distance", conv(w, 1, 3, 1, true));
         feat = w;

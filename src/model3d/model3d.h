@@ -20,7 +20,7 @@
 //     the grid or the frustum removed (the paper forces their logits to free space);
 //     middle levels: BasicBlock, occupancy (1x1 conv), prune, join the encoder skip, semantic and
 //     instance heads (BasicBlock + 3^3 conv); finest level: occupancy head (BasicBlock + 3^3
-//     conv), prune, then distance (clamped to [0, truncation]), semantic and instance heads.
+//     conv, or a 1x1 conv with finest_occupancy_block = false), prune, then distance (clamped to [0, truncation]), semantic and instance heads.
 //
 // The coarsest level on the frustum only. A dense 3D U-Net over the whole cube would spend ~84 %
 // of its work outside the frustum, where the paper forces every output to free space. Here each of
@@ -68,6 +68,9 @@ struct Model3dOptions {
   int64_t max_instances = 15;  ///< N (data.max_instances); N + 1 instance channels
   int64_t theta_channels = 80;
   bool use_features = true, use_instances = true, hierarchy = true;
+  /// The finest level's occupancy head: a BasicBlock + 3^3 conv (the reference), or a 1x1 conv
+  /// as at the coarser levels (it runs on every generated voxel, ~6x the kept ones).
+  bool finest_occupancy_block = true;
   int64_t input_encoder = 16;
   std::vector<int64_t> encoder{16, 32};        ///< strides 2 .. 2^(L-1)
   std::vector<int64_t> dense{64, 128, 128, 128};  ///< U-Net widths at the coarsest stride and below

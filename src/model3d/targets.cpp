@@ -1,9 +1,6 @@
 // SPDX-License-Identifier: MIT
 #include "model3d/targets.h"
 
-#include <torch/nn/functional/pooling.h>
-#include <torch/nn/functional/upsampling.h>
-
 #include <algorithm>
 #include <cmath>
 
@@ -12,21 +9,7 @@
 
 namespace p3d::model3d {
 
-namespace F = torch::nn::functional;
-
 namespace {
-/// The reference's trilinear downscale (align_corners = true, output size = input / factor).
-torch::Tensor downscale(const torch::Tensor& volume, int64_t factor) {
-  if (factor == 1) return volume;
-  const auto s = volume.sizes();
-  return F::interpolate(volume.unsqueeze(0).unsqueeze(0),
-                        F::InterpolateFuncOptions()
-                            .size(std::vector<int64_t>{s[0] / factor, s[1] / factor, s[2] / factor})
-                            .mode(torch::kTrilinear)
-                            .align_corners(true))
-      .squeeze(0)
-      .squeeze(0);
-}
 torch::Tensor gather(const torch::Tensor& volume, const torch::Tensor& index) {
   return volume.reshape({-1}).index_select(0, index.reshape({-1})).view(index.sizes());
 }
@@ -63,10 +46,10 @@ Targets3d make_targets(const data::Sample& s, const Model3dOptions& o, const std
     const int64_t st = o.stride(l);
     LevelTargets lt;
     const double threshold = o.occupancy_thresholds[static_cast<size_t>(l)];
-    lt.occupancy = downscale(distance, st).lt(threshold).contiguous();
+    lt.occupancy = data::downscale_trilinear(distance, st).lt(threshold).contiguous();
     lt.semantic = st == 1 ? semantic.contiguous() : data::max_pool_labels(semantic, 2 * st, st, st / 2);
     lt.instance = st == 1 ? instance.contiguous() : data::max_pool_labels(instance, 2 * st, st, st / 2);
-    lt.weight = downscale(weight, st).contiguous();
+    lt.weight = data::downscale_trilinear(weight, st).contiguous();
     lt.frustum = geometry::any_in_blocks(frustum, st);
     t.levels.push_back(lt);
   }

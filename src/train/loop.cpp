@@ -7,6 +7,7 @@
 #include <sstream>
 
 #include "core/atomic_file.h"
+#include "core/error.h"
 
 namespace p3d::train {
 
@@ -15,6 +16,42 @@ double step_lr(double base, const std::vector<int64_t>& steps, double gamma, int
   for (int64_t s : steps)
     if (iteration >= s) lr *= gamma;
   return lr;
+}
+
+void TrainSchedule::read(const Config& c, const std::string& section) {
+  const std::string p = section + ".";
+  batch_size = c.get_int(p + "batch_size");
+  learning_rate = c.get_double(p + "learning_rate");
+  iterations = c.get_int(p + "iterations");
+  lr_steps = c.get_int_list(p + "lr_steps");
+  lr_gamma = c.get_double(p + "lr_gamma");
+  checkpoint_every = c.get_int(p + "checkpoint_every");
+  log_every = c.get_int(p + "log_every");
+  validate_every = c.get_int(p + "validate_every");
+  validation_images = c.get_int(p + "validation_images");
+  train_list = c.get_string(p + "train_list");
+  val_list = c.get_string(p + "val_list");
+  seed = static_cast<uint64_t>(c.get_int(p + "seed"));
+  P3D_CHECK_INPUT(batch_size > 0 && iterations > 0 && checkpoint_every > 0 && log_every > 0 && validate_every > 0 &&
+                      learning_rate > 0,
+                  c.source(), ": ", section,
+                  ": batch_size, iterations, checkpoint_every, log_every, validate_every and learning_rate must be "
+                  "positive");
+}
+
+LoopOptions loop_options(const std::string& name, const TrainSchedule& schedule, const std::string& out_dir,
+                         int64_t start, int64_t total, std::vector<std::string> loss_keys) {
+  LoopOptions o;
+  o.name = name;
+  o.start = start;
+  o.total = total;
+  o.log_every = schedule.log_every;
+  o.checkpoint_every = schedule.checkpoint_every;
+  o.validate_every = schedule.validate_every;
+  o.csv_path = out_dir + "/losses.csv";
+  o.validation_path = out_dir + "/validation.jsonl";
+  o.loss_keys = std::move(loss_keys);
+  return o;
 }
 
 void truncate_csv(const std::string& path, int64_t iteration) {

@@ -14,12 +14,30 @@
 #include <string>
 #include <vector>
 
+#include "core/config.h"
 #include "core/log.h"
 
 namespace p3d::train {
 
 /// Step decay: base * gamma^(number of steps <= iteration).
 double step_lr(double base, const std::vector<int64_t>& steps, double gamma, int64_t iteration);
+
+/// What every trainer reads from its config section (`train2d`, `train3d`; every key required).
+struct TrainSchedule {
+  int64_t batch_size = 1;
+  double learning_rate = 1e-4;
+  int64_t iterations = 1;
+  std::vector<int64_t> lr_steps;  // learning rate *= lr_gamma at each
+  double lr_gamma = 0.1;
+  int64_t checkpoint_every = 2000, log_every = 20, validate_every = 10000, validation_images = 200;
+  std::string train_list = "train_list_3d.txt", val_list = "val_list_3d.txt";
+  uint64_t seed = 0;
+
+  /// Reads `<section>.*` and checks that the counts are positive.
+  void read(const Config& config, const std::string& section);
+  /// Learning rate at an iteration (step decay).
+  double lr_at(int64_t iteration) const { return step_lr(learning_rate, lr_steps, lr_gamma, iteration); }
+};
 
 /// Keeps the header and the rows of iterations <= `iteration` of a losses.csv (rows written after
 /// the checkpoint that is resumed from would otherwise appear twice).
@@ -57,6 +75,11 @@ struct LoopResult {
   std::vector<double> logged_totals;  ///< the total of each log row written in this run
   int stopped_by_signal = 0;
 };
+
+/// The loop options of a run folder: `out_dir`/losses.csv and validation.jsonl, the schedule's
+/// cadences, iterations start .. total.
+LoopOptions loop_options(const std::string& name, const TrainSchedule& schedule, const std::string& out_dir,
+                         int64_t start, int64_t total, std::vector<std::string> loss_keys);
 
 /// Runs iterations options.start .. options.total - 1:
 ///   prepare(it) -> Batch (on a second thread, one iteration ahead; must derive every random

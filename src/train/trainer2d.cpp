@@ -21,31 +21,13 @@ namespace fs = std::filesystem;
 
 Train2dOptions Train2dOptions::from_config(const Config& c) {
   Train2dOptions o;
-  const std::string p = "train2d.";
-  o.batch_size = c.get_int(p + "batch_size");
-  o.learning_rate = c.get_double(p + "learning_rate");
-  o.iterations = c.get_int(p + "iterations");
-  o.lr_steps = c.get_int_list(p + "lr_steps");
-  o.lr_gamma = c.get_double(p + "lr_gamma");
-  o.checkpoint_every = c.get_int(p + "checkpoint_every");
-  o.log_every = c.get_int(p + "log_every");
-  o.validate_every = c.get_int(p + "validate_every");
-  o.validation_images = c.get_int(p + "validation_images");
-  o.train_list = c.get_string(p + "train_list");
-  o.val_list = c.get_string(p + "val_list");
-  o.brightness = c.get_double(p + "augment.brightness");
-  o.contrast = c.get_double(p + "augment.contrast");
-  o.saturation = c.get_double(p + "augment.saturation");
-  o.flip_probability = c.get_double(p + "augment.flip_probability");
-  o.seed = static_cast<uint64_t>(c.get_int(p + "seed"));
-  P3D_CHECK_INPUT(o.batch_size > 0 && o.iterations > 0 && o.checkpoint_every > 0 && o.log_every > 0 &&
-                      o.validate_every > 0 && o.learning_rate > 0,
-                  c.source(), ": train2d: batch_size, iterations, checkpoint_every, log_every, validate_every and "
-                              "learning_rate must be positive");
+  o.read(c, "train2d");
+  o.brightness = c.get_double("train2d.augment.brightness");
+  o.contrast = c.get_double("train2d.augment.contrast");
+  o.saturation = c.get_double("train2d.augment.saturation");
+  o.flip_probability = c.get_double("train2d.augment.flip_probability");
   return o;
 }
-
-double Train2dOptions::lr_at(int64_t iteration) const { return step_lr(learning_rate, lr_steps, lr_gamma, iteration); }
 
 namespace {
 const torch::Tensor& imagenet_mean() {
@@ -137,7 +119,6 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   make_directories(out_dir);
   const std::string ckpt = (fs::path(out_dir) / "checkpoint.pt").string();
   const std::string csv = (fs::path(out_dir) / "losses.csv").string();
-  const std::string val_log = (fs::path(out_dir) / "validation.jsonl").string();
 
   torch::manual_seed(to.seed);
   nlohmann::json config_json = config.json();
@@ -214,16 +195,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     log_info("validation @" + std::to_string(done) + ": " + summary.dump());
     return m;
   };
-  LoopOptions lo;
-  lo.name = "train-2d";
-  lo.start = start;
-  lo.total = total_iterations;
-  lo.log_every = to.log_every;
-  lo.checkpoint_every = to.checkpoint_every;
-  lo.validate_every = to.validate_every;
-  lo.csv_path = csv;
-  lo.validation_path = val_log;
-  lo.loss_keys = kLossKeys;
+  const LoopOptions lo = loop_options("train-2d", to, out_dir, start, total_iterations, kLossKeys);
   const LoopResult r = run_training_loop<model2d::Batch2d>(lo, prepare_batch, step, checkpoint, validate);
   Train2dResult result;
   result.iterations_done = r.iterations_done;

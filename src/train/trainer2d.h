@@ -10,25 +10,16 @@
 #include "core/config.h"
 #include "data/dataset.h"
 #include "model2d/model2d.h"
+#include "train/loop.h"
 
 /// Training of the 2D stage (`panoptic3d train --stage 2d`).
 namespace p3d::train {
 
-struct Train2dOptions {
-  int64_t batch_size = 8;
-  double learning_rate = 1e-4;
-  int64_t iterations = 500000;
-  std::vector<int64_t> lr_steps{250000, 350000};  // learning rate *= lr_gamma at each
-  double lr_gamma = 0.1;
-  int64_t checkpoint_every = 2000, log_every = 20, validate_every = 10000, validation_images = 200;
-  std::string train_list = "train_list_3d.txt", val_list = "val_list_3d.txt";
+struct Train2dOptions : TrainSchedule {
   double brightness = 0.2, contrast = 0.2, saturation = 0.2, flip_probability = 0.5;
-  uint64_t seed = 0;
 
   /// Reads the `train2d` section of a config (every key required).
   static Train2dOptions from_config(const Config& config);
-  /// Learning rate at an iteration (step decay).
-  double lr_at(int64_t iteration) const;
 };
 
 /// Colour jitter on a [3, H, W] ImageNet-normalised image, in place of a copy: brightness,

@@ -4,6 +4,7 @@
 #include <torch/optim/adam.h>
 #include <torch/serialize/archive.h>
 
+#include <algorithm>
 #include <filesystem>
 #include <optional>
 #include <random>
@@ -27,30 +28,12 @@ namespace fs = std::filesystem;
 
 Train3dOptions Train3dOptions::from_config(const Config& c) {
   Train3dOptions o;
-  const std::string p = "train3d.";
-  o.batch_size = c.get_int(p + "batch_size");
-  o.learning_rate = c.get_double(p + "learning_rate");
-  o.iterations = c.get_int(p + "iterations");
-  o.lr_steps = c.get_int_list(p + "lr_steps");
-  o.lr_gamma = c.get_double(p + "lr_gamma");
-  o.level_start = c.get_int_list(p + "level_start", static_cast<size_t>(c.get_int("model3d.levels")));
-  o.checkpoint_every = c.get_int(p + "checkpoint_every");
-  o.log_every = c.get_int(p + "log_every");
-  o.validate_every = c.get_int(p + "validate_every");
-  o.validation_images = c.get_int(p + "validation_images");
-  o.train_list = c.get_string(p + "train_list");
-  o.val_list = c.get_string(p + "val_list");
-  o.seed = static_cast<uint64_t>(c.get_int(p + "seed"));
-  P3D_CHECK_INPUT(o.batch_size > 0 && o.iterations > 0 && o.checkpoint_every > 0 && o.log_every > 0 &&
-                      o.validate_every > 0 && o.learning_rate > 0,
-                  c.source(), ": train3d: batch_size, iterations, checkpoint_every, log_every, validate_every and "
-                              "learning_rate must be positive");
+  o.read(c, "train3d");
+  o.level_start = c.get_int_list("train3d.level_start", static_cast<size_t>(c.get_int("model3d.levels")));
   P3D_CHECK_INPUT(o.level_start[0] == 0 && std::is_sorted(o.level_start.begin(), o.level_start.end()), c.source(),
                   ": train3d.level_start must start at 0 and not decrease");
   return o;
 }
-
-double Train3dOptions::lr_at(int64_t iteration) const { return step_lr(learning_rate, lr_steps, lr_gamma, iteration); }
 
 int64_t Train3dOptions::active_levels(int64_t iteration) const {
   int64_t n = 0;
@@ -168,7 +151,6 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   make_directories(out_dir);
   const std::string ckpt = (fs::path(out_dir) / "checkpoint.pt").string();
   const std::string csv = (fs::path(out_dir) / "losses.csv").string();
-  const std::string val_log = (fs::path(out_dir) / "validation.jsonl").string();
 
   // The 2D stage comes from its file with the config it was trained with; the run's config takes
   // that model2d section, so the checkpoint describes both stages exactly.
@@ -253,22 +235,13 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   };
   auto checkpoint = [&](int64_t done) { save_checkpoint(model, *optimizer_ptr, done, ckpt); };
   auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
-    if (!val_set || to.validation_images == 0) return std::nullopt;
+    if (!val_set || val_set->size() == 0 || to.validation_images == 0) return std::nullopt;
     nlohmann::json m = evaluate_model_3d(model.model2d, model.model3d, config, *val_set, to.validation_images);
     m["active_levels"] = to.active_levels(done - 1);
     log_info("validation @" + std::to_string(done) + ": " + m.dump());
     return m;
   };
-  LoopOptions lo;
-  lo.name = "train-3d";
-  lo.start = start;
-  lo.total = total_iterations;
-  lo.log_every = to.log_every;
-  lo.checkpoint_every = to.checkpoint_every;
-  lo.validate_every = to.validate_every;
-  lo.csv_path = csv;
-  lo.validation_path = val_log;
-  lo.loss_keys = keys;
+  const LoopOptions lo = loop_options("train-3d", to, out_dir, start, total_iterations, keys);
   const LoopResult r = run_training_loop<Batch3d>(lo, prepare, step, checkpoint, validate);
   return {r.iterations_done, r.logged_totals, r.stopped_by_signal};
 }

@@ -12,25 +12,17 @@
 #include "model2d/model2d.h"
 #include "model3d/model3d.h"
 #include "sparse/sparse_tensor.h"
+#include "train/loop.h"
 
 /// Training of the 3D stage on a frozen 2D stage (`panoptic3d train --stage 3d`).
 namespace p3d::train {
 
-struct Train3dOptions {
-  int64_t batch_size = 1;
-  double learning_rate = 1e-4;
-  int64_t iterations = 300000;
-  std::vector<int64_t> lr_steps{100000, 150000};
-  double lr_gamma = 0.1;
+struct Train3dOptions : TrainSchedule {
   /// Coarse to fine: the iteration at which each level joins the training (level 0 at 0).
   std::vector<int64_t> level_start{0, 10000, 15000};
-  int64_t checkpoint_every = 2000, log_every = 20, validate_every = 10000, validation_images = 20;
-  std::string train_list = "train_list_3d.txt", val_list = "val_list_3d.txt";
-  uint64_t seed = 0;
 
   /// Reads the `train3d` section (every key required).
   static Train3dOptions from_config(const Config& config);
-  double lr_at(int64_t iteration) const;
   /// Levels computed (and trained) at an iteration.
   int64_t active_levels(int64_t iteration) const;
 };
