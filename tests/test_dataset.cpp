@@ -18,6 +18,7 @@
 #include "io/image.h"
 #include "io/npy.h"
 #include "io/npz.h"
+#include "test_util.h"
 
 using namespace p3d;
 using namespace p3d::data;
@@ -334,19 +335,29 @@ TEST_F(DatasetTest, MatterportVariant) {
   const double km[16] = {250, 0, 160, 0, 0, 240, 120, 0, 0, 0, 1, 0, 0, 0, 0, 1};
   std::copy(km, km + 16, k.ptr<double>());
   io::write_npy(dir + uuid + "_intrinsics_1.npy", k);
+  // Segmap as Matterport stores it: three channels (semantic, instance, a map to ignore).
   const std::vector<uint32_t> seg = make_segmap();
-  io::NdArray segmap(io::DType::kUInt32, {240, 320, 2});
-  std::copy(seg.begin(), seg.end(), segmap.ptr<uint32_t>());
+  io::NdArray segmap(io::DType::kUInt32, {240, 320, 3});
+  for (size_t p = 0; p < 240 * 320; ++p) {
+    segmap.ptr<uint32_t>()[p * 3] = seg[p * 2];
+    segmap.ptr<uint32_t>()[p * 3 + 1] = seg[p * 2 + 1];
+    segmap.ptr<uint32_t>()[p * 3 + 2] = 15 + p % 2;
+  }
   io::write_npz(dir + uuid + "_segmap1_2.mapped.npz", {{"data", segmap}}, true);
+  // Volumes in the grid convention: Matterport stores them without the 3D-Front flips.
   io::NdArray geometry = volume_f32(-12.0f);  // signed: unseen
-  geometry.ptr<float>()[flat(D - 1 - 10, D - 1 - 20, 30)] = -0.5f;
+  geometry.ptr<float>()[flat(10, 20, 30)] = -0.5f;
   io::NdArray mask(io::DType::kBool, {D, D, D});
   std::fill(mask.ptr<bool>(), mask.ptr<bool>() + mask.numel(), true);  // true = outside
-  mask.ptr<bool>()[flat(D - 1 - 10, D - 1 - 20, 30)] = false;
+  mask.ptr<bool>()[flat(10, 20, 30)] = false;
   io::write_npz(dir + uuid + "_geometry1_2.npz", {{"data", geometry}, {"mask", mask}}, true);
-  io::write_npz(dir + uuid + "_segmentation1_2.mapped.npz",
-                {{"data", io::NdArray(io::DType::kInt32, {2, D, D, D})}}, true);
-  io::write_npz(dir + uuid + "_weighting1_2.npz", {{"data", io::NdArray(io::DType::kInt16, {D, D, D})}}, true);
+  io::NdArray segmentation(io::DType::kInt32, {2, D, D, D});
+  segmentation.ptr<int32_t>()[flat(10, 20, 30)] = 5;               // table
+  segmentation.ptr<int32_t>()[D * D * D + flat(10, 20, 30)] = 3;   // stored instance 3
+  io::write_npz(dir + uuid + "_segmentation1_2.mapped.npz", {{"data", segmentation}}, true);
+  io::NdArray weighting(io::DType::kFloat64, {D, D, D});  // any numeric dtype
+  weighting.ptr<double>()[flat(10, 20, 30)] = 2.5;
+  io::write_npz(dir + uuid + "_weighting1_2.npz", {{"data", weighting}}, true);
 
   const Dataset ds(root_, std::vector<std::string>{"mp1/" + uuid + "_1_2"}, small_options(DatasetKind::kMatterport));
   const Sample s = ds.load(0);
@@ -356,10 +367,23 @@ TEST_F(DatasetTest, MatterportVariant) {
   EXPECT_FLOAT_EQ(s.depth_full[3][4].item<float>(), 0.0f);
   EXPECT_FLOAT_EQ(s.depth_full[100][200].item<float>(), 0.0f);  // masked: other region
   EXPECT_EQ(s.color_u8[0][0][0].item<uint8_t>(), 90);
-  EXPECT_FLOAT_EQ(s.distance[10][20][30].item<float>(), -0.5f);  // signed kept
+  EXPECT_FLOAT_EQ(s.distance[10][20][30].item<float>(), -0.5f);  // signed kept, not flipped
   EXPECT_FLOAT_EQ(s.geometry[10][20][30].item<float>(), 0.5f);
   EXPECT_EQ(s.frustum_mask.sum().item<int64_t>(), 1);
   EXPECT_TRUE(s.frustum_mask[10][20][30].item<bool>());
+  EXPECT_EQ(s.semantic3d[10][20][30].item<uint8_t>(), 5);
+  EXPECT_EQ(s.instance3d[10][20][30].item<uint8_t>(), 1);  // stored 3 is the first 2D target
+  EXPECT_FLOAT_EQ(s.weighting3d[10][20][30].item<float>(), 2.5f);
+  EXPECT_FLOAT_EQ(s.weighting3d.sum().item<float>(), 2.5f);
+  // 2D targets from the first two channels, as from the 2-channel map.
+  const auto expected = instances_from_segmap(seg.data(), 320, 240, 200, 15);
+  ASSERT_EQ(s.instances2d.size(), expected.size());
+  for (size_t i = 0; i < expected.size(); ++i) {
+    EXPECT_EQ(s.instances2d[i].stored_id, expected[i].stored_id);
+    EXPECT_EQ(s.instances2d[i].pixels, expected[i].pixels);
+  }
+  EXPECT_EQ(s.semantic2d[25][20].item<int64_t>(), 5);  // table pixel (x 10..34, y 20..29)
+  EXPECT_EQ(s.semantic2d[0][0].item<int64_t>(), 10);
   EXPECT_THROW(sample_paths(DatasetKind::kMatterport, root_, "mp1", "nounderscore"), InputError);
 }
 
@@ -378,4 +402,40 @@ TEST_F(DatasetTest, KeepsAllStoredInstanceIdsForEvaluation) {
   EXPECT_EQ(s.semantic3d[1][2][3].item<uint8_t>(), 8);
   o.fields |= kHierarchy;
   EXPECT_THROW(Dataset(root_, std::vector<std::string>{"s1/0007"}, o).load(0), c10::Error);
+}
+
+TEST(Segmap, ReadsTheFirstTwoChannelsOfAnyIntegerDtype) {
+  const std::string path = ::testing::TempDir() + "/p3d_segmap_" + std::to_string(::getpid()) + ".npz";
+  const std::vector<uint32_t> seg = make_segmap();
+  for (const io::DType dtype : {io::DType::kUInt8, io::DType::kInt16, io::DType::kInt32, io::DType::kUInt32,
+                                io::DType::kInt64}) {
+    for (const int64_t channels : {2, 3, 5}) {
+      io::NdArray a(io::DType::kInt64, {240, 320, channels});
+      for (size_t p = 0; p < 240 * 320; ++p)
+        for (int64_t c = 0; c < channels; ++c)
+          a.ptr<int64_t>()[p * channels + c] = c < 2 ? seg[p * 2 + c] : 77 + c;
+      io::write_npz(path, {{"data", a.cast(dtype)}}, true);
+      EXPECT_EQ(read_segmap(path, 320, 240), seg) << io::dtype_name(dtype) << " x " << channels;
+    }
+  }
+  // One channel, another size, a float map, a negative id: one line naming the file and key.
+  io::write_npz(path, {{"data", io::NdArray(io::DType::kUInt32, {240, 320, 1})}}, true);
+  EXPECT_NE(test::input_error_of([&] { read_segmap(path, 320, 240); })
+                .find(path + ": key 'data': expected shape (240, 320, C) with C >= 2 channels (semantic, instance, "
+                             "...), got (240, 320, 1)"),
+            std::string::npos);
+  io::write_npz(path, {{"data", io::NdArray(io::DType::kUInt32, {120, 160, 2})}}, true);
+  EXPECT_NE(test::input_error_of([&] { read_segmap(path, 320, 240); }).find("got (120, 160, 2)"), std::string::npos);
+  io::write_npz(path, {{"data", io::NdArray(io::DType::kFloat32, {240, 320, 2})}}, true);
+  EXPECT_NE(test::input_error_of([&] { read_segmap(path, 320, 240); })
+                .find(path + ": key 'data': expected an integer dtype, got float32"),
+            std::string::npos);
+  io::NdArray negative(io::DType::kInt16, {240, 320, 3});
+  negative.ptr<int16_t>()[(2 * 320 + 5) * 3 + 1] = -1;
+  negative.ptr<int16_t>()[(2 * 320 + 6) * 3 + 2] = -1;  // the ignored channel may hold anything
+  io::write_npz(path, {{"data", negative}}, true);
+  EXPECT_NE(test::input_error_of([&] { read_segmap(path, 320, 240); })
+                .find(path + ": key 'data': instance id -1 outside 0..2^32-1 at pixel (x=5, y=2)"),
+            std::string::npos);
+  fs::remove(path);
 }

@@ -34,7 +34,8 @@ Command add_inspect(CLI::App& app) {
     write_file_atomic(args->json_path, summary.dump(2) + "\n");
     std::cout << "inspect " << args->sample << ": " << summary["num_instances_2d"] << " 2D instances, "
               << summary["surface_voxels"] << " surface voxels, back-projection hit rate "
-              << summary["backprojection_hit_rate"] << "\n"
+              << summary["backprojection_hit_rate"] << ", label agreement "
+              << summary["backprojection_label_agreement"] << "\n"
               << "  summary: " << args->json_path << "\n";
     for (const auto& f : summary["files"]) std::cout << "  wrote:   " << f.get<std::string>() << "\n";
     return 0;

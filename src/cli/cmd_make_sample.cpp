@@ -11,9 +11,9 @@ namespace {
 
 Command add_make_sample(CLI::App& app) {
   auto* cmd = app.add_subcommand(
-      "make-sample", "Write a small dataset of analytic box rooms in the preprocessed 3D-Front format");
+      "make-sample", "Write a small dataset of analytic box rooms in the preprocessed 3D-Front or Matterport format");
   struct Args {
-    std::string out;
+    std::string out, dataset = "front3d";
     uint32_t seed = 1;
     int views = 1;
   };
@@ -21,8 +21,14 @@ Command add_make_sample(CLI::App& app) {
   cmd->add_option("--out", args->out, "Dataset root to write")->required();
   cmd->add_option("--seed", args->seed, "Scene seed (the scene folder is boxroom-<seed>)")->capture_default_str();
   cmd->add_option("--views", args->views, "Number of views")->capture_default_str();
+  cmd->add_option("--dataset", args->dataset,
+                  "File format: front3d (PNG, EXR, flipped volumes) or matterport (JPEG, 16-bit depth PNG, "
+                  "per-image intrinsics, signed distance with mask, volumes not flipped)")
+      ->check(CLI::IsMember({"front3d", "matterport"}))
+      ->capture_default_str();
   return {cmd, [args]() {
-    const auto names = synth::write_box_sample(args->out, args->seed, args->views);
+    const auto names =
+        synth::write_box_sample(args->out, args->seed, args->views, data::parse_dataset_kind(args->dataset));
     for (const auto& n : names) std::cout << args->out << "/" << n << "\n";
     return 0;
   }};

@@ -38,6 +38,8 @@ const char* dataset_kind_name(DatasetKind kind) {
   return kind == DatasetKind::kFront3d ? "front3d" : "matterport";
 }
 
+bool volumes_stored_flipped(DatasetKind kind) { return kind == DatasetKind::kFront3d; }
+
 DatasetOptions DatasetOptions::from_config(const Config& config, DatasetKind kind) {
   DatasetOptions o;
   o.kind = kind;
@@ -138,6 +140,44 @@ SamplePaths sample_paths(DatasetKind kind, const std::string& root, const std::s
   return p;
 }
 
+std::vector<uint32_t> read_segmap(const std::string& path, int width, int height) {
+  const io::NdArray a = io::read_npz_array(path, "data");
+  const std::string what = path + ": key 'data'";
+  P3D_CHECK_INPUT(a.dim() == 3 && a.shape[0] == height && a.shape[1] == width && a.shape[2] >= 2, what,
+                  ": expected shape (", height, ", ", width, ", C) with C >= 2 channels (semantic, instance, ...), got ",
+                  a.shape_string());
+  const bool integer = a.dtype == io::DType::kUInt8 || a.dtype == io::DType::kInt16 || a.dtype == io::DType::kInt32 ||
+                       a.dtype == io::DType::kUInt32 || a.dtype == io::DType::kInt64;
+  P3D_CHECK_INPUT(integer, what, ": expected an integer dtype, got ", io::dtype_name(a.dtype));
+  const int64_t channels = a.shape[2];
+  const int64_t pixels = static_cast<int64_t>(width) * height;
+  std::vector<uint32_t> out(static_cast<size_t>(pixels) * 2);
+  int64_t bad = -1;
+  int64_t bad_value = 0;
+  auto copy = [&](const auto* src) {
+    for (int64_t p = 0; p < pixels && bad < 0; ++p)
+      for (int64_t c = 0; c < 2; ++c) {
+        const int64_t v = static_cast<int64_t>(src[p * channels + c]);
+        if (v < 0 || v > int64_t{UINT32_MAX}) {
+          bad = p * 2 + c;
+          bad_value = v;
+          break;
+        }
+        out[static_cast<size_t>(p * 2 + c)] = static_cast<uint32_t>(v);
+      }
+  };
+  switch (a.dtype) {
+    case io::DType::kUInt8: copy(a.ptr<uint8_t>()); break;
+    case io::DType::kInt16: copy(a.ptr<int16_t>()); break;
+    case io::DType::kInt32: copy(a.ptr<int32_t>()); break;
+    case io::DType::kUInt32: copy(a.ptr<uint32_t>()); break;
+    default: copy(a.ptr<int64_t>()); break;
+  }
+  P3D_CHECK_INPUT(bad < 0, what, ": ", bad % 2 ? "instance id " : "semantic label ", bad_value,
+                  " outside 0..2^32-1 at pixel (x=", (bad / 2) % width, ", y=", (bad / 2) / width, ")");
+  return out;
+}
+
 std::vector<Instance2d> instances_from_segmap(const uint32_t* segmap, int width, int height, int min_pixels,
                                               int max_instances, std::mt19937* rng) {
   // Per stored instance id: pixel count per class, and bounding box.
@@ -188,8 +228,11 @@ std::vector<Instance2d> instances_from_segmap(const uint32_t* segmap, int width,
   return out;
 }
 
-std::vector<float> resize_nearest(const float* src, int width, int height, int new_width, int new_height) {
-  std::vector<float> out(static_cast<size_t>(new_width) * new_height);
+namespace {
+
+template <class T>
+std::vector<T> resize_nearest_impl(const T* src, int width, int height, int new_width, int new_height) {
+  std::vector<T> out(static_cast<size_t>(new_width) * new_height);
   for (int y = 0; y < new_height; ++y) {
     const int sy = std::min(height - 1, static_cast<int>(std::floor((y + 0.5) * height / new_height)));
     for (int x = 0; x < new_width; ++x) {
@@ -198,6 +241,16 @@ std::vector<float> resize_nearest(const float* src, int width, int height, int n
     }
   }
   return out;
+}
+
+}  // namespace
+
+std::vector<float> resize_nearest(const float* src, int width, int height, int new_width, int new_height) {
+  return resize_nearest_impl(src, width, height, new_width, new_height);
+}
+
+std::vector<int64_t> resize_nearest(const int64_t* src, int width, int height, int new_width, int new_height) {
+  return resize_nearest_impl(src, width, height, new_width, new_height);
 }
 
 Dataset::Dataset(std::string root, const std::string& list_file, DatasetOptions options)
@@ -237,16 +290,18 @@ io::NdArray read_volume(const std::string& path, const std::vector<int64_t>& sha
   return a;
 }
 
-// Calls f(grid_index, stored_index) for every voxel of a [D0, D1, D2] volume stored flipped along
-// its first two axes: grid voxel (x, y, z) is stored at (D0-1-x, D1-1-y, z). One parallel pass
-// replaces flip + convert + clamp passes over 16.7M voxels (and their 64-256 MB temporaries).
+// Calls f(grid_index, stored_index) for every voxel of a [D0, D1, D2] volume stored in the
+// orientation of `kind` (volumes_stored_flipped): flipped, grid voxel (x, y, z) is stored at
+// (D0-1-x, D1-1-y, z); else at (x, y, z). One parallel pass replaces flip + convert + clamp passes
+// over 16.7M voxels (and their 64-256 MB temporaries).
 template <class Fn>
-void for_each_flipped(const std::array<int64_t, 3>& d, const Fn& f) {
+void for_each_stored(DatasetKind kind, const std::array<int64_t, 3>& d, const Fn& f) {
+  const bool flipped = volumes_stored_flipped(kind);
   at::parallel_for(0, d[0], 1, [&](int64_t x0, int64_t x1) {
     for (int64_t x = x0; x < x1; ++x)
       for (int64_t y = 0; y < d[1]; ++y) {
         const int64_t grid_row = (x * d[1] + y) * d[2];
-        const int64_t stored_row = ((d[0] - 1 - x) * d[1] + (d[1] - 1 - y)) * d[2];
+        const int64_t stored_row = flipped ? ((d[0] - 1 - x) * d[1] + (d[1] - 1 - y)) * d[2] : grid_row;
         for (int64_t z = 0; z < d[2]; ++z) f(grid_row + z, stored_row + z);
       }
   });
@@ -396,12 +451,13 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
 
   const bool need_segmap = (fields & kInstances2d) || (fields & kSegmentation3d);
   if (need_segmap) {
-    io::NdArray seg = io::read_npz_array(paths.segmap, "data");
-    io::check_shape(seg, {h, w, 2}, paths.segmap + ": key 'data'");
-    seg = seg.cast(io::DType::kUInt32);
-    s.instances2d = instances_from_segmap(seg.ptr<uint32_t>(), w, h, options_.min_instance_pixels,
-                                          options_.max_instances, options_.shuffle_instance_ids ? rng : nullptr);
-    const auto ids = torch::from_blob(seg.ptr<uint32_t>(), {h, w, 2}, torch::kInt32).select(2, 1).to(torch::kInt64);
+    std::vector<uint32_t> seg = read_segmap(paths.segmap, w, h);
+    s.instances2d = instances_from_segmap(seg.data(), w, h, options_.min_instance_pixels, options_.max_instances,
+                                          options_.shuffle_instance_ids ? rng : nullptr);
+    s.semantic2d = torch::empty({h, w}, torch::kInt64);
+    int64_t* sem2d = s.semantic2d.data_ptr<int64_t>();
+    for (size_t p = 0; p < static_cast<size_t>(w) * h; ++p) sem2d[p] = seg[p * 2];
+    const auto ids = torch::from_blob(seg.data(), {h, w, 2}, torch::kInt32).select(2, 1).to(torch::kInt64);
     s.instance_masks2d = torch::zeros({static_cast<int64_t>(s.instances2d.size()), h, w}, torch::kBool);
     for (size_t k = 0; k < s.instances2d.size(); ++k)
       s.instance_masks2d[static_cast<int64_t>(k)] = ids.eq(static_cast<int64_t>(s.instances2d[k].stored_id));
@@ -415,7 +471,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
 
   const std::array<int64_t, 3> dims{gd[0], gd[1], gd[2]};
   if (fields & kGeometry) {
-    // Stored volumes are flipped along their first two spatial axes relative to the grid.
+    // Stored in the orientation of the dataset kind (volumes_stored_flipped).
     const io::NdArray stored = read_volume(paths.geometry, vol);
     const float t = static_cast<float>(options_.stored_truncation);
     const float trunc = static_cast<float>(options_.truncation);
@@ -428,7 +484,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     bool* occ256 = s.occupancy_256.data_ptr<bool>();
     std::atomic<int64_t> nan_at{-1};
     dispatch_dtype(stored, paths.geometry, [&](const auto* src) {
-      for_each_flipped(dims, [&](int64_t g, int64_t st) {
+      for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) {
         const float v = static_cast<float>(src[st]);
         if (std::isnan(v)) nan_at = g;
         const float c = std::min(t, std::max(-t, v));
@@ -450,7 +506,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
       s.frustum_mask = empty_volume(vol, torch::kBool);
       bool* fm = s.frustum_mask.data_ptr<bool>();
       dispatch_dtype(m, paths.geometry, [&](const auto* src) {
-        for_each_flipped(dims, [&](int64_t g, int64_t st) { fm[g] = src[st] == 0; });
+        for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) { fm[g] = src[st] == 0; });
       });
     }
   }
@@ -475,7 +531,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     std::atomic<int64_t> bad_label{-1};
     std::atomic<int64_t> bad_id{-1};
     dispatch_dtype(seg, paths.segmentation, [&](const auto* src) {
-      for_each_flipped(dims, [&](int64_t g, int64_t st) {
+      for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) {
         const int64_t label = static_cast<int64_t>(src[st]);
         if (label < 0 || label > 255) bad_label = g;
         sem[g] = static_cast<uint8_t>(label);
@@ -507,7 +563,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     s.weighting3d = empty_volume(vol, torch::kFloat32);
     float* dst = s.weighting3d.data_ptr<float>();
     dispatch_dtype(w, paths.weighting, [&](const auto* src) {
-      for_each_flipped(dims, [&](int64_t g, int64_t st) { dst[g] = static_cast<float>(src[st]); });
+      for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) { dst[g] = static_cast<float>(src[st]); });
     });
     if (fields & kHierarchy) {
       s.weighting3d_128 = trilinear_resize(s.weighting3d, 2);

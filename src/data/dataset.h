@@ -21,6 +21,19 @@ enum class DatasetKind { kFront3d, kMatterport };
 DatasetKind parse_dataset_kind(const std::string& name);  // "front3d" | "matterport"
 const char* dataset_kind_name(DatasetKind kind);
 
+/// Whether a dataset kind stores its per-image 3D volumes flipped along their first two spatial
+/// axes relative to the frustum grid: grid voxel (x, y, z) stored at (D0-1-x, D1-1-y, z) for
+/// geometry (`data`, and Matterport's `mask`) and weighting, and at (c, D0-1-x, D1-1-y, z) for
+/// the (2, D0, D1, D2) segmentation. The one place this rule lives: the reader applies it and
+/// the sample writers (synth/box_scene.h) follow it.
+/// - 3D-Front: flipped (the authors' loader flips them back; with the flips 99 % of the
+///   back-projected ground-truth depth pixels land on surface voxels).
+/// - Matterport: not flipped. Measured on a real sample (docs/reference_notes.md): unflipped, 40 %
+///   of its depth pixels land within one voxel of the surface and 2D and 3D labels agree for 91 %;
+///   with the 3D-Front flips 0.8 % and 18 %.
+/// The shared `<root>/frustum_mask.npz` of 3D-Front is stored in the grid convention (never flipped).
+bool volumes_stored_flipped(DatasetKind kind);
+
 /// Parts of a sample to load (bit mask), so that e.g. the 2D stage does not inflate 300 MB of
 /// volumes per image.
 enum Fields : uint32_t {
@@ -70,7 +83,7 @@ struct Instance2d {
 };
 
 /// A loaded sample; tensors are CPU, undefined when their field was not requested.
-/// Volumes are in the frustum-grid convention (flips applied), shape [Dx, Dy, Dz].
+/// Volumes are in the frustum-grid convention (volumes_stored_flipped undone), shape [Dx, Dy, Dz].
 struct Sample {
   std::string name;                     // "scene/image"
   geometry::Intrinsics intrinsics;      // at image size
@@ -81,6 +94,7 @@ struct Sample {
   torch::Tensor depth;                  // [h, w] float32 metres at depth size (nearest), 0 = invalid
   std::vector<Instance2d> instances2d;
   torch::Tensor instance_masks2d;       // [K, H, W] bool, in instances2d order
+  torch::Tensor semantic2d;             // [H, W] int64 semantic class per pixel (segmap channel 0)
   torch::Tensor distance;               // [D^3] float32 as stored, clipped to +-stored_truncation
   torch::Tensor geometry;               // [D^3] float32 |distance| clipped to truncation
   torch::Tensor occupancy_256, occupancy_128, occupancy_64;  // bool
@@ -130,6 +144,12 @@ struct SamplePaths {
 SamplePaths sample_paths(DatasetKind kind, const std::string& root, const std::string& scene,
                          const std::string& image);
 
+/// Reads a segmap file (key `data`, shape (height, width, C) with C >= 2: semantic, instance and,
+/// on Matterport, a third map that is ignored; any integer dtype) into a row-major
+/// height x width x 2 uint32 map of its first two channels. Throws InputError naming the file and
+/// key for another shape, a non-integer dtype, or a value outside 0..2^32-1 (with its pixel).
+std::vector<uint32_t> read_segmap(const std::string& path, int width, int height);
+
 /// 2D instance targets from a segmap (row-major H x W x 2: semantic, instance). Instances are
 /// visited in ascending stored id; id 0 (no instance) is skipped; an instance is kept when its
 /// majority class (ties: the smaller class id) is a thing and it has >= min_pixels pixels; at most
@@ -141,6 +161,8 @@ std::vector<Instance2d> instances_from_segmap(const uint32_t* segmap, int width,
 /// Nearest-neighbour resize of a row-major float map as PIL's NEAREST does (the reference
 /// pipeline's choice): output pixel (x, y) takes input (floor((x + 0.5) * W / w), ...).
 std::vector<float> resize_nearest(const float* src, int width, int height, int new_width, int new_height);
+/// The same pixel choice for a label map (e.g. Sample::semantic2d at the depth size).
+std::vector<int64_t> resize_nearest(const int64_t* src, int width, int height, int new_width, int new_height);
 
 /// 3D max-pool of a [D0, D1, D2] uint8 label volume, equal to max_pool3d(kernel, stride, pad)
 /// (padding never wins); how the 128^3 / 64^3 label targets are made ((4, 2, 1) and (8, 4, 2)).

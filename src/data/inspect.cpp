@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <map>
 
 #include "core/atomic_file.h"
@@ -13,6 +14,48 @@
 #include "io/ply.h"
 
 namespace p3d::data {
+
+double BackprojectionCheck::label_agreement() const {
+  return labelled ? static_cast<double>(agreeing) / labelled : std::numeric_limits<double>::quiet_NaN();
+}
+
+BackprojectionCheck check_backprojection(const geometry::FrustumGrid& grid, const torch::Tensor& depth,
+                                         const torch::Tensor& semantic2d, const torch::Tensor& distance,
+                                         const torch::Tensor& semantic3d) {
+  const auto& d = grid.grid_dims();
+  TORCH_CHECK(depth.dim() == 2 && depth.scalar_type() == torch::kFloat32, "check_backprojection: depth must be [h, w] float32, got ",
+              depth.sizes(), " ", depth.scalar_type());
+  TORCH_CHECK(semantic2d.sizes() == depth.sizes() && semantic2d.scalar_type() == torch::kInt64,
+              "check_backprojection: semantic2d must be int64 of the depth's size ", depth.sizes(), ", got ",
+              semantic2d.sizes(), " ", semantic2d.scalar_type());
+  TORCH_CHECK(distance.sizes() == torch::IntArrayRef(d.data(), 3) && distance.scalar_type() == torch::kFloat32,
+              "check_backprojection: distance must be float32 of the grid's dims, got ", distance.sizes());
+  TORCH_CHECK(semantic3d.sizes() == torch::IntArrayRef(d.data(), 3) && semantic3d.scalar_type() == torch::kUInt8,
+              "check_backprojection: semantic3d must be uint8 of the grid's dims, got ", semantic3d.sizes());
+  const torch::Tensor dep = depth.contiguous();
+  const auto pixels = geometry::backproject_depth(grid, dep.data_ptr<float>(), static_cast<int>(dep.size(1)),
+                                                  static_cast<int>(dep.size(0)));
+  const auto dist = distance.accessor<float, 3>();
+  const auto sem3 = semantic3d.accessor<uint8_t, 3>();
+  const auto sem2 = semantic2d.accessor<int64_t, 2>();
+  BackprojectionCheck c;
+  c.pixels = static_cast<int64_t>(pixels.size());
+  for (const auto& px : pixels) {
+    const geometry::Index3 v = px.voxel;
+    if (grid.in_bounds(v) && std::abs(dist[v[0]][v[1]][v[2]]) < 1.0f) ++c.hits;
+    // Labels sit on surface voxels only: look along z, the axis closest to the viewing ray.
+    for (const int64_t o : {0, 1, -1, 2, -2}) {
+      const geometry::Index3 n{v[0], v[1], v[2] + o};
+      if (!grid.in_bounds(n)) continue;
+      const int64_t label = sem3[n[0]][n[1]][n[2]];
+      if (label == 0) continue;
+      ++c.labelled;
+      if (sem2[px.v][px.u] == label) ++c.agreeing;
+      break;
+    }
+  }
+  return c;
+}
 
 nlohmann::json inspect_sample(const Dataset& dataset, size_t index, const std::string& out_dir) {
   const Sample s = dataset.load(index);
@@ -87,22 +130,31 @@ nlohmann::json inspect_sample(const Dataset& dataset, size_t index, const std::s
   const torch::Tensor depth = s.depth.contiguous();
   const auto pixels = geometry::backproject_depth(grid, depth.data_ptr<float>(), static_cast<int>(depth.size(1)),
                                                   static_cast<int>(depth.size(0)));
-  const auto dist = s.distance.accessor<float, 3>();
   const auto rgb = s.color_u8.accessor<uint8_t, 3>();
-  int64_t hits = 0;
   io::Mesh cloud;
   const double sx = static_cast<double>(s.color_u8.size(1)) / depth.size(1);
   const double sy = static_cast<double>(s.color_u8.size(0)) / depth.size(0);
   for (const auto& px : pixels) {
-    if (grid.in_bounds(px.voxel) && std::abs(dist[px.voxel[0]][px.voxel[1]][px.voxel[2]]) < 1.0f) ++hits;
     cloud.positions.push_back({static_cast<float>(px.camera[0]), static_cast<float>(px.camera[1]),
                                static_cast<float>(px.camera[2])});
     const int64_t iu = std::min<int64_t>(s.color_u8.size(1) - 1, static_cast<int64_t>((px.u + 0.5) * sx));
     const int64_t iv = std::min<int64_t>(s.color_u8.size(0) - 1, static_cast<int64_t>((px.v + 0.5) * sy));
     cloud.colors.push_back({rgb[iv][iu][0], rgb[iv][iu][1], rgb[iv][iu][2]});
   }
-  j["backprojected_pixels"] = pixels.size();
-  j["backprojection_hit_rate"] = pixels.empty() ? 0.0 : static_cast<double>(hits) / pixels.size();
+  const std::vector<int64_t> small = resize_nearest(s.semantic2d.contiguous().data_ptr<int64_t>(),
+                                                    static_cast<int>(s.semantic2d.size(1)),
+                                                    static_cast<int>(s.semantic2d.size(0)),
+                                                    static_cast<int>(depth.size(1)), static_cast<int>(depth.size(0)));
+  const torch::Tensor semantic_small =
+      torch::from_blob(const_cast<int64_t*>(small.data()), {depth.size(0), depth.size(1)}, torch::kInt64);
+  const BackprojectionCheck check = check_backprojection(grid, depth, semantic_small, s.distance, s.semantic3d);
+  j["backprojected_pixels"] = check.pixels;
+  j["backprojection_hit_rate"] = check.hit_rate();
+  j["backprojection_labelled_pixels"] = check.labelled;
+  if (check.labelled > 0)
+    j["backprojection_label_agreement"] = check.label_agreement();
+  else
+    j["backprojection_label_agreement"] = nullptr;
 
   j["grid"] = {{"dims", {grid.grid_dims()[0], grid.grid_dims()[1], grid.grid_dims()[2]}},
                {"voxel_size", grid.voxel_size()},

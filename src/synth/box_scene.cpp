@@ -13,6 +13,7 @@
 #include "core/labels.h"
 #include "core/log.h"
 #include "io/exr.h"
+#include "io/npy.h"
 #include "io/npz.h"
 
 namespace p3d::synth {
@@ -162,6 +163,10 @@ double box_distance(const Vec3& p, const Vec3& lo, const Vec3& hi, int* face) {
   }
   if (face) *face = best_face;
   return std::sqrt(out2);
+}
+
+bool inside_box(const Vec3& p, const Vec3& lo, const Vec3& hi) {
+  return p[0] > lo[0] && p[0] < hi[0] && p[1] > lo[1] && p[1] < hi[1] && p[2] > lo[2] && p[2] < hi[2];
 }
 
 Vec3 transform_point(const geometry::Mat4& m, const Vec3& p) {
@@ -403,7 +408,7 @@ BoxView render_view(const BoxScene& scene, const geometry::Intrinsics& k, const 
 }
 
 BoxVolumes compute_volumes(const BoxScene& scene, const geometry::FrustumGrid& grid, const geometry::Mat4& c2w,
-                           double truncation) {
+                           double truncation, bool signed_distance) {
   const auto& d = grid.grid_dims();
   const size_t n = static_cast<size_t>(grid.num_voxels());
   BoxVolumes out;
@@ -425,8 +430,10 @@ BoxVolumes compute_volumes(const BoxScene& scene, const geometry::FrustumGrid& g
           double best = box_distance(p, {0, 0, 0}, scene.room_size, &face);
           int32_t sem = face / 2 == 1 ? (face % 2 ? kCeiling : kFloor) : kWall;
           uint32_t inst = 0;
+          bool solid = !inside_box(p, {0, 0, 0}, scene.room_size);
           for (const LabelledBox& b : scene.boxes) {
             const double dist = box_distance(p, b.lo, b.hi, nullptr);
+            solid = solid || inside_box(p, b.lo, b.hi);
             if (dist < best) {
               best = dist;
               sem = b.semantic;
@@ -434,7 +441,7 @@ BoxVolumes compute_volumes(const BoxScene& scene, const geometry::FrustumGrid& g
             }
           }
           const double dv = std::min(best / s, truncation);
-          out.distance[i] = static_cast<float>(dv);
+          out.distance[i] = static_cast<float>(signed_distance && solid ? -dv : dv);
           if (dv < 1.0) {
             out.semantic[i] = sem;
             out.instance[i] = static_cast<int32_t>(inst);
@@ -450,17 +457,96 @@ BoxVolumes compute_volumes(const BoxScene& scene, const geometry::FrustumGrid& g
   return out;
 }
 
-std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed, int num_views) {
-  P3D_CHECK_INPUT(num_views >= 1 && num_views <= 100, "make-sample: --views must be in 1..100, got ", num_views);
-  const std::string scene_id = str_cat("boxroom-", seed);
+geometry::Intrinsics box_sample_intrinsics(data::DatasetKind kind) {
+  if (kind == data::DatasetKind::kFront3d) return geometry::Intrinsics::front3d();
+  geometry::Intrinsics k;
+  k.fx = 269.42;
+  k.fy = 252.70;
+  k.cx = 159.21;
+  k.cy = 125.21;
+  k.width = 320;
+  k.height = 240;
+  return k;
+}
+
+BoxVolumes write_box_view(const std::string& root, const std::string& scene_id, const std::string& image_id,
+                          const BoxScene& scene, const geometry::Intrinsics& k, const geometry::Mat4& c2w,
+                          data::DatasetKind kind, double depth_png_scale) {
+  P3D_CHECK_INPUT(k.width == 320 && k.height == 240, "box sample: intrinsics must be at 320x240, got ", k.width, "x",
+                  k.height);
   make_directories(root + "/" + scene_id);
-  const BoxScene scene = random_box_scene(seed);
-  const geometry::Intrinsics k = geometry::Intrinsics::front3d();
+  const data::SamplePaths paths = data::sample_paths(kind, root, scene_id, image_id);
   geometry::FrustumGridOptions go;
   go.intrinsics = k.rescaled(160, 120);
   const geometry::FrustumGrid grid(go);
   const auto& d = grid.grid_dims();
   const double truncation = 12.0;
+  const bool matterport = kind == data::DatasetKind::kMatterport;
+  const bool flipped = data::volumes_stored_flipped(kind);
+  const auto stored = [&](const auto& v) { return flipped ? flip_first_two_axes(v, d) : v; };
+
+  const BoxView view = render_view(scene, k, c2w);
+  if (matterport) {
+    io::write_jpeg(paths.color, view.rgb);
+    io::Image16 depth(k.width, k.height, 1);
+    for (size_t p = 0; p < view.depth.data.size(); ++p) {
+      const double units = std::round(static_cast<double>(view.depth.data[p]) * depth_png_scale);
+      depth.data[p] = std::isfinite(units) && units <= 65535.0 ? static_cast<uint16_t>(units) : 0;
+    }
+    io::write_png(paths.depth, depth);
+    std::vector<uint32_t> segmap(static_cast<size_t>(k.width) * k.height * 3);
+    for (size_t p = 0; p < segmap.size() / 3; ++p) {
+      const uint32_t semantic = view.segmap[p * 2];
+      segmap[p * 3] = semantic;
+      segmap[p * 3 + 1] = view.segmap[p * 2 + 1];
+      segmap[p * 3 + 2] = semantic == 0 ? 0 : (is_thing_class(static_cast<int32_t>(semantic)) ? 16 : 3);
+    }
+    io::write_npz(paths.segmap, {{"data", to_ndarray(segmap, {k.height, k.width, 3})}}, true);
+    std::vector<double> intr(16);
+    const geometry::Mat4 km = k.to_matrix();
+    std::copy(km.begin(), km.end(), intr.begin());
+    io::write_npy(paths.intrinsics, to_ndarray(intr, {4, 4}));
+  } else {
+    io::write_png(paths.color, view.rgb);
+    io::write_exr_depth(paths.depth, view.depth, "Z");
+    io::write_npz(paths.segmap, {{"data", to_ndarray(view.segmap, {k.height, k.width, 2})}}, true);
+  }
+  BoxVolumes vol = compute_volumes(scene, grid, c2w, truncation, /*signed_distance=*/matterport);
+  std::map<std::string, io::NdArray> geometry{{"data", to_ndarray(stored(vol.distance), {d[0], d[1], d[2]})}};
+  if (matterport) {
+    std::vector<uint8_t> outside(vol.frustum.size());
+    for (size_t i = 0; i < outside.size(); ++i) outside[i] = vol.frustum[i] ? 0 : 1;
+    io::NdArray m = to_ndarray(stored(outside), {d[0], d[1], d[2]});
+    m.dtype = io::DType::kBool;
+    geometry.emplace("mask", std::move(m));
+  }
+  io::write_npz(paths.geometry, geometry, true);
+  std::vector<int32_t> seg = stored(vol.semantic);
+  const std::vector<int32_t> inst = stored(vol.instance);
+  seg.insert(seg.end(), inst.begin(), inst.end());
+  io::write_npz(paths.segmentation, {{"data", to_ndarray(seg, {2, d[0], d[1], d[2]})}}, true);
+  io::write_npz(paths.weighting, {{"data", to_ndarray(stored(vol.weighting), {d[0], d[1], d[2]})}}, true);
+  if (!matterport) {
+    std::vector<double> pose(c2w.begin(), c2w.end());
+    std::vector<double> intr(16);
+    const geometry::Mat4 km = k.to_matrix();
+    std::copy(km.begin(), km.end(), intr.begin());
+    io::write_npz(paths.campose, {{"camera2world", to_ndarray(pose, {4, 4})}, {"intrinsic", to_ndarray(intr, {4, 4})}},
+                  true);
+  }
+  return vol;
+}
+
+std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed, int num_views,
+                                          data::DatasetKind kind) {
+  P3D_CHECK_INPUT(num_views >= 1 && num_views <= 100, "make-sample: --views must be in 1..100, got ", num_views);
+  const std::string scene_id = str_cat("boxroom-", seed);
+  make_directories(root + "/" + scene_id);
+  const BoxScene scene = random_box_scene(seed);
+  const geometry::Intrinsics k = box_sample_intrinsics(kind);
+  geometry::FrustumGridOptions go;
+  go.intrinsics = k.rescaled(160, 120);
+  const auto d = geometry::FrustumGrid(go).grid_dims();
 
   std::mt19937 rng(seed * 7919u + 17u);
   std::uniform_real_distribution<double> u(0.0, 1.0);
@@ -478,7 +564,7 @@ std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed
     const double yaw = to_centre + (u(rng) - 0.5) * 1.2;
     const double pitch = 0.05 + 0.2 * u(rng);
     const geometry::Mat4 c2w = look_transform(pos, yaw, pitch);
-    BoxView view = render_view(scene, k, c2w);
+    const BoxView view = render_view(scene, k, c2w);
     // Keep views showing at least two objects of >= 200 pixels, one of them in the image centre.
     std::map<uint32_t, int> pixels;
     bool centre_object = false;
@@ -493,31 +579,19 @@ std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed
     for (const auto& [id, count] : pixels) big += count >= 200;
     if (!centre_object || big < 2) continue;
 
-    const std::string image_id = str_cat(names.size() < 9 ? "000" : "00", names.size() + 1);
-    const std::string base = root + "/" + scene_id + "/";
-    io::write_png(base + "rgb_" + image_id + ".png", view.rgb);
-    io::write_exr_depth(base + "depth_" + image_id + ".exr", view.depth, "Z");
-    io::write_npz(base + "segmap_" + image_id + ".mapped.npz",
-                  {{"data", to_ndarray(view.segmap, {k.height, k.width, 2})}}, true);
-    BoxVolumes vol = compute_volumes(scene, grid, c2w, truncation);
-    io::write_npz(base + "geometry_" + image_id + ".npz",
-                  {{"data", to_ndarray(flip_first_two_axes(vol.distance, d), {d[0], d[1], d[2]})}}, true);
-    std::vector<int32_t> seg = flip_first_two_axes(vol.semantic, d);
-    const std::vector<int32_t> inst = flip_first_two_axes(vol.instance, d);
-    seg.insert(seg.end(), inst.begin(), inst.end());
-    io::write_npz(base + "segmentation_" + image_id + ".mapped.npz",
-                  {{"data", to_ndarray(seg, {2, d[0], d[1], d[2]})}}, true);
-    io::write_npz(base + "weighting_" + image_id + ".npz",
-                  {{"data", to_ndarray(flip_first_two_axes(vol.weighting, d), {d[0], d[1], d[2]})}}, true);
-    std::vector<double> pose(c2w.begin(), c2w.end());
-    std::vector<double> intr(16);
-    const geometry::Mat4 km = k.to_matrix();
-    std::copy(km.begin(), km.end(), intr.begin());
-    io::write_npz(base + "campose_" + image_id + ".npz",
-                  {{"camera2world", to_ndarray(pose, {4, 4})}, {"intrinsic", to_ndarray(intr, {4, 4})}}, true);
-    if (names.empty()) {
-      std::vector<uint8_t> mask = vol.frustum;
-      io::NdArray m = to_ndarray(mask, {d[0], d[1], d[2]});
+    std::string image_id;
+    if (kind == data::DatasetKind::kMatterport) {
+      // Matterport ids are <panorama uuid>_<camera>_<yaw step>; the uuid is 32 hex digits.
+      std::mt19937 id_rng(seed * 1000003u + static_cast<uint32_t>(names.size()));
+      std::string uuid;
+      for (int i = 0; i < 32; ++i) uuid += "0123456789abcdef"[id_rng() % 16];
+      image_id = str_cat(uuid, "_1_", names.size() % 6);
+    } else {
+      image_id = str_cat(names.size() < 9 ? "000" : "00", names.size() + 1);
+    }
+    const BoxVolumes vol = write_box_view(root, scene_id, image_id, scene, k, c2w, kind);
+    if (names.empty() && kind == data::DatasetKind::kFront3d) {
+      io::NdArray m = to_ndarray(vol.frustum, {d[0], d[1], d[2]});
       m.dtype = io::DType::kBool;
       io::write_npz(root + "/frustum_mask.npz", {{"mask", m}}, true);
     }

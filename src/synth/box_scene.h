@@ -6,6 +6,7 @@
 #include <string>
 #include <vector>
 
+#include "data/dataset.h"
 #include "geometry/camera.h"
 #include "geometry/frustum_grid.h"
 #include "io/image.h"
@@ -58,7 +59,7 @@ BoxView render_view(const BoxScene& scene, const geometry::Intrinsics& k, const 
 
 /// Ground-truth volumes of a view in the frustum-grid convention (not flipped), layout [Dx, Dy, Dz].
 struct BoxVolumes {
-  std::vector<float> distance;   // unsigned distance to the nearest surface, voxel units, <= truncation
+  std::vector<float> distance;   // distance to the nearest surface, voxel units, |.| <= truncation
   std::vector<int32_t> semantic; // label of the nearest surface where distance < 1, else 0
   std::vector<int32_t> instance;
   std::vector<int16_t> weighting;
@@ -66,14 +67,40 @@ struct BoxVolumes {
 };
 
 /// Distances are exact point-box distances computed at voxel centres; voxels outside the frustum
-/// keep the truncation value (the data is culled to the view frustum). Loss weights: 0 outside
-/// the frustum, 8 on surface voxels (distance < 1), 4 within 3 voxels, 1 elsewhere.
+/// keep the truncation value (the data is culled to the view frustum). Unsigned, or with
+/// `signed_distance` negative where the voxel centre lies in solid matter (inside a box or
+/// outside the room's interior), as Matterport's fused distances are. Loss weights: 0 outside
+/// the frustum, 8 on surface voxels (|distance| < 1), 4 within 3 voxels, 1 elsewhere.
 BoxVolumes compute_volumes(const BoxScene& scene, const geometry::FrustumGrid& grid,
-                           const geometry::Mat4& camera_to_world, double truncation);
+                           const geometry::Mat4& camera_to_world, double truncation, bool signed_distance = false);
 
-/// Writes a dataset root with one scene folder in the preprocessed 3D-Front format (DESIGN.md):
-/// rgb/depth/segmap/geometry/segmentation/weighting/campose per view, frustum_mask.npz and the
-/// three file lists (all views in each). Returns the written sample names "scene/image".
-std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed, int num_views);
+/// The camera of the box samples of a dataset kind, at 320x240: 3D-Front's fixed intrinsics, or
+/// for Matterport those of a real Matterport3D view (fx 269.42, fy 252.70, cx 159.21, cy 125.21).
+geometry::Intrinsics box_sample_intrinsics(data::DatasetKind kind);
+
+/// Renders `scene` from `camera_to_world` with intrinsics `k` (320x240) and writes it as sample
+/// `scene_id/image_id` of the dataset root `root` in the files, dtypes and orientation of `kind`
+/// (file names from data::sample_paths, orientation from data::volumes_stored_flipped, grid: the
+/// paper's 256^3 at 3 cm with k at 160x120, distances truncated at 12):
+/// - 3D-Front: rgb PNG, depth EXR (`Z`), segmap uint32 (240, 320, 2), geometry float32 unsigned,
+///   segmentation int32 (2, D^3), weighting int16, campose npz (camera2world, intrinsic).
+/// - Matterport (image_id `<uuid>_<a>_<r>`): JPEG colour, 16-bit depth PNG (round(depth x
+///   depth_png_scale), 0 where no surface was hit or beyond 16 bits), segmap uint32 (240, 320, 3)
+///   (semantic, instance and a third map as the real data has one: 16 on things, 3 on stuff, 0
+///   where nothing was hit), geometry float32 signed with a bool `mask` (true outside the frustum),
+///   segmentation int32 (2, D^3), weighting int16, `<uuid>_intrinsics_<a>.npy` float64 4x4.
+/// The root's frustum_mask.npz and file lists are the caller's (write_box_sample).
+/// Returns the ground-truth volumes in the grid convention.
+BoxVolumes write_box_view(const std::string& root, const std::string& scene_id, const std::string& image_id,
+                          const BoxScene& scene, const geometry::Intrinsics& k, const geometry::Mat4& camera_to_world,
+                          data::DatasetKind kind, double depth_png_scale = 4000.0);
+
+/// Writes a dataset root with one scene folder (`boxroom-<seed>`) of a random box room in the
+/// preprocessed format of `kind` (write_box_view per view) and the three file lists (all views in
+/// each); 3D-Front also gets the root's frustum_mask.npz. Image ids: 3D-Front "0001", "0002", ...;
+/// Matterport "<uuid>_1_<r>" with a 32-hex-digit uuid drawn from (seed, view) and r = view % 6.
+/// Returns the written sample names "scene/image".
+std::vector<std::string> write_box_sample(const std::string& root, uint32_t seed, int num_views,
+                                          data::DatasetKind kind = data::DatasetKind::kFront3d);
 
 }  // namespace p3d::synth
