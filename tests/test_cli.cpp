@@ -108,6 +108,9 @@ TEST(Cli, InspectOfTheShippedSample) {
   EXPECT_GT(j["surface_semantic_counts"]["11"].get<int64_t>(), 0);  // floor
   // The generator's distances and the reader's back-projection agree (DESIGN: 99% on real data).
   EXPECT_GT(j["backprojection_hit_rate"].get<double>(), 0.97);
+  // Depth, 2D labels and 3D labels agree in the 3D-Front orientation (0.996 on this sample).
+  EXPECT_GT(j["backprojection_label_agreement"].get<double>(), 0.98);
+  EXPECT_GT(j["backprojection_labelled_pixels"].get<int64_t>(), j["backprojected_pixels"].get<int64_t>() * 9 / 10);
   EXPECT_GT(j["frustum_voxels"].get<int64_t>(), 2000000);
   for (const char* f : {"gt_semantic.ply", "gt_instance.ply", "depth_points.ply"})
     EXPECT_GT(fs::file_size(out + "/" + f), 1000u) << f;
