@@ -77,16 +77,23 @@ add_custom_command(OUTPUT ${P3D_VIEWER_ASSETS}
   DEPENDS ${P3D_VIEWER_INPUTS}
   COMMENT "Embedding the viewer assets")
 
-# The AVX-512 kernels of the sparse convolution get their own flags; the library calls them only
-# after a run-time CPU check (sparse/ops.h avx512_conv_available) and uses BLAS GEMMs otherwise.
-if(CMAKE_SYSTEM_PROCESSOR MATCHES "x86_64|AMD64" AND CMAKE_CXX_COMPILER_ID MATCHES "GNU|Clang")
-  set_source_files_properties(${CMAKE_SOURCE_DIR}/src/sparse/conv_kernels_avx512.cpp
-                              PROPERTIES COMPILE_OPTIONS "-mavx512f")
-endif()
+# The SIMD kernels of the sparse convolution: one source that Google Highway compiles for every
+# instruction set it targets on this architecture (AVX-512, AVX2, SSE4, NEON, scalar), picked at
+# run time (sparse/conv_kernels.h). An object library of their own, so that Highway's
+# definitions reach that file only and LibTorch stays out of it.
+find_package(hwy REQUIRED)
+set(P3D_KERNEL_SOURCES ${CMAKE_SOURCE_DIR}/src/sparse/conv_kernels.cpp)
+list(REMOVE_ITEM P3D_SOURCES ${P3D_KERNEL_SOURCES})
+add_library(p3d_conv_kernels OBJECT ${P3D_KERNEL_SOURCES})
+target_include_directories(p3d_conv_kernels PRIVATE ${CMAKE_SOURCE_DIR}/src)
+target_link_libraries(p3d_conv_kernels PRIVATE hwy::hwy)
+target_compile_options(p3d_conv_kernels PRIVATE -Wall -Wextra)
 
-add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS})
+add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS} $<TARGET_OBJECTS:p3d_conv_kernels>)
 p3d_base_link(panoptic3d_lib)
 target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS})
+# Link-only: libhwy for whoever links the library, none of its compile flags on the sources.
+target_link_libraries(panoptic3d_lib INTERFACE $<LINK_ONLY:hwy::hwy>)
 target_compile_options(panoptic3d_lib PRIVATE -Wall -Wextra)
 target_compile_definitions(panoptic3d_lib PUBLIC P3D_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
 

@@ -6,7 +6,9 @@
 //   - dense conv3d on the whole 256^3 grid for the same layer (run once, it takes seconds).
 // Also the kernel-map build time and memory, and the time per voxel from 10k to 1M voxels.
 // Args of BM_SparseConv3x3: channels / backward / algorithm (0 auto, 1 fused, 2 per-offset) /
-// backend (0 auto, 1 BLAS, 2 AVX-512).
+// backend (0 auto, 1 BLAS, 2 SIMD). The SIMD kernels run on the CPU's best target, or on the one
+// named by P3D_SIMD_TARGET (e.g. P3D_SIMD_TARGET=avx2 for the AVX2 code on an AVX-512 machine);
+// each case's label names the target it ran.
 //
 // Counters: N voxels, pairs (active (in, out, offset) triples), GFLOPs = useful FLOPs
 // 2 * pairs * C_in * C_out (x3 for forward+backward: output, input and weight gradients) per second,
@@ -98,16 +100,13 @@ void BM_DenseConv3d256(benchmark::State& state) {
 }
 
 // args: channels, backward (0/1), algorithm (0 auto, 1 fused, 2 per-offset),
-// backend (0 auto, 1 BLAS, 2 AVX-512)
+// backend (0 auto, 1 BLAS, 2 SIMD)
 void BM_SparseConv3x3(benchmark::State& state) {
   const int64_t c = state.range(0);
   const bool backward = state.range(1) != 0;
   const auto algo = static_cast<ConvAlgorithm>(state.range(2));
   const auto backend = static_cast<ConvBackend>(state.range(3));
-  if (backend == ConvBackend::kAvx512 && !avx512_conv_available()) {
-    state.SkipWithError("no AVX-512 on this CPU");
-    return;
-  }
+  if (backend != ConvBackend::kBlas) state.SetLabel("simd " + simd_target());
   torch::manual_seed(0);
   const torch::Tensor& coords = band_coords();
   SparseTensor x = SparseTensor::from_coordinates(coords, torch::randn({coords.size(0), c}));
@@ -245,6 +244,7 @@ void BM_Scaling(benchmark::State& state) {
     pairs = map->pairs();
     state.SetIterationTime(s);
   }
+  state.SetLabel("simd " + simd_target());
   state.counters["N"] = static_cast<double>(n);
   state.counters["pairs_per_voxel"] = static_cast<double>(pairs) / n;
   state.counters["best_ms"] = best * 1e3;

@@ -12,6 +12,9 @@ packages=(
   zlib1g-dev libpng-dev libjpeg-dev libopenexr-dev
   nlohmann-json3-dev libcli11-dev
   libgtest-dev libgmock-dev libbenchmark-dev
+  # Google Highway: the portable SIMD kernels of the sparse convolution (one source, dispatched
+  # at run time to AVX2, AVX-512, NEON/SVE or scalar code)
+  libhwy-dev
   # Furniture models (OBJ + MTL + textures in .sh3f zips) for `panoptic3d synth`
   sweethome3d-furniture
   # libFuzzer targets (make fuzz)

@@ -3,6 +3,7 @@
 // inspect summary of the shipped sample.
 #include <gtest/gtest.h>
 
+#include "sparse/ops.h"
 #include "test_util.h"
 
 #include <array>
@@ -38,6 +39,24 @@ TEST(Cli, VersionAndHelp) {
     EXPECT_EQ(h.exit_code, 0) << cmd;
     EXPECT_NE(h.output.find("Usage"), std::string::npos) << cmd;
   }
+}
+
+// doctor names the sparse convolution's SIMD target, which P3D_SIMD_TARGET picks; a name the
+// CPU does not run is a one-line input error.
+TEST(Cli, DoctorNamesTheSimdTargetOfTheEnvironment) {
+  const std::string fallback = p3d::sparse::simd_targets().back();
+  ::setenv("P3D_SIMD_TARGET", fallback.c_str(), 1);
+  RunResult r = run_cli("doctor");
+  EXPECT_NE(r.output.find("sparse conv SIMD target: " + fallback + " (this CPU and build: "),
+            std::string::npos)
+      << r.output;
+  ::setenv("P3D_SIMD_TARGET", "avx9", 1);
+  r = run_cli("doctor");
+  ::unsetenv("P3D_SIMD_TARGET");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("panoptic3d: error: sparse: P3D_SIMD_TARGET 'avx9' is not a SIMD target"),
+            std::string::npos)
+      << r.output;
 }
 
 TEST(Cli, BadUsageIsOneLineAndExitCode2) {

@@ -5,6 +5,9 @@
 #include <gtest/gtest.h>
 #include <torch/csrc/autograd/autograd.h>
 
+#include <algorithm>
+#include <cctype>
+#include <cstdlib>
 #include <functional>
 #include <set>
 
@@ -157,18 +160,51 @@ TEST_F(SparseCoords, RejectsBadCoordinates) {
 
 // ---------------------------------------------------------------------------------------------
 
+// A backend to test: BLAS, or the SIMD kernels on one target.
+struct Backend {
+  ConvBackend backend;
+  std::string target;  // "" for BLAS
+};
+
+// BLAS and every SIMD target this build and CPU run (AVX-512, AVX2, SSE4 and the scalar
+// fallback on an AVX-512 machine), so that each target's kernels meet the dense oracles here.
+std::vector<Backend> backends() {
+  std::vector<Backend> out{{ConvBackend::kBlas, ""}};
+  for (const std::string& t : simd_targets()) out.push_back({ConvBackend::kSimd, t});
+  return out;
+}
+
+// Makes kSimd run `target` while alive (nothing for "": BLAS).
+class TargetScope {
+ public:
+  explicit TargetScope(const std::string& target) : active_(!target.empty()) {
+    if (active_) set_simd_target(target);
+  }
+  ~TargetScope() {
+    if (active_) set_simd_target("");
+  }
+  TargetScope(const TargetScope&) = delete;
+  TargetScope& operator=(const TargetScope&) = delete;
+
+ private:
+  bool active_;
+};
+
+std::string algorithm_name(ConvAlgorithm a, const Backend& b) {
+  std::string target = b.target;
+  target.erase(std::remove(target.begin(), target.end(), '_'), target.end());
+  if (!target.empty()) target[0] = static_cast<char>(std::toupper(target[0]));
+  return std::string(a == ConvAlgorithm::kFused ? "Fused" : "PerOffset") +
+         (b.backend == ConvBackend::kBlas ? "Blas" : "Simd" + target);
+}
+
 struct ConvCase {
   int64_t kernel;
   int64_t stride;
   at::ScalarType dtype;
   ConvAlgorithm algorithm;
-  ConvBackend backend;
+  Backend backend;
 };
-
-std::string algorithm_name(ConvAlgorithm a, ConvBackend b) {
-  return std::string(a == ConvAlgorithm::kFused ? "Fused" : "PerOffset") +
-         (b == ConvBackend::kBlas ? "Blas" : "Avx512");
-}
 
 std::string case_name(const ::testing::TestParamInfo<ConvCase>& info) {
   const ConvCase& c = info.param;
@@ -177,7 +213,6 @@ std::string case_name(const ::testing::TestParamInfo<ConvCase>& info) {
 }
 
 constexpr ConvAlgorithm kAlgorithms[] = {ConvAlgorithm::kFused, ConvAlgorithm::kPerOffset};
-constexpr ConvBackend kBackends[] = {ConvBackend::kBlas, ConvBackend::kAvx512};
 
 std::vector<ConvCase> conv_cases(std::vector<int64_t> kernels, std::vector<int64_t> strides) {
   std::vector<ConvCase> out;
@@ -185,23 +220,39 @@ std::vector<ConvCase> conv_cases(std::vector<int64_t> kernels, std::vector<int64
     for (int64_t s : strides)
       for (auto t : {at::kFloat, at::kDouble})
         for (auto a : kAlgorithms)
-          for (auto b : kBackends) out.push_back({k, s, t, a, b});
+          for (const Backend& b : backends()) out.push_back({k, s, t, a, b});
   return out;
 }
 
-// The AVX-512 cases run only where the CPU has it (and say so when skipped).
-#define SKIP_WITHOUT_BACKEND(b)                                      \
-  if ((b) == ConvBackend::kAvx512 && !avx512_conv_available())      \
-  GTEST_SKIP() << "no AVX-512 on this CPU: the BLAS backend is what runs here"
-
-// Seeded, and skipped for a backend this CPU cannot run.
+// Seeded; the SIMD cases run on their target.
 class ConvCaseTest : public TestWithParam<ConvCase> {
  protected:
-  void SetUp() override {
-    at::manual_seed(0);
-    SKIP_WITHOUT_BACKEND(GetParam().backend);
-  }
+  void SetUp() override { at::manual_seed(0); }
+
+ private:
+  TargetScope target_{GetParam().backend.target};
 };
+
+// The sites of y as dense indices floor((c - origin) / stride), in row-major order.
+at::Tensor output_sites(const SparseTensor& y, int64_t origin, int64_t stride) {
+  at::Tensor c = y.coordinates().to(at::kLong);
+  at::Tensor idx = at::cat({c.slice(1, 0, 1), at::div(c.slice(1, 1) - origin, stride, "floor")}, 1);
+  const int64_t m = int64_t{1} << 16;  // above every index and batch of the tests
+  at::Tensor key = ((idx.select(1, 0) * m + idx.select(1, 1)) * m + idx.select(1, 2)) * m +
+                   idx.select(1, 3);
+  return idx.index_select(0, at::argsort(key));
+}
+
+// The active output sites of the dense reference of a conv3d or pooling with this stride
+// (output grid index i covers the inputs [i S, (i + 1) S) per axis): where the max pool of
+// x's occupancy on the dense grid [B, D^3] from `origin` is nonzero, in row-major order.
+at::Tensor dense_active_sites(const SparseTensor& x, int64_t B, int64_t D, int64_t origin,
+                              int64_t stride) {
+  at::Tensor occupied = to_dense(x.with_features(at::ones({x.size(), 1}, at::kDouble)), B,
+                                 {D, D, D}, {origin, origin, origin});
+  if (stride > 1) occupied = at::max_pool3d(occupied, stride, stride);
+  return (occupied.select(1, 0) > 0).nonzero();
+}
 
 class SparseConv : public ConvCaseTest {};
 
@@ -214,13 +265,15 @@ TEST_P(SparseConv, MatchesDenseConv3d) {
   at::Tensor w = at::randn({4, 5, p.kernel, p.kernel, p.kernel}, opts(p.dtype));
   at::Tensor bias = at::randn({4}, opts(p.dtype));
   SparseTensor y = conv3d(x, weight_from_dense(w), bias,
-                          ConvOptions(p.kernel).stride(p.stride).algorithm(p.algorithm).backend(p.backend));
+                          ConvOptions(p.kernel).stride(p.stride).algorithm(p.algorithm).backend(p.backend.backend));
   EXPECT_EQ(y.stride(), p.stride);
   at::Tensor dense = at::conv3d(to_dense(x, B, {D, D, D}, {origin, origin, origin}), w, bias,
                                 p.stride, (p.kernel - 1) / 2);
   EXPECT_LT(rel_error(y.features(), dense_at_sites(dense, y, origin, p.stride)),
             tolerance(p.dtype));
-  // output set: the floored input coordinates
+  // output set: the dense reference's active sites (stride 1: the input sites themselves)
+  EXPECT_TRUE(output_sites(y, origin, p.stride).equal(dense_active_sites(x, B, D, origin, p.stride)));
+  // and the floored input coordinates
   if (p.stride > 1) {
     at::Tensor floored = at::div(x.coordinates().slice(1, 1), p.stride, "floor") * p.stride;
     SparseTensor rebuilt = quantize(at::cat({x.coordinates().slice(1, 0, 1), floored}, 1),
@@ -242,7 +295,7 @@ TEST_P(SparseConvTranspose, OntoParentMatchesDense) {
   SparseTensor coarse = max_pool3d(x, 2, 2);  // any stride-2 op: its set's parent is x's set
   at::Tensor w = at::randn({3, 4, k, k, k}, opts(p.dtype));
   SparseTensor y = conv_transpose3d(coarse, weight_from_dense_transposed(w), {},
-                                    ConvOptions(k).stride(2).algorithm(p.algorithm).backend(p.backend));
+                                    ConvOptions(k).stride(2).algorithm(p.algorithm).backend(p.backend.backend));
   EXPECT_EQ(y.coordinate_set()->id, x.coordinate_set()->id);
   const int64_t n = G / 2 + 1;
   at::Tensor dense = at::conv_transpose3d(
@@ -259,7 +312,7 @@ TEST_P(SparseConvTranspose, GenerativeEqualsDenseEverywhere) {
   at::Tensor w = at::randn({3, 2, k, k, k}, opts(p.dtype));
   at::Tensor bias = at::randn({2}, opts(p.dtype));
   SparseTensor y = generative_conv_transpose3d(x, weight_from_dense_transposed(w), bias,
-                                               ConvOptions(k).stride(2).algorithm(p.algorithm).backend(p.backend));
+                                               ConvOptions(k).stride(2).algorithm(p.algorithm).backend(p.backend.backend));
   EXPECT_EQ(y.stride(), 1);
   at::Tensor dense =
       at::conv_transpose3d(to_dense(x, B, {n, n, n}), w, {}, 2, 0);  // full support
@@ -302,6 +355,9 @@ TEST_F(SparseOps, MaxAndAvgPoolMatchDense) {
                                             k, s, pad);
       EXPECT_LT(rel_error(mx.features(), dense_at_sites(dense_max, mx, origin, s)), 1e-12)
           << k << " " << s;
+      const at::Tensor sites = dense_active_sites(x, B, D, origin, s);
+      EXPECT_GT(sites.size(0), 0);
+      EXPECT_TRUE(output_sites(mx, origin, s).equal(sites)) << k << " " << s;
       SparseTensor av = avg_pool3d(x, k, s);
       at::Tensor sum = at::avg_pool3d(to_dense(x, B, {D, D, D}, {origin, origin, origin}), k, s,
                                       pad, false, true);
@@ -309,6 +365,7 @@ TEST_F(SparseOps, MaxAndAvgPoolMatchDense) {
                                  {D, D, D}, {origin, origin, origin});
       at::Tensor cnt = at::avg_pool3d(ones, k, s, pad, false, true);
       EXPECT_LT(rel_error(av.features(), dense_at_sites(sum / cnt, av, origin, s)), 1e-12);
+      EXPECT_TRUE(output_sites(av, origin, s).equal(sites)) << k << " " << s;
     }
 }
 
@@ -457,16 +514,19 @@ TEST_F(SparseEdge, GridBorderMatchesZeroPadding) {
 
 // ---------------------------------------------------------------------------------------------
 
-class SparseGrad : public TestWithParam<std::pair<ConvAlgorithm, ConvBackend>> {
+using AlgorithmCase = std::pair<ConvAlgorithm, Backend>;
+
+class SparseGrad : public TestWithParam<AlgorithmCase> {
  protected:
-  void SetUp() override {
-    at::manual_seed(0);
-    SKIP_WITHOUT_BACKEND(GetParam().second);
-  }
+  void SetUp() override { at::manual_seed(0); }
+
+ private:
+  TargetScope target_{GetParam().second.target};
 };
 
 TEST_P(SparseGrad, ConvolutionsMatchFiniteDifferences) {
-  const auto [algo, backend] = GetParam();
+  const ConvAlgorithm algo = GetParam().first;
+  const ConvBackend backend = GetParam().second.backend;
   SparseTensor x = random_sparse(2, 4, 0.35, 2, at::kDouble);
   at::Tensor f = x.features().clone().requires_grad_(true);
   struct Layer {
@@ -491,15 +551,15 @@ TEST_P(SparseGrad, ConvolutionsMatchFiniteDifferences) {
   }
 }
 
-std::vector<std::pair<ConvAlgorithm, ConvBackend>> algorithm_cases() {
-  std::vector<std::pair<ConvAlgorithm, ConvBackend>> out;
+std::vector<AlgorithmCase> algorithm_cases() {
+  std::vector<AlgorithmCase> out;
   for (auto a : kAlgorithms)
-    for (auto b : kBackends) out.push_back({a, b});
+    for (const Backend& b : backends()) out.push_back({a, b});
   return out;
 }
 
 INSTANTIATE_TEST_SUITE_P(Algorithms, SparseGrad, ::testing::ValuesIn(algorithm_cases()),
-                         [](const ::testing::TestParamInfo<std::pair<ConvAlgorithm, ConvBackend>>& i) {
+                         [](const ::testing::TestParamInfo<AlgorithmCase>& i) {
                            return algorithm_name(i.param.first, i.param.second);
                          });
 
@@ -524,11 +584,12 @@ TEST_P(SparseConvChannels, ForwardAndGradientsMatchDense) {
     at::Tensor f = x.features().clone().requires_grad_(true);
     at::Tensor w = at::randn({ch.out, ch.in, k, k, k}, opts(p.dtype)).requires_grad_(true);
     at::Tensor bias = at::randn({ch.out}, opts(p.dtype)).requires_grad_(true);
-    const ConvOptions o = ConvOptions(k).stride(p.stride).algorithm(p.algorithm).backend(p.backend);
+    const ConvOptions o = ConvOptions(k).stride(p.stride).algorithm(p.algorithm).backend(p.backend.backend);
     SparseTensor y = conv3d(x.with_features(f), weight_from_dense(w), bias, o);
     at::Tensor dense = at::conv3d(to_dense(x.with_features(f), B, {D, D, D}, {origin, origin, origin}),
                                   w, bias, p.stride, pad);
     at::Tensor ref = dense_at_sites(dense, y, origin, p.stride);
+    EXPECT_TRUE(output_sites(y, origin, p.stride).equal(dense_active_sites(x, B, D, origin, p.stride)));
     EXPECT_LT(rel_error(y.features(), ref), tolerance(p.dtype));
     at::Tensor r = at::randn(ref.sizes(), opts(p.dtype));
     const auto ours = torch::autograd::grad({(y.features() * r).sum()}, {f, w, bias});
@@ -542,29 +603,33 @@ TEST_P(SparseConvChannels, ForwardAndGradientsMatchDense) {
 INSTANTIATE_TEST_SUITE_P(Tiles, SparseConvChannels, ::testing::ValuesIn(conv_cases({3}, {1, 2})),
                          case_name);
 
-// Both backends and formulations give the same values (up to summation order) on one map, and
-// the same values again when run twice (the weight gradient's per-thread partial sums).
+// All backends, SIMD targets and formulations give the same values (up to summation order) on
+// one map, and the same values again when run twice (the weight gradient's per-thread partial
+// sums). The BLAS cases run on every machine, the SIMD ones on every target it has.
 TEST_F(SparseOps, BackendsAgreeAndRepeat) {
-  if (!avx512_conv_available()) GTEST_SKIP() << "no AVX-512 on this CPU";
   SparseTensor x = random_sparse(2, 10, 0.4, 24, at::kFloat);
   at::Tensor w = at::randn({27, 24, 40}) * 0.2;
   KernelMapPtr map = x.manager()->kernel_map(x.coordinate_set(), x.coordinate_set(), 3, false);
-  auto run = [&](ConvAlgorithm a, ConvBackend b) {
+  auto run = [&](ConvAlgorithm a, const Backend& b) {
+    TargetScope target(b.target);
     at::Tensor f = x.features().clone().requires_grad_(true);
     at::Tensor wg = w.clone().requires_grad_(true);
-    at::Tensor y = conv_features(f, wg, map, a, b);
+    at::Tensor y = conv_features(f, wg, map, a, b.backend);
     y.backward(at::ones_like(y));
     return std::vector<at::Tensor>{y.detach(), f.grad(), wg.grad()};
   };
-  const auto ref = run(ConvAlgorithm::kPerOffset, ConvBackend::kBlas);
+  const auto ref = run(ConvAlgorithm::kPerOffset, Backend{ConvBackend::kBlas, ""});
+  int runs = 0;
   for (auto a : kAlgorithms)
-    for (auto b : kBackends) {
+    for (const Backend& b : backends()) {
       SCOPED_TRACE(algorithm_name(a, b));
       const auto out = run(a, b);
       for (size_t i = 0; i < 3; ++i) EXPECT_LT(rel_error(out[i], ref[i]), 1e-5) << i;
       const auto again = run(a, b);
       for (size_t i = 0; i < 3; ++i) EXPECT_TRUE(again[i].equal(out[i])) << i;
+      ++runs;
     }
+  EXPECT_EQ(runs, 2 * static_cast<int>(simd_targets().size() + 1));
 }
 
 // A set's map onto itself with an odd kernel stores no reverse table (rev[k] = nbr[K-1-k]);
@@ -593,18 +658,66 @@ TEST_F(SparseOps, ReverseRowsInvertTheNeighbourRows) {
   check(*up);
 }
 
-TEST_F(SparseOps, ForcedAvx512BackendSaysWhenUnavailable) {
-  SparseTensor x = random_sparse(1, 4, 0.5, 2, at::kFloat);
-  if (avx512_conv_available()) {
-    EXPECT_NO_THROW(conv3d(x, at::randn({27, 2, 2}), {}, ConvOptions(3).backend(ConvBackend::kAvx512)));
-    return;
+// ---------------------------------------------------------------------------------------------
+// The SIMD targets: what the CPU runs is there (the suites above are parameterised over them, so
+// a missing target would otherwise pass unnoticed), and set_simd_target switches the dispatch.
+
+class SparseSimd : public ::testing::Test {
+ protected:
+  void SetUp() override { at::manual_seed(0); }
+  void TearDown() override { set_simd_target(""); }
+};
+
+bool contains(const std::vector<std::string>& v, const std::string& s) {
+  return std::find(v.begin(), v.end(), s) != v.end();
+}
+
+TEST_F(SparseSimd, TargetsAreWhatTheCpuRuns) {
+  const std::vector<std::string> t = simd_targets();
+  ASSERT_GE(t.size(), 1u);
+  EXPECT_TRUE(t.back() == "scalar" || t.back() == "emu128") << t.back();
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  __builtin_cpu_init();
+  // Highway's AVX-512 target needs F, VL, DQ and BW; its AVX2 target also FMA, BMI2 and F16C.
+  const bool avx512 = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
+                      __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw");
+  const bool avx2 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+                    __builtin_cpu_supports("bmi2") && __builtin_cpu_supports("f16c");
+  EXPECT_EQ(contains(t, "avx512"), avx512);
+  EXPECT_EQ(contains(t, "avx2"), avx2);
+  EXPECT_EQ(contains(t, "sse4"), static_cast<bool>(__builtin_cpu_supports("sse4.2")));
+#elif defined(__aarch64__)
+  EXPECT_TRUE(contains(t, "neon"));
+#endif
+  if (std::getenv("P3D_SIMD_TARGET") == nullptr) EXPECT_EQ(simd_target(), t.front());
+}
+
+TEST_F(SparseSimd, SetTargetSwitchesTheDispatch) {
+  for (const std::string& name : simd_targets()) {
+    set_simd_target(name);
+    EXPECT_EQ(simd_target(), name);
   }
+  std::string upper = simd_targets().front();
+  std::transform(upper.begin(), upper.end(), upper.begin(), [](unsigned char c) { return std::toupper(c); });
+  set_simd_target(upper);
+  EXPECT_EQ(simd_target(), simd_targets().front());
+  set_simd_target(simd_targets().back());
+  set_simd_target("");
+  EXPECT_EQ(simd_target(), simd_targets().front());
+}
+
+TEST_F(SparseSimd, UnknownTargetIsAnErrorAndChangesNothing) {
+  const std::string fallback = simd_targets().back();
+  set_simd_target(fallback);
   try {
-    conv3d(x, at::randn({27, 2, 2}), {}, ConvOptions(3).backend(ConvBackend::kAvx512));
-    FAIL() << "no error without AVX-512";
+    set_simd_target("avx9");
+    ADD_FAILURE() << "accepted";
   } catch (const c10::Error& e) {
-    EXPECT_NE(std::string(e.what()).find("no AVX-512"), std::string::npos) << e.what();
+    const std::string what = e.what_without_backtrace();
+    EXPECT_NE(what.find("set_simd_target 'avx9' is not a SIMD target"), std::string::npos) << what;
+    EXPECT_NE(what.find(fallback), std::string::npos) << what;
   }
+  EXPECT_EQ(simd_target(), fallback);
 }
 
 // Kernel maps against direct hash lookups, on unsorted sets with several batch items and

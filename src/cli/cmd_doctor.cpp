@@ -4,13 +4,15 @@
 
 #include "cli/commands.h"
 #include "core/blas_check.h"
+#include "core/error.h"
+#include "sparse/ops.h"
 
 namespace p3d::cli {
 
 namespace {
 
 Command add_doctor(CLI::App& app) {
-  auto* cmd = app.add_subcommand("doctor", "Check the installation: BLAS behind LibTorch and its GEMM throughput");
+  auto* cmd = app.add_subcommand("doctor", "Check the installation: BLAS behind LibTorch and its GEMM throughput, the sparse convolution's SIMD target");
   return {cmd, []() {
     const bool ok = blas_is_optimized();
     std::cout << "panoptic3d " << P3D_VERSION << "\n";
@@ -18,6 +20,15 @@ Command add_doctor(CLI::App& app) {
     char line[64];
     std::snprintf(line, sizeof(line), "gemm 1024x1024 float32: %.1f GFLOP/s\n", measure_gemm_gflops(1024));
     std::cout << line;
+    std::string simd;
+    try {
+      simd = sparse::simd_target();
+    } catch (const c10::Error& e) {
+      throw InputError(e.what_without_backtrace());  // a bad P3D_SIMD_TARGET
+    }
+    std::string all;
+    for (const std::string& t : sparse::simd_targets()) all += (all.empty() ? "" : ", ") + t;
+    std::cout << "sparse conv SIMD target: " << simd << " (this CPU and build: " << all << ")\n";
     if (!ok) warn_if_reference_blas();
     return ok ? 0 : 1;
   }};

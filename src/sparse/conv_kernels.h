@@ -1,29 +1,26 @@
 // SPDX-License-Identifier: MIT
-// Register-tiled feature kernels of the sparse convolution (AVX-512), on raw row-major arrays.
+// Register-tiled feature kernels of the sparse convolution, on raw row-major arrays.
 //
 // Each kernel keeps a tile of output rows (or of weight-gradient rows) in vector registers and
 // reads its input rows straight from the feature matrix through the kernel map: the gather, the
 // GEMM and the scatter are one pass, no gathered matrix is written and no atomics are needed.
 // They run single-threaded on the range they are given; ops.cpp splits the work over threads.
-// Compiled with AVX-512 only on x86-64 with GCC or Clang (elsewhere each one raises an error),
-// and called only where avx512_conv_available() (sparse/ops.h) says the CPU has AVX-512F.
 //
-// Weight layout: [K, rows, ldw] with ldw = cols rounded up to whole 64-byte vectors (16 floats,
-// 8 doubles) and zeros in the padding columns, so that weight rows load as whole vectors.
-// Feature and gradient rows are unpadded.
+// One source (conv_kernels.cpp) written on Google Highway and compiled for several instruction
+// sets ("targets": AVX-512, AVX2, SSE4 on x86-64; NEON on ARM; a scalar fallback everywhere);
+// each call runs the best target this CPU supports, or the one restrict_kernel_target() allows.
+// The tile shapes follow the target's register file (32 vector registers on AVX-512 and NEON,
+// 16 on AVX2 and SSE4), the arithmetic and the summation order do not depend on the thread.
 //
-// The AVX-512 translation unit includes no C++ library header: an inline function compiled there
-// could be picked by the linker for code that also runs on CPUs without AVX-512.
+// Weight layout: [K, rows, ldw] with ldw = cols rounded up to whole 64-byte blocks (16 floats,
+// 8 doubles: a whole number of vectors on every target) and zeros in the padding columns, so
+// that weight rows load as whole vectors. Feature and gradient rows are unpadded.
 #pragma once
 
 #include <cstdint>
+#include <vector>
 
 namespace p3d::sparse::detail {
-
-/// True when the kernels below were compiled with AVX-512 (not that the CPU can run them).
-bool avx512_kernels_compiled();
-/// Raises the error of a build without them (defined in ops.cpp).
-[[noreturn]] void avx512_kernels_missing();
 
 /// Output-stationary implicit GEMM over destination rows [j0, j1):
 ///   out[j, :c_out] = sum_k src[table[k][j], :c_in] · w[k]     (table entry -1: no neighbour)
@@ -56,5 +53,23 @@ void blocked_weight_grad(const float* x, int64_t c_in, const int32_t* const* tab
 void blocked_weight_grad(const double* x, int64_t c_in, const int32_t* const* table,
                          int64_t K, const double* g, int64_t c_out, int64_t j0, int64_t j1,
                          int64_t ldw, double* dw);
+
+/// One instruction set the kernels are compiled for: its Highway target bit and our name
+/// ("avx512", "avx2", "sse4", "neon", "scalar", ...).
+struct KernelTarget {
+  int64_t bit = 0;
+  const char* name = "";
+};
+
+/// The targets compiled into the kernels that this CPU can run, best first; the last one is the
+/// scalar fallback, which every CPU runs. Independent of restrict_kernel_target().
+std::vector<KernelTarget> kernel_targets();
+
+/// Makes every later kernel call run `bit` (one of kernel_targets()), or the best target again
+/// with 0. Changes process-wide state: not while kernels run on other threads.
+void restrict_kernel_target(int64_t bit);
+
+/// The target the kernels run now, as reported by a function called through the same dispatch.
+KernelTarget dispatched_kernel_target();
 
 }  // namespace p3d::sparse::detail

@@ -6,6 +6,8 @@
 #include <torch/csrc/autograd/custom_function.h>
 
 #include <algorithm>
+#include <cctype>
+#include <cstdlib>
 #include <cstring>
 
 #include "core/large_tensor.h"
@@ -156,15 +158,15 @@ int64_t block_rows(int64_t width) { return std::max<int64_t>(128, (int64_t{1} <<
 
 // kAuto: fused only where most neighbours exist (fill = pairs / (K * rows)); below that the zero
 // rows cost more than the scatter. Measured on random sets of ~150k voxels, C = 16 and 32: with
-// BLAS the per-offset GEMMs win below ~0.55; the AVX-512 blocked per-offset kernel (no scatter
-// pass, output block in cache) wins up to ~0.85 and ties there.
+// BLAS the per-offset GEMMs win below ~0.55; the SIMD blocked per-offset kernel (no scatter
+// pass, output block in cache) wins up to ~0.85 and ties there (AVX-512).
 constexpr double kFusedMinFillBlas = 0.55;
-constexpr double kFusedMinFillAvx512 = 0.85;
+constexpr double kFusedMinFillSimd = 0.85;
 
-bool use_fused(ConvAlgorithm a, int64_t pairs, int64_t K, int64_t rows, bool avx512) {
+bool use_fused(ConvAlgorithm a, int64_t pairs, int64_t K, int64_t rows, bool simd) {
   if (a == ConvAlgorithm::kFused) return true;
   if (a == ConvAlgorithm::kPerOffset) return false;
-  const double min_fill = avx512 ? kFusedMinFillAvx512 : kFusedMinFillBlas;
+  const double min_fill = simd ? kFusedMinFillSimd : kFusedMinFillBlas;
   return rows > 0 && static_cast<double>(pairs) >= min_fill * static_cast<double>(K * rows);
 }
 
@@ -261,14 +263,58 @@ at::Tensor weight_grad(const at::Tensor& x, const at::Tensor& g, const MapView& 
 }
 
 // ---------------------------------------------------------------------------------------------
-// The register-tiled (AVX-512) backend: the threading and buffers around sparse/conv_kernels.h.
+// The register-tiled (SIMD) backend: the threading and buffers around sparse/conv_kernels.h.
 
-bool use_avx512(ConvBackend backend) {
+// The target named by set_simd_target() or P3D_SIMD_TARGET ("" while none is).
+std::string& requested_target() {
+  static std::string name;
+  return name;
+}
+
+std::string lower(std::string s) {
+  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return std::tolower(c); });
+  return s;
+}
+
+// `source` names the setting in the error message.
+void apply_target(const std::string& name, const char* source) {
+  const std::string want = lower(name);
+  if (want.empty()) {
+    detail::restrict_kernel_target(0);
+    requested_target().clear();
+    return;
+  }
+  std::string known;
+  for (const detail::KernelTarget& t : detail::kernel_targets()) {
+    if (want == t.name) {
+      detail::restrict_kernel_target(t.bit);
+      requested_target() = want;
+      return;
+    }
+    known += std::string(known.empty() ? "" : ", ") + t.name;
+  }
+  TORCH_CHECK(false, "sparse: ", source, " '", name,
+              "' is not a SIMD target this build and CPU run (", known, ")");
+}
+
+// P3D_SIMD_TARGET, applied once before the first use of the SIMD targets; an error there is
+// raised again at every use until the variable is fixed (the static stays unset).
+void apply_environment() {
+  static const bool applied = [] {
+    const char* env = std::getenv("P3D_SIMD_TARGET");
+    if (env != nullptr && *env != '\0') apply_target(env, "P3D_SIMD_TARGET");
+    return true;
+  }();
+  (void)applied;
+}
+
+bool use_simd(ConvBackend backend) {
   if (backend == ConvBackend::kBlas) return false;
-  const bool available = avx512_conv_available();
-  TORCH_CHECK(available || backend == ConvBackend::kAuto,
-              "sparse: ConvBackend::kAvx512 requested, but this build or CPU has no AVX-512");
-  return available;
+  apply_environment();
+  if (backend == ConvBackend::kSimd) return true;
+  // kAuto: the scalar fallback is slower than BLAS; it runs only when asked for.
+  static const bool vector_target = detail::kernel_targets().size() > 1;
+  return vector_target || !requested_target().empty();
 }
 
 // [K, rows, cols] -> [K, rows, ldw] contiguous, zero padding columns (conv_kernels.h layout).
@@ -335,10 +381,10 @@ class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> 
     at::Tensor x = features.contiguous();
     at::Tensor w = weight.contiguous();
     const int64_t c_out = w.size(2);
-    const bool avx512 = use_avx512(backend);
-    const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_out, avx512);
+    const bool simd = use_simd(backend);
+    const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_out, simd);
     at::Tensor out =
-        avx512
+        simd
             ? tiled_apply(x, padded_weight(w), c_out, v, /*forward=*/true, fused)
             : apply_map(x, w.view({v.K * w.size(1), c_out}), c_out, v, /*forward=*/true, fused);
     save_view(ctx, v);
@@ -351,7 +397,7 @@ class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> 
   static tensor_list backward(AutogradContext* ctx, tensor_list grads) {
     const MapView v = load_view(ctx);
     const auto algorithm = static_cast<ConvAlgorithm>(ctx->saved_data["algorithm"].toInt());
-    const bool avx512 = use_avx512(static_cast<ConvBackend>(ctx->saved_data["backend"].toInt()));
+    const bool simd = use_simd(static_cast<ConvBackend>(ctx->saved_data["backend"].toInt()));
     const auto saved = ctx->get_saved_variables();
     const at::Tensor& x = saved[0];
     const at::Tensor& w = saved[1];
@@ -361,12 +407,12 @@ class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> 
     if (ctx->needs_input_grad(0)) {
       // Transposed weights [K, c_out, c_in], applied through the reverse table.
       at::Tensor wt = w.transpose(1, 2).contiguous();
-      const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_in, avx512);
-      dx = avx512 ? tiled_apply(g, padded_weight(wt), c_in, v, /*forward=*/false, fused)
+      const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_in, simd);
+      dx = simd ? tiled_apply(g, padded_weight(wt), c_in, v, /*forward=*/false, fused)
                   : apply_map(g, wt.view({v.K * c_out, c_in}), c_in, v, /*forward=*/false, fused);
     }
     if (ctx->needs_input_grad(1))
-      dw = avx512 ? tiled_weight_grad(x, g, v)
+      dw = simd ? tiled_weight_grad(x, g, v)
                   : weight_grad(x, g, v, use_fused(algorithm, v.pairs(), v.K, v.n_out, false));
     return {dx, dw, at::Tensor(), at::Tensor(), at::Tensor()};
   }
@@ -401,20 +447,22 @@ SparseTensor finish_conv(const SparseTensor& x, const at::Tensor& weight, const 
 
 }  // namespace
 
-bool avx512_conv_available() {
-#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
-  static const bool available = detail::avx512_kernels_compiled() && __builtin_cpu_supports("avx512f");
-  return available;
-#else
-  return false;
-#endif
+std::vector<std::string> simd_targets() {
+  std::vector<std::string> out;
+  for (const detail::KernelTarget& t : detail::kernel_targets()) out.emplace_back(t.name);
+  return out;
 }
 
-namespace detail {
-void avx512_kernels_missing() {
-  TORCH_CHECK(false, "sparse: the AVX-512 kernels are not compiled into this build");
+std::string simd_target() {
+  apply_environment();
+  return detail::dispatched_kernel_target().name;
 }
-}  // namespace detail
+
+void set_simd_target(const std::string& name) {
+  // The environment first, so that it cannot override this call later.
+  apply_environment();
+  apply_target(name, "set_simd_target");
+}
 
 at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
                          const KernelMapPtr& map, ConvAlgorithm algorithm, ConvBackend backend) {

@@ -31,6 +31,9 @@
 #include <ATen/ATen.h>
 #include <torch/arg.h>
 
+#include <string>
+#include <vector>
+
 #include "sparse/sparse_tensor.h"
 
 namespace p3d::sparse {
@@ -40,19 +43,34 @@ namespace p3d::sparse {
 /// weights [K*C_in, C_out], missing neighbours counting as zero rows (no scatter, no atomics,
 /// but arithmetic on the missing ones). kPerOffset: per kernel offset, gather the n_k active
 /// pairs, multiply, scatter-add (only active pairs; the pairs of one offset never collide).
-/// kAuto picks per product by the kernel map's fill ratio (and the backend). With kAvx512 the
+/// kAuto picks per product by the kernel map's fill ratio (and the backend). With kSimd the
 /// weight gradient always runs over the active pairs only.
 enum class ConvAlgorithm { kAuto, kFused, kPerOffset };
 
-/// Who does the arithmetic. kBlas: gathered row blocks multiplied by at::mm (OpenBLAS).
-/// kAvx512: register-tiled kernels that read the input rows through the kernel map with no
-/// gathered copy (sparse/conv_kernels.h); an error on CPUs without AVX-512. kAuto: kAvx512 where
-/// the CPU has it, else kBlas. Both give the same values up to summation order. (A device
-/// backend would be picked the same way, from the tensors' device, behind the same API.)
-enum class ConvBackend { kAuto, kBlas, kAvx512 };
+/// Who does the arithmetic. kBlas: gathered row blocks multiplied by at::mm (OpenBLAS); the
+/// reference. kSimd: register-tiled kernels that read the input rows through the kernel map with
+/// no gathered copy (sparse/conv_kernels.h), compiled for several instruction sets and run on
+/// the best one this CPU has (simd_target()). kAuto: kSimd unless only the scalar fallback is
+/// left (a CPU without any of the vector targets), then kBlas. Both give the same values up to
+/// summation order. (A device backend would be picked the same way, from the tensors' device,
+/// behind the same API.)
+enum class ConvBackend { kAuto, kBlas, kSimd };
 
-/// True when ConvBackend::kAvx512 can run in this process.
-bool avx512_conv_available();
+/// Instruction sets ("targets") of ConvBackend::kSimd that this build and CPU run, best first,
+/// e.g. {"avx512", "avx2", "sse4", "scalar"} on an x86-64 CPU with AVX-512, {"neon", "scalar"}
+/// on ARM. The last one is the scalar fallback, which always runs.
+std::vector<std::string> simd_targets();
+
+/// The target ConvBackend::kSimd runs now: the best one, or the one set by set_simd_target() or
+/// (before any set_simd_target() call) by the environment variable P3D_SIMD_TARGET, read on
+/// first use. An unknown or unsupported name in P3D_SIMD_TARGET is an error at that first use.
+std::string simd_target();
+
+/// Runs ConvBackend::kSimd on `name` (one of simd_targets(), case-insensitive) from now on, in
+/// the whole process; "" goes back to the best target. Meant for tests and benchmarks (e.g. the
+/// AVX2 code on an AVX-512 machine); not while convolutions run on other threads.
+///   set_simd_target("avx2");  // ... measure ...;  set_simd_target("");
+void set_simd_target(const std::string& name);
 
 struct ConvOptions {
   /* implicit */ ConvOptions(int64_t kernel_size = 3) : kernel_size_(kernel_size) {}
