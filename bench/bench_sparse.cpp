@@ -276,7 +276,7 @@ void Setup(const benchmark::State&) {
 
 BENCHMARK(BM_DenseConv3d256)->Arg(16)->Arg(32)->Iterations(1)->Unit(benchmark::kMillisecond)->Setup(Setup);
 BENCHMARK(BM_SparseConv3x3)
-    ->ArgsProduct({{16, 32}, {0, 1}, {0}, {0}})
+    ->ArgsProduct({{16, 32}, {0, 1}, {0}, {0, 1}})
     ->ArgsProduct({{32}, {0, 1}, {1, 2}, {1, 2}})
     ->UseManualTime()
     ->MinTime(2.0)

@@ -409,11 +409,11 @@ class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> 
       at::Tensor wt = w.transpose(1, 2).contiguous();
       const bool fused = use_fused(algorithm, v.pairs(), v.K, v.n_in, simd);
       dx = simd ? tiled_apply(g, padded_weight(wt), c_in, v, /*forward=*/false, fused)
-                  : apply_map(g, wt.view({v.K * c_out, c_in}), c_in, v, /*forward=*/false, fused);
+                : apply_map(g, wt.view({v.K * c_out, c_in}), c_in, v, /*forward=*/false, fused);
     }
     if (ctx->needs_input_grad(1))
       dw = simd ? tiled_weight_grad(x, g, v)
-                  : weight_grad(x, g, v, use_fused(algorithm, v.pairs(), v.K, v.n_out, false));
+                : weight_grad(x, g, v, use_fused(algorithm, v.pairs(), v.K, v.n_out, false));
     return {dx, dw, at::Tensor(), at::Tensor(), at::Tensor()};
   }
 };

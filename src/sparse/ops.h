@@ -50,10 +50,10 @@ enum class ConvAlgorithm { kAuto, kFused, kPerOffset };
 /// Who does the arithmetic. kBlas: gathered row blocks multiplied by at::mm (OpenBLAS); the
 /// reference. kSimd: register-tiled kernels that read the input rows through the kernel map with
 /// no gathered copy (sparse/conv_kernels.h), compiled for several instruction sets and run on
-/// the best one this CPU has (simd_target()). kAuto: kSimd unless only the scalar fallback is
-/// left (a CPU without any of the vector targets), then kBlas. Both give the same values up to
-/// summation order. (A device backend would be picked the same way, from the tensors' device,
-/// behind the same API.)
+/// the best one this CPU has (simd_target()). kAuto: kSimd, except on a CPU with none of the
+/// vector targets, where it takes kBlas unless a target was set by name. Both give the same
+/// values up to summation order. (A device backend would be picked the same way, from the
+/// tensors' device, behind the same API.)
 enum class ConvBackend { kAuto, kBlas, kSimd };
 
 /// Instruction sets ("targets") of ConvBackend::kSimd that this build and CPU run, best first,
