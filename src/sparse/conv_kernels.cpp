@@ -9,7 +9,8 @@
 // broadcast NV FMAs.
 
 // Tiles are arrays of vectors, which the scalable vectors of SVE and RVV cannot be (sizeless
-// types): CPUs with SVE run the NEON code. SSSE3 machines run the scalar code (SSE4 is there).
+// types): CPUs with SVE run the NEON code. SSSE3 is left out for build and test time: x86-64
+// CPUs without SSE4 (before 2008) run the scalar code.
 #ifndef HWY_DISABLED_TARGETS
 #define HWY_DISABLED_TARGETS \
   (HWY_SSSE3 | HWY_SVE | HWY_SVE2 | HWY_SVE_256 | HWY_SVE2_128 | HWY_RVV)
@@ -34,8 +35,9 @@
 #endif
 
 // Everything between HWY_BEFORE_NAMESPACE and HWY_AFTER_NAMESPACE is compiled for the current
-// target only; no library function is called from there, so no inline function compiled with
-// the target's instructions can be picked by the linker for code that runs on every CPU.
+// target only. It calls Highway's per-target functions and always-inlined helpers, no C++
+// library function: an inline function compiled there with the target's instructions could be
+// picked by the linker for code that runs on every CPU.
 HWY_BEFORE_NAMESPACE();
 namespace p3d::sparse::detail {
 namespace HWY_NAMESPACE {
