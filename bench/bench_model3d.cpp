@@ -79,11 +79,8 @@ struct Setup {
     lifted = lift();
   }
   lifting::LiftedVolume lift() const {
-    const auto h = prediction.depth.size(0), w = prediction.depth.size(1);
-    const torch::Tensor maps = lifting::instance_maps(prediction.masks, channels, options.max_instances, h, w);
-    const auto grid = reconstruct::model_grid(config, sample.depth_intrinsics);
-    return lifting::lift(grid, prediction.depth, prediction.theta, maps, static_cast<int64_t>(options.truncation), 0,
-                         frustum);
+    return reconstruct::lift_prediction(prediction, channels, options,
+                                        reconstruct::model_grid(config, sample.depth_intrinsics), frustum, 0);
   }
 };
 
@@ -172,9 +169,7 @@ void bench_inference(benchmark::State& state, const char* config) {
   auto run = [&] {
     const auto p = s.model2d->predict(s.sample.color.unsqueeze(0)).at(0);
     const auto ch = lifting::inference_channels(p.detections.scores, s.options.lift_score_threshold, s.options.max_instances);
-    const auto h = p.depth.size(0), w = p.depth.size(1);
-    const auto lifted = lifting::lift(grid, p.depth, p.theta, lifting::instance_maps(p.masks, ch, s.options.max_instances, h, w),
-                                      static_cast<int64_t>(s.options.truncation), 0, s.frustum);
+    const auto lifted = reconstruct::lift_prediction(p, ch, s.options, grid, s.frustum, 0);
     const auto out = m(lifting::to_sparse({lifted}), s.pyramid, 0, s.keep);
     const auto pan = reconstruct::panoptic_from_output(out, s.options, s.frustum, ch);
     const auto& v = pan.volume;
@@ -209,9 +204,7 @@ void BM_TrainIterationCpu(benchmark::State& state) {
       p = s.model2d->predict(s.sample.color.unsqueeze(0)).at(0);
     }
     const auto ch = lifting::training_channels(p.masks, s.sample.instance_masks2d, ids, s.options.instance_match_iou);
-    const auto h = p.depth.size(0), w = p.depth.size(1);
-    const auto lifted = lifting::lift(grid, p.depth, p.theta, lifting::instance_maps(p.masks, ch, s.options.max_instances, h, w),
-                                      static_cast<int64_t>(s.options.truncation), 0, s.frustum);
+    const auto lifted = reconstruct::lift_prediction(p, ch, s.options, grid, s.frustum, 0);
     adam.zero_grad();
     last = m(lifting::to_sparse({lifted}), s.pyramid, 0, s.keep);
     const torch::Tensor total = m->losses(last, {s.targets}).at("total");

@@ -34,6 +34,16 @@ torch::Tensor flat_indices(const sparse::SparseTensor& x, const c10::IntArrayRef
 }
 }  // namespace
 
+lifting::LiftedVolume lift_prediction(const model2d::Prediction2d& p, const std::vector<int64_t>& channels,
+                                      const model3d::Model3dOptions& o, const geometry::FrustumGrid& grid,
+                                      const torch::Tensor& frustum, uint64_t seed) {
+  const int64_t h = p.depth.size(0), w = p.depth.size(1);
+  const torch::Tensor maps =
+      o.use_instances ? lifting::instance_maps(p.masks, channels, o.max_instances, h, w) : torch::Tensor();
+  return lifting::lift(grid, p.depth, o.use_features ? p.theta : torch::Tensor(), maps,
+                       static_cast<int64_t>(o.truncation), seed, frustum);
+}
+
 PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const model3d::Model3dOptions& options,
                                         const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels) {
   TORCH_CHECK(frustum.dim() == 3 && frustum.scalar_type() == torch::kBool, "reconstruct: frustum must be [X, Y, Z] bool");
@@ -107,11 +117,7 @@ Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::In
   const geometry::FrustumGrid grid = model_grid(config_, k);
   const torch::Tensor& frustum = frustum_mask(k);
   r.channels = lifting::inference_channels(p2.detections.scores, o.lift_score_threshold, o.max_instances);
-  const torch::Tensor maps = o.use_instances ? lifting::instance_maps(p2.masks, r.channels, o.max_instances, h, w)
-                                             : torch::Tensor();
-  const lifting::LiftedVolume lifted =
-      lifting::lift(grid, p2.depth, o.use_features ? p2.theta : torch::Tensor(), maps, static_cast<int64_t>(o.truncation),
-                    seed, frustum);
+  const lifting::LiftedVolume lifted = lift_prediction(p2, r.channels, o, grid, frustum, seed);
   r.lifted_voxels = lifted.coords.size(0);
   r.seconds.insert(lap("lifting"));
 

@@ -14,6 +14,7 @@
 #include "geometry/camera.h"
 #include "geometry/frustum_grid.h"
 #include "io/mesh.h"
+#include "lifting/lifting.h"
 #include "model2d/model2d.h"
 #include "model3d/model3d.h"
 
@@ -23,6 +24,13 @@ namespace p3d::reconstruct {
 /// given at the lifting resolution, and the model grid (data grid / model3d.grid_factor).
 geometry::FrustumGrid data_grid(const Config& config, const geometry::Intrinsics& depth_intrinsics);
 geometry::FrustumGrid model_grid(const Config& config, const geometry::Intrinsics& depth_intrinsics);
+
+/// Lifts one image's 2D prediction as the 3D stage of `options` expects it: the instance maps of
+/// the detections' `channels` (lifting::instance_maps, when use_instances), θ (when use_features),
+/// a band of ±truncation voxels, duplicates chosen by `seed`, voxels outside `frustum` dropped.
+lifting::LiftedVolume lift_prediction(const model2d::Prediction2d& prediction, const std::vector<int64_t>& channels,
+                                      const model3d::Model3dOptions& options, const geometry::FrustumGrid& grid,
+                                      const torch::Tensor& frustum, uint64_t seed);
 
 /// The fused prediction at the model grid, all [X, Y, Z].
 struct PanopticPrediction {

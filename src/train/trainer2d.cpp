@@ -13,6 +13,7 @@
 #include "core/error.h"
 #include "core/log.h"
 #include "eval/metrics_2d.h"
+#include "train/checkpoint.h"
 #include "train/loop.h"
 
 namespace p3d::train {
@@ -97,10 +98,7 @@ void save_checkpoint(model2d::Model2d& model, torch::optim::Adam& optimizer, con
   torch::serialize::OutputArchive archive;
   model2d::write_model_state(model, archive);
   archive.write("config_json", c10::IValue(config.dump()));
-  torch::serialize::OutputArchive opt;
-  optimizer.save(opt);
-  archive.write("optimizer", opt);
-  archive.write("iteration", torch::tensor(iteration, torch::kLong));
+  write_training_state(archive, optimizer, iteration);
   write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
 }
 
@@ -138,12 +136,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
                        (fs::path(out_dir) / "config.json").string());
     }
     model2d::read_model_state(model, archive, ckpt);
-    torch::serialize::InputArchive opt;
-    torch::Tensor it;
-    P3D_CHECK_INPUT(archive.try_read("optimizer", opt) && archive.try_read("iteration", it) && it.numel() == 1, ckpt,
-                    ": no optimizer state or iteration (a model file, not a training checkpoint)");
-    optimizer.load(opt);
-    start = it.item<int64_t>();
+    start = read_training_state(archive, optimizer, ckpt);
     truncate_csv(csv, start);
     log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
   } else {
@@ -174,7 +167,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   auto step = [&](model2d::Batch2d& batch, int64_t it) {
     torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
     const double lr = to.lr_at(it);
-    for (auto& g : optimizer.param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
+    set_learning_rate(optimizer, lr);
     optimizer.zero_grad();
     auto losses = model->losses(batch);
     const torch::Tensor total = losses["total"];

@@ -20,6 +20,7 @@
 #include "model3d/targets.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
+#include "train/checkpoint.h"
 #include "train/loop.h"
 
 namespace p3d::train {
@@ -63,13 +64,9 @@ Batch3d make_batch_3d(model2d::Model2d& model2d, const model3d::Model3dOptions& 
     std::vector<int32_t> lifted_ids;
     for (int64_t c : channels)
       if (c > 0) lifted_ids.push_back(static_cast<int32_t>(c));
-    const int64_t h = p.depth.size(0), w = p.depth.size(1);
     const torch::Tensor frustum = model3d::model_frustum_mask(s->frustum_mask, o);
-    const torch::Tensor maps =
-        o.use_instances ? lifting::instance_maps(p.masks, channels, o.max_instances, h, w) : torch::Tensor();
     const auto grid = reconstruct::model_grid(config, s->depth_intrinsics);
-    lifting::LiftedVolume v = lifting::lift(grid, p.depth, o.use_features ? p.theta : torch::Tensor(), maps,
-                                            static_cast<int64_t>(o.truncation), rng(), frustum);
+    lifting::LiftedVolume v = reconstruct::lift_prediction(p, channels, o, grid, frustum, rng());
     if (v.coords.size(0) == 0) continue;  // no depth inside the frustum: nothing to learn from
     lifted.push_back(std::move(v));
     pyramids.push_back(model3d::frustum_pyramid(frustum, o));
@@ -135,10 +132,7 @@ void save_checkpoint(const reconstruct::PanopticModel& model, torch::optim::Adam
                      const std::string& path) {
   torch::serialize::OutputArchive archive;
   reconstruct::write_panoptic_model(model, archive);
-  torch::serialize::OutputArchive opt;
-  optimizer.save(opt);
-  archive.write("optimizer", opt);
-  archive.write("iteration", torch::tensor(iteration, torch::kLong));
+  write_training_state(archive, optimizer, iteration);
   write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
 }
 
@@ -155,7 +149,6 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   // The 2D stage comes from its file with the config it was trained with; the run's config takes
   // that model2d section, so the checkpoint describes both stages exactly.
   reconstruct::PanopticModel model;
-  torch::optim::Adam* optimizer_ptr = nullptr;
   int64_t start = 0;
   std::optional<torch::serialize::InputArchive> resumed;
   if (resume) {
@@ -180,15 +173,9 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   const Config config = Config::from_json(model.config, run_config.source());
   const model3d::Model3dOptions& o = model.model3d->options;
   torch::optim::Adam optimizer(model.model3d->parameters(), torch::optim::AdamOptions(to.learning_rate));
-  optimizer_ptr = &optimizer;
   const std::vector<std::string> keys = loss_keys_3d(o, config);
   if (resumed) {
-    torch::serialize::InputArchive opt;
-    torch::Tensor it;
-    P3D_CHECK_INPUT(resumed->try_read("optimizer", opt) && resumed->try_read("iteration", it) && it.numel() == 1, ckpt,
-                    ": no optimizer state or iteration (a model file, not a training checkpoint)");
-    optimizer.load(opt);
-    start = it.item<int64_t>();
+    start = read_training_state(*resumed, optimizer, ckpt);
     truncate_csv(csv, start);
     log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
   } else {
@@ -220,20 +207,20 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   auto step = [&](Batch3d& batch, int64_t it) {
     torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
     const double lr = to.lr_at(it);
-    for (auto& g : optimizer_ptr->param_groups()) static_cast<torch::optim::AdamOptions&>(g.options()).lr(lr);
-    optimizer_ptr->zero_grad();
+    set_learning_rate(optimizer, lr);
+    optimizer.zero_grad();
     const model3d::Output3d out = model.model3d->forward(batch.input, batch.frustum, to.active_levels(it));
     auto losses = model.model3d->losses(out, batch.targets);
     const torch::Tensor total = losses.at("total");
     P3D_CHECK_INPUT(std::isfinite(total.item<double>()), "train-3d: loss is not finite at iteration ", it, " (",
                     batch.names.empty() ? "" : batch.names[0], ")");
     if (total.requires_grad()) total.backward();
-    optimizer_ptr->step();
+    optimizer.step();
     std::map<std::string, double> values{{"lr", lr}};
     for (const auto& [k, v] : losses) values[k] = v.item<double>();
     return values;
   };
-  auto checkpoint = [&](int64_t done) { save_checkpoint(model, *optimizer_ptr, done, ckpt); };
+  auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, done, ckpt); };
   auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
     if (!val_set || val_set->size() == 0 || to.validation_images == 0) return std::nullopt;
     nlohmann::json m = evaluate_model_3d(model.model2d, model.model3d, config, *val_set, to.validation_images);
