@@ -131,6 +131,12 @@ void configure_tensor_runtime(int threads) {
   std::call_once(once, [] {
     // Trimming would hand freed heap back to the kernel, to be faulted in again.
     mallopt(M_TRIM_THRESHOLD, -1);  // as a size_t: never trim
+    // Setting M_TRIM_THRESHOLD freezes glibc's mmap threshold at its 128 KiB default (its dynamic
+    // raise is switched off), so every larger std::vector of the sparse engine (hash tables,
+    // kernel maps, coordinate lists) was mapped fresh and page-faulted on each use: a cpu 3D
+    // forward spent ~1/3 of its time in the kernel (898 ms -> 611 ms per forward with 32 MiB,
+    // glibc's largest allowed value). Blocks up to it now come from the never-trimmed heap.
+    mallopt(M_MMAP_THRESHOLD, 32 << 20);
     c10::SetCPUAllocator(&CachingCpuAllocator::instance(), /*priority=*/1);
   });
   if (threads <= 0) {

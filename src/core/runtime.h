@@ -12,7 +12,7 @@ namespace p3d {
 /// - LibTorch's CPU allocator becomes a caching one: freed buffers of >= 64 KiB are kept (at
 ///   most 2 GiB) and handed to the next request they fit (best fit, at most 1.5x the request),
 ///   so that steady-state inference and training make (almost) no page faults. malloc is told
-///   never to trim its heap, for the same reason.
+///   never to trim its heap and to serve blocks up to 32 MiB from it, for the same reason.
 /// - LibTorch intra-op threads: `threads` > 0 sets them; otherwise P3D_THREADS (a number) when
 ///   set, else OMP_NUM_THREADS when set (LibTorch reads it), else all CPUs this process may run
 ///   on when OMP_WAIT_POLICY=PASSIVE is in the environment, and 1 thread without it: OpenMP's

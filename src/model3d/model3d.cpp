@@ -32,6 +32,9 @@ Model3dOptions Model3dOptions::from_config(const Config& c) {
   o.use_instances = c.get_bool(p + "use_instances");
   o.hierarchy = c.get_bool(p + "hierarchy");
   o.finest_occupancy_block = c.get_bool(p + "finest_occupancy_block");
+  o.growth_kernel = c.get_int(p + "growth_kernel");
+  P3D_CHECK_INPUT(o.growth_kernel == 2 || o.growth_kernel == 4, c.source(), ": model3d.growth_kernel must be 2 or 4, got ",
+                  o.growth_kernel);
   o.input_encoder = c.get_int(p + "widths.input_encoder");
   o.encoder = c.get_int_list(p + "widths.encoder", L - 1);
   o.dense = c.get_int_list(p + "widths.dense");
@@ -239,7 +242,7 @@ void Model3dImpl::reset() {
     } else {
       const int64_t w = o.decoder[l - 1];
       m.grow = register_module(n + "grow", sparse::SparseGenerativeConvTranspose3d(
-                                               sparse::SparseGenerativeConvTranspose3dOptions(carry, w, 4).stride(2).bias(false)));
+                                               sparse::SparseGenerativeConvTranspose3dOptions(carry, w, o.growth_kernel).stride(2).bias(false)));
       m.grow_norm = register_module(n + "grow_norm", norm(w));
       if (!finest) {
         m.block = register_module(n + "block", SparseBasicBlock(w, w));

@@ -16,7 +16,7 @@
 //   every finer level: voxels of the previous level with sigmoid(occupancy) > prune_threshold,
 //     their features concatenated with their semantic and instance logits (and, after the
 //     coarsest level, joined with the encoder skip of that stride), grown by a generative
-//     transposed convolution (kernel 4, stride 2: every voxel the kernel reaches), voxels outside
+//     transposed convolution (growth_kernel 4 or 2, stride 2: every voxel the kernel reaches), voxels outside
 //     the grid or the frustum removed (the paper forces their logits to free space);
 //     middle levels: BasicBlock, occupancy (1x1 conv), prune, join the encoder skip, semantic and
 //     instance heads (BasicBlock + 3^3 conv); finest level: occupancy head (BasicBlock + 3^3
@@ -71,6 +71,10 @@ struct Model3dOptions {
   /// The finest level's occupancy head: a BasicBlock + 3^3 conv (the reference), or a 1x1 conv
   /// as at the coarser levels (it runs on every generated voxel, ~6x the kept ones).
   bool finest_occupancy_block = true;
+  /// Kernel of the generative transposed convolutions between levels (stride 2): 4 (the
+  /// reference) lets a voxel grow children one fine voxel beyond its own 2x2x2 block; 2 grows
+  /// exactly its block (8 children), ~1/3 of the voxels the next level must run on.
+  int64_t growth_kernel = 4;
   int64_t input_encoder = 16;
   std::vector<int64_t> encoder{16, 32};        ///< strides 2 .. 2^(L-1)
   std::vector<int64_t> dense{64, 128, 128, 128};  ///< U-Net widths at the coarsest stride and below
