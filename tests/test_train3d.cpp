@@ -12,6 +12,7 @@
 #include "reconstruct/model_file.h"
 #include "test_util.h"
 #include "train/trainer3d.h"
+#include "test_models.h"
 
 using namespace p3d;
 namespace fs = std::filesystem;
@@ -19,23 +20,8 @@ namespace fs = std::filesystem;
 namespace {
 
 const std::string kRoot = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
-const std::string kModel2d = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt";
-
-nlohmann::json tiny_config() {
-  nlohmann::json j = Config::load("cpu").json();
-  auto& m = j["model3d"];
-  m["grid_factor"] = 4;
-  m["widths"] = {{"input_encoder", 4}, {"encoder", {6, 8}}, {"dense", {8, 8}}, {"decoder", {8, 6}}};
-  auto& t = j["train3d"];
-  t["level_start"] = {0, 1, 2};
-  t["checkpoint_every"] = 1;
-  t["log_every"] = 1;
-  t["validate_every"] = 1000;
-  t["validation_images"] = 1;
-  t["train_list"] = "train_list_3d.txt";
-  t["val_list"] = "train_list_3d.txt";
-  return j;
-}
+const std::string& kModel2d = test::kShippedModel2d;
+nlohmann::json tiny_config() { return test::tiny_model_config(); }
 
 std::string temp_dir(const std::string& name) {
   const std::string d = ::testing::TempDir() + "/p3d_train3d_" + name;

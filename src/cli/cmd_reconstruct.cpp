@@ -119,6 +119,7 @@ std::vector<std::string> list_photos(const std::string& input) {
 
 /// Writes every result of one photo into `dir` (which must not exist yet).
 void write_results(const std::string& dir, const std::string& photo, const torch::Tensor& rgb, bool resized,
+                   const PhotoCrop& crop,
                    const geometry::Intrinsics& k, const reconstruct::Reconstruction& r, const Config& config,
                    const std::string& model_path) {
   const fs::path out(dir);
@@ -173,6 +174,8 @@ void write_results(const std::string& dir, const std::string& photo, const torch
                           {"channel", r.channels[static_cast<size_t>(d)]}});
   const nlohmann::json summary{{"photo", photo},
                                {"resized", resized},
+                               {"crop", {{"x0", crop.x0}, {"y0", crop.y0}, {"width", crop.width}, {"height", crop.height},
+                                         {"cropped", crop.cropped}}},
                                {"intrinsics", {{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy}, {"width", k.width}, {"height", k.height}}},
                                {"model", model_path},
                                {"config", config.json().value("name", "")},
@@ -195,7 +198,7 @@ Command add_reconstruct(CLI::App& app) {
   };
   auto args = std::make_shared<Args>();
   cmd->add_option("input", args->input, "A photo (PNG/JPEG) or a folder of photos");
-  cmd->add_option("--intrinsics", args->intrinsics, "fx,fy,cx,cy at the photo's size (default: the 3D-Front camera)");
+  cmd->add_option("--intrinsics", args->intrinsics, "fx,fy,cx,cy at the photo's size (default: the 3D-Front camera's vertical field of view); a photo wider than the model's view or of another aspect is cropped to it");
   cmd->add_option("--intrinsics-file", args->intrinsics_file, "K.npy (3x3 / 4x4) or K.json ({fx, fy, cx, cy} or a matrix)");
   cmd->add_option("--model", args->model, "Panoptic model file (2D + 3D weights; default: the shipped one)")->capture_default_str();
   cmd->add_option("--out", args->out, "Folder for the results: OUT/<photo name>/");
@@ -234,7 +237,7 @@ Command add_reconstruct(CLI::App& app) {
     std::optional<geometry::Intrinsics> given;
     if (!args->intrinsics.empty()) given = parse_intrinsics(args->intrinsics);
     if (!args->intrinsics_file.empty()) given = read_intrinsics_file(args->intrinsics_file);
-    if (!given) log_info("reconstruct: no intrinsics given; using the 3D-Front camera (fx = fy = 277.13 at 320x240)");
+    if (!given) log_info("reconstruct: no intrinsics given; using the 3D-Front camera (fx = fy = 277.13 at 320x240: its vertical field of view, square pixels)");
     const std::vector<std::string> photos = list_photos(args->input);
     Progress bar("reconstruct", static_cast<int64_t>(photos.size()));
     int failed = 0;
@@ -244,26 +247,48 @@ Command add_reconstruct(CLI::App& app) {
       const std::string dir = (fs::path(args->out) / name).string();
       const std::string tmp = dir + ".tmp." + std::to_string(::getpid());
       try {
-        io::Image8 probe = io::read_image_rgb8(photo);  // the photo's own size, for its intrinsics
-        bool resized = false;
-        const torch::Tensor rgb = load_photo(photo, data.image_width, data.image_height, &resized, "reconstruct");
-        geometry::Intrinsics k = geometry::Intrinsics::front3d().rescaled(data.image_width, data.image_height);
+        const io::Image8 img = io::read_image_rgb8(photo);
+        // The part of the photo with the model's aspect and at most its field of view.
+        const geometry::Intrinsics model_camera =
+            geometry::Intrinsics::front3d().rescaled(data.image_width, data.image_height);
+        geometry::Intrinsics g;
         if (given) {
-          geometry::Intrinsics g = *given;
-          g.width = probe.width;
-          g.height = probe.height;
-          k = g.rescaled(data.image_width, data.image_height);
+          g = *given;
+        } else {  // the model's camera: its vertical field of view, square pixels, centred
+          const double f = model_camera.fy * img.height / model_camera.height;
+          g = {f, f, (img.width - 1) / 2.0, (img.height - 1) / 2.0, 0, 0};
         }
+        g.width = img.width;
+        g.height = img.height;
+        const PhotoCrop crop = crop_to_model_view(g, data.image_width, data.image_height, model_camera);
+        torch::Tensor rgb = torch::from_blob(const_cast<uint8_t*>(img.data.data()), {img.height, img.width, 3}, torch::kUInt8)
+                                .narrow(0, crop.y0, crop.height)
+                                .narrow(1, crop.x0, crop.width)
+                                .contiguous();
+        if (crop.cropped) {
+          g.cx -= crop.x0;
+          g.cy -= crop.y0;
+          g.width = crop.width;
+          g.height = crop.height;
+          log_info("reconstruct: " + photo + ": " + std::to_string(img.width) + "x" + std::to_string(img.height) +
+                   " cropped to " + std::to_string(crop.width) + "x" + std::to_string(crop.height) + " at (" +
+                   std::to_string(crop.x0) + ", " + std::to_string(crop.y0) +
+                   "): the model's aspect and at most its field of view");
+        }
+        const bool resized = rgb.size(0) != data.image_height || rgb.size(1) != data.image_width;
+        if (resized) rgb = resize_photo(rgb, data.image_width, data.image_height);
+        const geometry::Intrinsics k = g.rescaled(data.image_width, data.image_height);
         const auto r = rec.run(data::normalize_rgb(rgb), k);
         fs::remove_all(tmp);
-        write_results(tmp, photo, rgb, resized, k, r, config, args->model);
+        write_results(tmp, photo, rgb, resized, crop, k, r, config, args->model);
         fs::remove_all(dir);
         fs::rename(tmp, dir);
         std::cout << "reconstruct: " << photo << ": " << r.panoptic.instance_classes.size() << " objects, "
                   << r.mesh.faces.size() << " triangles -> " << dir << "\n";
       } catch (const InputError& e) {
         fs::remove_all(tmp);
-        std::cerr << "panoptic3d: error: " << e.what() << "\n";
+        const std::string what = e.what();
+        std::cerr << "panoptic3d: error: " << (what.find(photo) == std::string::npos ? photo + ": " : "") << what << "\n";
         ++failed;
       }
     }

@@ -25,6 +25,10 @@ torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height,
   if (std::abs(aspect / expected - 1) > 0.01)
     std::cerr << command << ": warning: " << path << " is " << img.width << "x" << img.height
               << ", not of the model's aspect " << width << ":" << height << "; it is stretched\n";
+  return resize_photo(rgb, width, height);
+}
+
+torch::Tensor resize_photo(const torch::Tensor& rgb, int64_t width, int64_t height) {
   const torch::Tensor f = rgb.permute({2, 0, 1}).unsqueeze(0).to(torch::kFloat);
   const torch::Tensor r = F::interpolate(f, F::InterpolateFuncOptions()
                                                 .size(std::vector<int64_t>{height, width})
@@ -84,6 +88,24 @@ io::Image8 overlay(const torch::Tensor& rgb, const torch::Tensor& ids, const tor
     for (int y = y1; y <= y2; ++y) put(y, x1), put(y, x2);
   }
   return img;
+}
+
+
+PhotoCrop crop_to_model_view(const geometry::Intrinsics& k, int width, int height, const geometry::Intrinsics& model) {
+  // Scaled to width x height, a crop of Wc photo pixels has fx * width / Wc, which must not fall
+  // below the model camera's fx (likewise for y); the crop keeps the model's aspect.
+  const double aspect = static_cast<double>(width) / height;
+  double wc = std::min({static_cast<double>(k.width), static_cast<double>(k.height) * aspect,
+                        k.fx * width / model.fx, k.fy * height / model.fy * aspect});
+  PhotoCrop c;
+  c.width = std::min(k.width, static_cast<int>(std::floor(wc + 1e-6)));
+  c.height = std::min(k.height, static_cast<int>(std::floor(wc / aspect + 1e-6)));
+  c.cropped = c.width < k.width || c.height < k.height;
+  if (!c.cropped) return {0, 0, k.width, k.height, false};
+  // Centred on the principal point, inside the photo.
+  c.x0 = std::clamp(static_cast<int>(std::lround(k.cx - (c.width - 1) / 2.0)), 0, k.width - c.width);
+  c.y0 = std::clamp(static_cast<int>(std::lround(k.cy - (c.height - 1) / 2.0)), 0, k.height - c.height);
+  return c;
 }
 
 }  // namespace p3d::cli

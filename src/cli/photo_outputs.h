@@ -6,6 +6,7 @@
 
 #include <string>
 
+#include "geometry/camera.h"
 #include "io/image.h"
 
 namespace p3d::cli {
@@ -14,6 +15,22 @@ namespace p3d::cli {
 /// with antialiasing when the photo has another size; a warning naming `command` when the aspect
 /// differs). Throws InputError naming the file when it cannot be read.
 torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height, bool* resized, const char* command);
+
+/// A photo [H, W, 3] uint8 resized to width x height as load_photo does.
+torch::Tensor resize_photo(const torch::Tensor& rgb, int64_t width, int64_t height);
+
+/// The part of a photo the model sees: a rectangle of the photo's pixels.
+struct PhotoCrop {
+  int x0 = 0, y0 = 0, width = 0, height = 0;
+  bool cropped = false;  ///< false: the whole photo
+};
+
+/// The largest rectangle of a photo (camera `k`, at the photo's size) around its principal point
+/// that has the model input's aspect (width x height) and, scaled to it, a field of view no wider
+/// than `model_camera` (the camera the model was trained with, at width x height): a wider view
+/// would leave the model grid's frustum. The whole photo when it already fits.
+PhotoCrop crop_to_model_view(const geometry::Intrinsics& k, int width, int height,
+                             const geometry::Intrinsics& model_camera);
 
 /// Per pixel the detection of highest score whose mask covers it (probability >= 0.5), 1-based in
 /// the detections' order; 0 where none. masks [D, H, W], scores [D] -> [H, W] int64.

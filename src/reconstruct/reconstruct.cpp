@@ -95,8 +95,47 @@ const torch::Tensor& Reconstructor::frustum_mask(const geometry::Intrinsics& k) 
   return masks_.back().second;
 }
 
+PanopticPrediction backprojection_prediction(const model2d::Prediction2d& p, const std::vector<int64_t>& channels,
+                                             const model3d::Model3dOptions& o, const geometry::FrustumGrid& grid,
+                                             const torch::Tensor& frustum) {
+  TORCH_CHECK(frustum.dim() == 3 && frustum.scalar_type() == torch::kBool, "reconstruct: frustum must be [X, Y, Z] bool");
+  const int64_t h = p.depth.size(0), w = p.depth.size(1);
+  const auto dims = frustum.sizes();
+  PanopticPrediction r;
+  torch::Tensor distance = torch::full(dims, static_cast<float>(o.truncation), torch::kFloat);
+  torch::Tensor semantic = torch::zeros(dims, torch::kInt32), instance = torch::zeros(dims, torch::kInt32);
+  const lifting::LiftedVolume lifted = lifting::lift(grid, p.depth, {}, {}, /*band=*/0, /*seed=*/0, frustum);
+  if (lifted.coords.size(0) > 0) {
+    const torch::Tensor c = lifted.coords.to(torch::kLong);
+    const torch::Tensor flat = (c.select(1, 0) * dims[1] + c.select(1, 1)) * dims[2] + c.select(1, 2);
+    distance.view({-1}).index_fill_(0, flat, 0.0f);
+    // Per pixel: the lifted channel whose mask covers it (channel 0 = none), and that detection's class.
+    const torch::Tensor maps = lifting::instance_maps(p.masks, channels, o.max_instances, h, w);  // [N+1, h, w]
+    const torch::Tensor pixel_channel = maps.argmax(0).view({-1}).to(torch::kInt32);
+    std::vector<int32_t> channel_class(static_cast<size_t>(o.instance_channels()), 0);
+    const torch::Tensor labels = p.detections.labels.to(torch::kLong).contiguous();
+    for (size_t d = 0; d < channels.size(); ++d)
+      if (channels[d] > 0) channel_class[static_cast<size_t>(channels[d])] = static_cast<int32_t>(labels[d].item<int64_t>());
+    const torch::Tensor voxel_channel = pixel_channel.index_select(0, lifted.pixels);
+    const torch::Tensor voxel_class =
+        torch::tensor(channel_class, torch::kInt32).index_select(0, voxel_channel.to(torch::kLong));
+    semantic.view({-1}).index_put_({flat}, voxel_class);
+    instance.view({-1}).index_put_({flat}, voxel_channel);
+    const torch::Tensor ids = instance.view({-1});
+    for (size_t ch = 1; ch < channel_class.size(); ++ch) {
+      if (channel_class[ch] == 0) continue;
+      const int64_t n = ids.eq(static_cast<int32_t>(ch)).sum().item<int64_t>();
+      if (n == 0) continue;
+      r.instance_classes[static_cast<int32_t>(ch)] = channel_class[ch];
+      r.instance_voxels[static_cast<int32_t>(ch)] = n;
+    }
+  }
+  r.volume = {distance, semantic, instance};
+  return r;
+}
+
 Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::Intrinsics& intrinsics, bool with_mesh,
-                                  uint64_t seed) {
+                                  uint64_t seed, const torch::Tensor& depth, Method method) {
   torch::NoGradGuard no_grad;
   using clock = std::chrono::steady_clock;
   auto t0 = clock::now();
@@ -109,6 +148,11 @@ Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::In
   const model3d::Model3dOptions& o = model3d_->options;
   Reconstruction r;
   r.prediction2d = model2d_->predict(image.unsqueeze(0)).at(0);
+  if (depth.defined()) {
+    P3D_CHECK_INPUT(depth.sizes() == r.prediction2d.depth.sizes(), "reconstruct: the given depth is ", depth.sizes(),
+                    ", the 2D stage's depth ", r.prediction2d.depth.sizes());
+    r.prediction2d.depth = depth.to(torch::kFloat).contiguous();
+  }
   r.seconds.insert(lap("2d"));
 
   const auto& p2 = r.prediction2d;
@@ -121,12 +165,17 @@ Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::In
   r.lifted_voxels = lifted.coords.size(0);
   r.seconds.insert(lap("lifting"));
 
-  model3d::Output3d out;
-  if (r.lifted_voxels > 0)
-    out = model3d_->forward(lifting::to_sparse({lifted}), model3d::frustum_pyramid(frustum, o));
-  r.seconds.insert(lap("3d"));
-  r.panoptic = panoptic_from_output(out, o, frustum, r.channels);
-  r.seconds.insert(lap("fusion"));
+  if (method == Method::kBackprojection) {
+    r.panoptic = backprojection_prediction(p2, r.channels, o, grid, frustum);
+    r.seconds.insert(lap("fusion"));
+  } else {
+    model3d::Output3d out;
+    if (r.lifted_voxels > 0)
+      out = model3d_->forward(lifting::to_sparse({lifted}), model3d::frustum_pyramid(frustum, o));
+    r.seconds.insert(lap("3d"));
+    r.panoptic = panoptic_from_output(out, o, frustum, r.channels);
+    r.seconds.insert(lap("fusion"));
+  }
   if (with_mesh) {
     const eval::PanopticVolume& v = r.panoptic.volume;
     r.mesh = geometry::extract_panoptic_mesh(v.distance.contiguous().data_ptr<float>(),

@@ -32,6 +32,12 @@ lifting::LiftedVolume lift_prediction(const model2d::Prediction2d& prediction, c
                                       const model3d::Model3dOptions& options, const geometry::FrustumGrid& grid,
                                       const torch::Tensor& frustum, uint64_t seed);
 
+/// What turns the lifted 2D prediction into the 3D prediction.
+enum class Method {
+  kModel3d,         ///< the 3D stage (the method)
+  kBackprojection,  ///< no 3D stage: backprojection_prediction
+};
+
 /// The fused prediction at the model grid, all [X, Y, Z].
 struct PanopticPrediction {
   eval::PanopticVolume volume;  ///< distance float32 (truncation where no voxel), semantic, instance int32
@@ -48,6 +54,15 @@ struct PanopticPrediction {
 PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const model3d::Model3dOptions& options,
                                         const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels);
 
+/// The paper's "w/o 3D" baseline: the 2D stage's depth back-projected into the model grid
+/// (lifting's voxels at band 0, voxels outside `frustum` dropped) as a surface (distance 0; every
+/// other voxel at the truncation), each voxel labelled by the lifted detection whose mask
+/// (probability >= 0.5) covers its pixel (the detection's class, instance id = its channel) and
+/// unlabelled elsewhere: the 2D stage predicts no stuff, so only things are evaluable.
+PanopticPrediction backprojection_prediction(const model2d::Prediction2d& prediction, const std::vector<int64_t>& channels,
+                                             const model3d::Model3dOptions& options, const geometry::FrustumGrid& grid,
+                                             const torch::Tensor& frustum);
+
 /// One image's reconstruction.
 struct Reconstruction {
   model2d::Prediction2d prediction2d;
@@ -63,9 +78,12 @@ class Reconstructor {
  public:
   Reconstructor(model2d::Model2d model2d, model3d::Model3d model3d, Config config);
   /// `image` [3, H, W] ImageNet-normalised (data::normalize_rgb), `intrinsics` at H x W.
-  /// `with_mesh` = false skips marching cubes (evaluation needs only the volume).
+  /// `with_mesh` = false skips marching cubes (evaluation needs only the volume). `depth`, when
+  /// defined ([h, w] metres at the 2D stage's depth size, 0 = none), replaces the predicted depth
+  /// for the lifting (the paper's ground-truth-depth experiment); `method` kBackprojection
+  /// replaces the 3D stage by backprojection_prediction (the paper's "w/o 3D").
   Reconstruction run(const torch::Tensor& image, const geometry::Intrinsics& intrinsics, bool with_mesh = true,
-                     uint64_t seed = 0);
+                     uint64_t seed = 0, const torch::Tensor& depth = {}, Method method = Method::kModel3d);
   /// The model grid and its frustum mask ([X, Y, Z] bool, any voxel of each block of the data
   /// grid's mask) for a camera given at the lifting resolution.
   const torch::Tensor& frustum_mask(const geometry::Intrinsics& depth_intrinsics);

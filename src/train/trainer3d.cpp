@@ -18,6 +18,7 @@
 #include "eval/resolution.h"
 #include "lifting/lifting.h"
 #include "model3d/targets.h"
+#include "reconstruct/evaluate_dataset.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
 #include "train/checkpoint.h"
@@ -96,34 +97,12 @@ nlohmann::json evaluate_model_3d(model2d::Model2d& model2d, model3d::Model3d& mo
                                  const data::Dataset& dataset, int64_t max_images, bool progress) {
   const bool was_training = model3d->is_training();
   reconstruct::Reconstructor rec(model2d, model3d, config);
-  const int factor = static_cast<int>(model3d->options.grid_factor);
-  eval::PanopticAccumulator acc(eval::PanopticQualityOptions::for_dataset("front3d"));
-  const std::vector<size_t> picks = eval::evenly_spaced(dataset.size(), max_images);
-  std::optional<Progress> bar;
-  if (progress) bar.emplace("evaluate-3d", static_cast<int64_t>(picks.size()));
-  for (size_t i : picks) {
-    if (bar) bar->advance();
-    const std::optional<data::Sample> s = dataset.try_load(i);
-    if (!s) continue;
-    const auto r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i);
-    const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);
-    acc.add(eval::evaluate_image(gt, &r.panoptic.volume, eval::downsample_mask(s->frustum_mask, factor), acc.options(),
-                                 s->name));
-  }
-  if (bar) bar->finish();
+  const eval::PanopticAccumulator acc = reconstruct::evaluate_on_dataset(
+      rec, dataset, eval::evenly_spaced(dataset.size(), max_images), {}, progress ? "evaluate-3d" : "");
   if (was_training) model3d->train();
-  const eval::PanopticSummary m = acc.summary();
-  return {{"prq", 100 * m.prq},
-          {"rsq", 100 * m.rsq},
-          {"rrq", 100 * m.rrq},
-          {"prq_things", 100 * m.prq_things},
-          {"rsq_things", 100 * m.rsq_things},
-          {"rrq_things", 100 * m.rrq_things},
-          {"prq_stuff", 100 * m.prq_stuff},
-          {"rsq_stuff", 100 * m.rsq_stuff},
-          {"rrq_stuff", 100 * m.rrq_stuff},
-          {"num_images", acc.images().size()},
-          {"voxel_size", config.get_double("grid.voxel_size") * factor}};
+  nlohmann::json m = reconstruct::summary_json(acc);
+  m["voxel_size"] = config.get_double("grid.voxel_size") * static_cast<double>(model3d->options.grid_factor);
+  return m;
 }
 
 namespace {
@@ -190,11 +169,7 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");
   std::optional<data::Dataset> val_set;
   if (fs::exists(fs::path(data_root) / to.val_list)) {
-    data::DatasetOptions vopts = dopts;
-    vopts.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d;
-    vopts.shuffle_instance_ids = false;
-    vopts.keep_all_instances3d = true;
-    val_set.emplace(data_root, to.val_list, vopts);
+    val_set.emplace(data_root, to.val_list, reconstruct::evaluation_dataset_options(dopts));
   }
 
   model.model2d->eval();  // frozen: the paper trains the 3D stage on a fixed 2D stage

@@ -1,0 +1,150 @@
+// SPDX-License-Identifier: MIT
+// panoptic3d paper-tables: the paper's results table (PRQ / RSQ / RRQ, things and stuff) and its
+// per-class appendix table on a file list, for the method, its baselines and the ground-truth-
+// depth upper bound, from the shipped models.
+#include <ATen/Parallel.h>
+
+#include <cstdio>
+#include <filesystem>
+#include <iostream>
+#include <sstream>
+
+#include "cli/commands.h"
+#include "core/atomic_file.h"
+#include "core/blas_check.h"
+#include "core/labels.h"
+#include "eval/metrics_2d.h"
+#include "eval/report.h"
+#include "reconstruct/evaluate_dataset.h"
+#include "reconstruct/model_file.h"
+
+namespace p3d::cli {
+
+namespace {
+
+namespace fs = std::filesystem;
+
+struct Row {
+  std::string key, label, model;
+  reconstruct::EvaluationMethod method;
+  bool things_only = false;
+};
+
+std::string cell(const nlohmann::json& j, const char* key) {
+  if (!j.contains(key)) return "-";
+  char buf[32];
+  std::snprintf(buf, sizeof(buf), "%.2f", j[key].get<double>());
+  return buf;
+}
+
+Command add_paper_tables(CLI::App& app) {
+  auto* cmd = app.add_subcommand(
+      "paper-tables", "The paper's results tables (PRQ/RSQ/RRQ, per class) for the model, its baselines and GT depth");
+  struct Args {
+    std::string data_root, list = "test_list_3d.txt", model = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt";
+    std::string model_ic, out;
+    int64_t max_images = 0;
+    int threads = 0;
+  };
+  auto args = std::make_shared<Args>();
+  cmd->add_option("--data-root", args->data_root, "Dataset root")->required();
+  cmd->add_option("--list", args->list, "File list (the test split)")->capture_default_str();
+  cmd->add_option("--model", args->model, "Panoptic model file of the method (default: the shipped one)")->capture_default_str();
+  cmd->add_option("--model-ic", args->model_ic,
+                  "Panoptic model trained with model3d.use_instances = false (the \"w/o instance propagation + IC\" row)");
+  cmd->add_option("--out", args->out, "Folder for paper_tables.md and paper_tables.json")->required();
+  cmd->add_option("--max-images", args->max_images, "Evaluate this many views spread evenly over the list (0: all)");
+  cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
+  return {cmd, [args]() {
+    warn_if_reference_blas();
+    if (args->threads > 0) at::set_num_threads(args->threads);
+    std::vector<Row> rows{
+        {"backprojection", "back-projection (w/o 3D)", args->model, {reconstruct::Method::kBackprojection, false}, true},
+        {"ic", "w/o instance propagation + IC", args->model_ic, {}, false},
+        {"full", "full", args->model, {}, false},
+        {"full_gt_depth", "full, ground-truth depth", args->model, {reconstruct::Method::kModel3d, true}, false},
+    };
+    nlohmann::json all;
+    all["data_root"] = args->data_root;
+    all["list"] = args->list;
+    std::map<std::string, nlohmann::json> results;
+    for (const Row& row : rows) {
+      if (row.model.empty()) {
+        std::cout << "paper-tables: " << row.label << ": no model given (--model-ic), row left empty\n";
+        continue;
+      }
+      reconstruct::PanopticModel m = reconstruct::load_panoptic_model(row.model);
+      const Config config = Config::from_json(m.config, row.model + ":config_json");
+      if (row.key == "ic")
+        P3D_CHECK_INPUT(!config.get_bool("model3d.use_instances"), row.model,
+                        ": --model-ic must be trained with model3d.use_instances = false");
+      reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+      const data::Dataset ds(args->data_root, args->list,
+                             reconstruct::evaluation_dataset_options(
+                                 data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+      P3D_CHECK_INPUT(ds.size() > 0, args->data_root, "/", args->list, ": no samples");
+      const eval::PanopticAccumulator acc = reconstruct::evaluate_on_dataset(
+          rec, ds, eval::evenly_spaced(ds.size(), args->max_images), row.method, "paper-tables " + row.key);
+      nlohmann::json j = eval::results_json(acc);
+      j.erase("per_image");
+      j["label"] = row.label;
+      j["model"] = row.model;
+      j["things_only"] = row.things_only;
+      j["voxel_size"] = config.get_double("grid.voxel_size") * static_cast<double>(config.get_int("model3d.grid_factor"));
+      if (row.things_only)  // the 2D stage predicts no stuff: as the paper, only things are scored
+        for (const char* k : {"prq", "rsq", "rrq", "prq_stuff", "rsq_stuff", "rrq_stuff"}) j.erase(k);
+      results[row.key] = j;
+      all["methods"][row.key] = j;
+    }
+
+    std::ostringstream md;
+    md << "| method | PRQ | RSQ | RRQ | PRQ things | RSQ things | RRQ things | PRQ stuff | RSQ stuff | RRQ stuff |\n"
+       << "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
+    for (const Row& row : rows) {
+      md << "| " << row.label;
+      const auto it = results.find(row.key);
+      for (const char* k : {"prq", "rsq", "rrq", "prq_things", "rsq_things", "rrq_things", "prq_stuff", "rsq_stuff",
+                            "rrq_stuff"})
+        md << " | " << (it == results.end() ? std::string("n/a") : cell(it->second, k));
+      md << " |\n";
+    }
+    // The appendix's per-class tables: one per quality, methods as rows, classes as columns.
+    for (const char* q : {"prq", "rsq", "rrq"}) {
+      std::string upper(q);
+      for (char& c : upper) c = static_cast<char>(std::toupper(static_cast<unsigned char>(c)));
+      md << "\n" << upper << " per class\n\n| method";
+      for (int32_t c = kFirstThingClass; c <= kCeiling; ++c) md << " | " << class_name(c);
+      md << " |\n| ---";
+      for (int32_t c = kFirstThingClass; c <= kCeiling; ++c) md << " | ---:";
+      md << " |\n";
+      for (const Row& row : rows) {
+        const auto it = results.find(row.key);
+        if (it == results.end()) continue;
+        md << "| " << row.label;
+        for (int32_t c = kFirstThingClass; c <= kCeiling; ++c) {
+          const std::string id = std::to_string(c);
+          const nlohmann::json& pc = it->second["per_class"];
+          const bool scored = pc.contains(id) && !(row.things_only && is_stuff_class(c));
+          md << " | " << (scored ? cell(pc[id], q) : std::string("-"));
+        }
+        md << " |\n";
+      }
+    }
+    if (!results.empty()) {
+      const nlohmann::json& any = results.begin()->second;
+      md << "\n" << any["num_images"].get<int64_t>() << " views of " << args->data_root << "/" << args->list << ", "
+         << any["voxel_size"].get<double>() * 100 << " cm voxels.\n";
+    }
+    make_directories(args->out);
+    write_file_atomic((fs::path(args->out) / "paper_tables.json").string(), all.dump(2) + "\n");
+    write_file_atomic((fs::path(args->out) / "paper_tables.md").string(), md.str());
+    std::cout << md.str();
+    return 0;
+  }};
+}
+
+}  // namespace
+
+P3D_REGISTER_COMMAND("paper-tables", add_paper_tables);
+
+}  // namespace p3d::cli

@@ -1,0 +1,53 @@
+// SPDX-License-Identifier: MIT
+#include "reconstruct/evaluate_dataset.h"
+
+#include <optional>
+
+#include "core/log.h"
+#include "eval/resolution.h"
+
+namespace p3d::reconstruct {
+
+data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base) {
+  base.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d;
+  base.shuffle_instance_ids = false;
+  base.keep_all_instances3d = true;
+  return base;
+}
+
+eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Dataset& dataset,
+                                              const std::vector<size_t>& picks, const EvaluationMethod& method,
+                                              const std::string& progress) {
+  const int factor = static_cast<int>(rec.config().get_int("model3d.grid_factor"));
+  eval::PanopticAccumulator acc(eval::PanopticQualityOptions::for_dataset("front3d"));
+  std::optional<Progress> bar;
+  if (!progress.empty()) bar.emplace(progress, static_cast<int64_t>(picks.size()));
+  for (size_t i : picks) {
+    if (bar) bar->advance();
+    const std::optional<data::Sample> s = dataset.try_load(i);
+    if (!s) continue;
+    const torch::Tensor depth = method.ground_truth_depth ? s->depth : torch::Tensor();
+    const Reconstruction r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i, depth, method.method);
+    const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);
+    acc.add(eval::evaluate_image(gt, &r.panoptic.volume, eval::downsample_mask(s->frustum_mask, factor), acc.options(),
+                                 s->name));
+  }
+  if (bar) bar->finish();
+  return acc;
+}
+
+nlohmann::json summary_json(const eval::PanopticAccumulator& acc) {
+  const eval::PanopticSummary m = acc.summary();
+  return {{"prq", 100 * m.prq},
+          {"rsq", 100 * m.rsq},
+          {"rrq", 100 * m.rrq},
+          {"prq_things", 100 * m.prq_things},
+          {"rsq_things", 100 * m.rsq_things},
+          {"rrq_things", 100 * m.rrq_things},
+          {"prq_stuff", 100 * m.prq_stuff},
+          {"rsq_stuff", 100 * m.rsq_stuff},
+          {"rrq_stuff", 100 * m.rrq_stuff},
+          {"num_images", acc.images().size()}};
+}
+
+}  // namespace p3d::reconstruct

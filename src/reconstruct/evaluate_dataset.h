@@ -1,0 +1,37 @@
+// SPDX-License-Identifier: MIT
+// The panoptic model scored on a dataset list at the model grid's resolution (ground truth by
+// the block rule of eval/resolution.h), for the trainer's validation and the paper's tables.
+#pragma once
+
+#include <nlohmann/json.hpp>
+
+#include <string>
+#include <vector>
+
+#include "data/dataset.h"
+#include "eval/panoptic_quality.h"
+#include "reconstruct/reconstruct.h"
+
+namespace p3d::reconstruct {
+
+/// One row of the paper's tables: how the prediction is made.
+struct EvaluationMethod {
+  Method method = Method::kModel3d;
+  bool ground_truth_depth = false;  ///< lift the sample's depth instead of the predicted one
+};
+
+/// The dataset options evaluation needs (image, depth, intrinsics, 3D ground truth, every object
+/// kept) on top of `base` (grid and dataset kind).
+data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base);
+
+/// Reconstructs the samples `picks` of `dataset` (loaded with evaluation_dataset_options; a
+/// sample that fails to load is skipped and named in the log) and accumulates PRQ at the model
+/// grid. Sample i is lifted with seed i. `progress`: a progress bar's label ("" = none).
+eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& reconstructor, const data::Dataset& dataset,
+                                              const std::vector<size_t>& picks, const EvaluationMethod& method,
+                                              const std::string& progress = "");
+
+/// PRQ / RSQ / RRQ (all, things, stuff; percent), num_images.
+nlohmann::json summary_json(const eval::PanopticAccumulator& acc);
+
+}  // namespace p3d::reconstruct

@@ -1,0 +1,256 @@
+// SPDX-License-Identifier: MIT
+// `panoptic3d reconstruct` as a user meets it (every file of a photo, a folder with a corrupt
+// photo, intrinsics of another photo size, the prediction read back by `evaluate`, the summary's
+// objects against the meshes), on a small untrained 3D stage behind the shipped 2D model; and
+// the "w/o 3D" back-projection baseline against a hand-computed case.
+#include <gtest/gtest.h>
+#include <torch/types.h>
+#include <torch/utils.h>
+
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <set>
+
+#include "core/config.h"
+#include "eval/prediction.h"
+#include "io/image.h"
+#include "io/ply.h"
+#include "model2d/model2d.h"
+#include "reconstruct/model_file.h"
+#include "reconstruct/reconstruct.h"
+#include "test_models.h"
+#include "test_util.h"
+
+using namespace p3d;
+namespace fs = std::filesystem;
+
+namespace {
+
+const std::string kSampleRoot = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
+const std::string kPhoto = kSampleRoot + "/synth-4-00000/rgb_0000.png";
+const char* kFiles[] = {"mesh_panoptic.ply", "mesh_semantic.ply", "mesh_instance.ply", "prediction.npz",
+                        "depth.exr",         "depth.png",         "overlay.png",       "summary.json",
+                        "input.png",         "camera.json",       "viewer.html"};
+
+std::string fresh_dir(const std::string& name) {
+  const std::string d = ::testing::TempDir() + "/p3d_reconstruct_" + name;
+  fs::remove_all(d);
+  fs::create_directories(d);
+  return d;
+}
+
+nlohmann::json read_json(const std::string& path) { return nlohmann::json::parse(std::ifstream(path)); }
+
+/// The shipped 2D model with an untrained tiny 3D stage (seeded), as a panoptic model file.
+std::string tiny_model_file() {
+  static const std::string path = [] {
+    const std::string dir = fresh_dir("model");
+    const Config config = Config::from_json(test::tiny_model_config(), "tiny");
+    reconstruct::PanopticModel m;
+    nlohmann::json config2d;
+    m.model2d = model2d::load_model2d(test::kShippedModel2d, &config2d);
+    m.config = config.json();
+    m.config["model2d"] = config2d["model2d"];
+    torch::manual_seed(7);
+    m.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(config));
+    reconstruct::save_panoptic_model(m, dir + "/tiny.pt", torch::kHalf);
+    return dir + "/tiny.pt";
+  }();
+  return path;
+}
+
+/// A folder with the shipped photo and a corrupt one, reconstructed once for the suite.
+class ReconstructFolder : public ::testing::Test {
+ protected:
+  static void SetUpTestSuite() {
+    const std::string photos = fresh_dir("photos");
+    fs::copy_file(kPhoto, photos + "/room.png");
+    std::ofstream(photos + "/broken.png") << "\x89PNG\r\n\x1a\n this is not a PNG body";
+    out_ = fresh_dir("out");
+    result_ = test::run_cli("reconstruct " + photos + " --model " + tiny_model_file() + " --out " + out_);
+  }
+  static std::string out_;
+  static test::RunResult result_;
+};
+std::string ReconstructFolder::out_;
+test::RunResult ReconstructFolder::result_;
+
+}  // namespace
+
+TEST_F(ReconstructFolder, ACorruptPhotoIsNamedOnOneLineAndTheOthersAreStillDone) {
+  EXPECT_EQ(result_.exit_code, 2) << result_.output;
+  int error_lines = 0;
+  std::istringstream lines(result_.output);
+  for (std::string line; std::getline(lines, line);)
+    if (line.find("error") != std::string::npos) {
+      ++error_lines;
+      EXPECT_NE(line.find("panoptic3d: error: "), std::string::npos) << line;
+      EXPECT_NE(line.find("broken.png"), std::string::npos) << line;
+    }
+  EXPECT_EQ(error_lines, 1) << result_.output;
+  EXPECT_NE(result_.output.find("no intrinsics given; using the 3D-Front camera"), std::string::npos) << result_.output;
+  // Nothing of the broken photo, no temporary folder left behind; the good one complete.
+  std::set<std::string> entries;
+  for (const auto& e : fs::directory_iterator(out_)) entries.insert(e.path().filename().string());
+  EXPECT_EQ(entries, std::set<std::string>{"room"});
+}
+
+TEST_F(ReconstructFolder, WritesEveryFileOfThePhoto) {
+  for (const char* f : kFiles) {
+    const fs::path p = fs::path(out_) / "room" / f;
+    ASSERT_TRUE(fs::is_regular_file(p)) << p;
+    EXPECT_GT(fs::file_size(p), 0u) << p;
+  }
+  const nlohmann::json s = read_json(out_ + "/room/summary.json");
+  for (const char* stage : {"2d", "lifting", "3d", "fusion", "mesh"}) EXPECT_TRUE(s["seconds"].contains(stage)) << stage;
+  EXPECT_EQ(s["grid"]["dims"], nlohmann::json({64, 64, 64}));  // the tiny model's grid_factor 4
+  EXPECT_NEAR(s["grid"]["voxel_size"].get<double>(), 0.12, 1e-9);
+  EXPECT_FALSE(s["resized"].get<bool>());
+}
+
+// Every object of the summary is an instance of the prediction with the stated voxel count and
+// class, and every instance id on the meshes' vertices is an object of the summary.
+TEST_F(ReconstructFolder, SummaryObjectsAreThePredictionsAndTheMeshesInstances) {
+  const std::string dir = out_ + "/room";
+  const nlohmann::json s = read_json(dir + "/summary.json");
+  const eval::PanopticVolume v = eval::read_prediction(dir + "/prediction.npz", {64, 64, 64});
+  // The shipped 2D model detects objects on this photo, and the untrained instance heads' argmax
+  // lands on lifted channels somewhere: the check below is not vacuous.
+  ASSERT_FALSE(s["objects"].empty()) << s.dump();
+  std::map<int32_t, int32_t> objects;
+  for (const auto& o : s["objects"]) {
+    const int32_t id = o["id"].get<int32_t>(), cls = o["class"].get<int32_t>();
+    objects[id] = cls;
+    const torch::Tensor mask = v.instance.eq(id);
+    EXPECT_EQ(mask.sum().item<int64_t>(), o["voxels"].get<int64_t>()) << id;
+    EXPECT_TRUE(v.semantic.masked_select(mask).eq(cls).all().item<bool>()) << id;
+    for (int a = 0; a < 3; ++a) EXPECT_LT(o["box_min"][a].get<double>(), o["box_max"][a].get<double>());
+  }
+  // No instance in the volume that the summary leaves out.
+  const torch::Tensor ids = std::get<0>(at::_unique(v.instance.flatten()));
+  for (int64_t i = 0; i < ids.size(0); ++i) {
+    const int32_t id = ids[i].item<int32_t>();
+    if (id != 0) EXPECT_TRUE(objects.count(id)) << id;
+  }
+  for (const char* mesh : {"mesh_panoptic.ply", "mesh_instance.ply", "mesh_semantic.ply"}) {
+    const io::Mesh m = io::read_ply(dir + "/" + mesh);
+    ASSERT_EQ(m.instance.size(), m.positions.size()) << mesh;
+    EXPECT_FALSE(m.faces.empty()) << mesh;
+    for (size_t i = 0; i < m.instance.size(); ++i) {
+      if (m.instance[i] == 0) continue;
+      ASSERT_TRUE(objects.count(m.instance[i])) << mesh << ": vertex " << i << " id " << m.instance[i];
+      EXPECT_EQ(m.semantic[i], objects[m.instance[i]]) << mesh << ": vertex " << i;
+    }
+  }
+}
+
+TEST_F(ReconstructFolder, EvaluateReadsThePrediction) {
+  const std::string pred = fresh_dir("pred");
+  fs::create_directories(pred + "/synth-4-00000");
+  fs::copy_file(out_ + "/room/prediction.npz", eval::prediction_path(pred, "synth-4-00000/0000"));
+  std::ofstream(pred + "/list.txt") << "synth-4-00000/0000\n";
+  const test::RunResult r = test::run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + pred + " --list " +
+                                          pred + "/list.txt --voxel-size 0.12 --json " + pred + "/result.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json j = read_json(pred + "/result.json");
+  EXPECT_EQ(j["num_images"].get<int64_t>(), 1);
+  EXPECT_TRUE(j["missing_predictions"].empty()) << j["missing_predictions"].dump();
+}
+
+// A 640x480 photo: resized to the model's 320x240 with its intrinsics scaled to match
+// (fx * 320/640, cx * 319/639); a wider camera or another aspect: cropped to the model's view.
+TEST(Reconstruct, IntrinsicsOfA640x480PhotoAreScaledToTheModelInput) {
+  const io::Image8 small = io::read_image_rgb8(kPhoto);
+  io::Image8 big(2 * small.width, 2 * small.height, 3);
+  for (int y = 0; y < big.height; ++y)
+    for (int x = 0; x < big.width; ++x)
+      for (int c = 0; c < 3; ++c) big.at(y, x, c) = small.at(y / 2, x / 2, c);
+  const std::string dir = fresh_dir("big");
+  io::write_png(dir + "/big.png", big);
+  const double fx = 2 * 277.1281435, cx = 159.5 * 639.0 / 319.0, cy = 119.5 * 479.0 / 239.0;  // 319.5, 239.5
+  const test::RunResult r =
+      test::run_cli("reconstruct " + dir + "/big.png --model " + tiny_model_file() + " --out " + dir + "/out" +
+                    " --intrinsics " + std::to_string(fx) + "," + std::to_string(fx) + "," + std::to_string(cx) + "," +
+                    std::to_string(cy));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json k = read_json(dir + "/out/big/summary.json")["intrinsics"];
+  EXPECT_TRUE(read_json(dir + "/out/big/summary.json")["resized"].get<bool>());
+  EXPECT_EQ(k["width"].get<int>(), 320);
+  EXPECT_EQ(k["height"].get<int>(), 240);
+  EXPECT_NEAR(k["fx"].get<double>(), 277.1281435, 1e-4);
+  EXPECT_NEAR(k["fy"].get<double>(), 277.1281435, 1e-4);
+  EXPECT_NEAR(k["cx"].get<double>(), 159.5, 1e-4);
+  EXPECT_NEAR(k["cy"].get<double>(), 119.5, 1e-4);
+  EXPECT_FALSE(read_json(dir + "/out/big/summary.json")["crop"]["cropped"].get<bool>());
+  // Half that focal length is twice the model's field of view: the central 320x240 pixels around
+  // the principal point are what the model's camera sees (fx 138.56 * 640 / 320 = 277.13).
+  const test::RunResult wide = test::run_cli("reconstruct " + dir + "/big.png --model " + tiny_model_file() +
+                                             " --out " + dir + "/wide --intrinsics 277.1281435,277.1281435,319.5,239.5");
+  ASSERT_EQ(wide.exit_code, 0) << wide.output;
+  const nlohmann::json ws = read_json(dir + "/wide/big/summary.json");
+  EXPECT_EQ(ws["crop"], nlohmann::json({{"x0", 160}, {"y0", 120}, {"width", 320}, {"height", 240}, {"cropped", true}}));
+  EXPECT_FALSE(ws["resized"].get<bool>());
+  EXPECT_NEAR(ws["intrinsics"]["fx"].get<double>(), 277.1281435, 1e-4);
+  EXPECT_NEAR(ws["intrinsics"]["cx"].get<double>(), 159.5, 1e-4);
+  EXPECT_NE(wide.output.find("640x480 cropped to 320x240 at (160, 120)"), std::string::npos) << wide.output;
+  // A 16:9 photo without intrinsics: the model camera's vertical view, the central 4:3 part.
+  io::Image8 pano(640, 360, 3);
+  io::write_png(dir + "/pano.png", pano);
+  const test::RunResult p = test::run_cli("reconstruct " + dir + "/pano.png --model " + tiny_model_file() + " --out " + dir + "/pano");
+  ASSERT_EQ(p.exit_code, 0) << p.output;
+  const nlohmann::json ps = read_json(dir + "/pano/pano/summary.json");
+  EXPECT_EQ(ps["crop"], nlohmann::json({{"x0", 80}, {"y0", 0}, {"width", 480}, {"height", 360}, {"cropped", true}}));
+  EXPECT_NEAR(ps["intrinsics"]["fx"].get<double>(), 277.1281435, 1e-4);
+  EXPECT_NEAR(ps["intrinsics"]["fy"].get<double>(), 277.1281435, 1e-4);
+  // Malformed intrinsics: one line, nothing written.
+  const test::RunResult bad = test::run_cli("reconstruct " + dir + "/big.png --model " + tiny_model_file() +
+                                            " --out " + dir + "/bad --intrinsics 1,2,3");
+  EXPECT_EQ(bad.exit_code, 2) << bad.output;
+  EXPECT_NE(bad.output.find("panoptic3d: error: --intrinsics: '1,2,3' must be four numbers"), std::string::npos)
+      << bad.output;
+  EXPECT_FALSE(fs::exists(dir + "/bad/big"));
+}
+
+// "w/o 3D": a 4x4 camera (fx = fy = 4, cx = cy = 1.5) looking at a wall 1.6 m away through an
+// 8^3 grid of 0.25 m voxels (the planar case of test_lifting: pixel columns 0..3 land in voxel
+// x 1, 2, 4, 5, rows likewise in y, all at z 4). One detection of class 3 whose mask covers the
+// two left columns, lifted as channel 1: those 8 voxels are instance 1 / class 3, the other 8
+// surface voxels unlabelled, every voxel off the surface at the truncation.
+TEST(Reconstruct, BackprojectionBaselineLabelsTheHandComputedSurface) {
+  geometry::FrustumGridOptions go;
+  go.intrinsics = {4.0, 4.0, 1.5, 1.5, 4, 4};
+  go.voxel_size = 0.25;
+  go.depth_min = 1.0;
+  go.depth_max = 2.0;
+  go.grid_dims = {8, 8, 8};
+  go.index_offset = {0, 0, 0};
+  const geometry::FrustumGrid grid(go);
+  model2d::Prediction2d p;
+  p.depth = torch::full({4, 4}, 1.6f);
+  p.masks = torch::zeros({1, 4, 4});
+  p.masks.narrow(2, 0, 2).fill_(0.9f);
+  p.detections.scores = torch::tensor({0.8f});
+  p.detections.labels = torch::tensor({int64_t{3}});
+  model3d::Model3dOptions o;
+  o.max_instances = 15;
+  o.truncation = 3.0;
+  const torch::Tensor frustum = torch::ones({8, 8, 8}, torch::kBool);
+  const reconstruct::PanopticPrediction r = reconstruct::backprojection_prediction(p, {1}, o, grid, frustum);
+  const std::map<int, int> column{{1, 0}, {2, 1}, {4, 2}, {5, 3}};
+  for (int x = 0; x < 8; ++x)
+    for (int y = 0; y < 8; ++y)
+      for (int z = 0; z < 8; ++z) {
+        const bool surface = column.count(x) && column.count(y) && z == 4;
+        const bool left = surface && column.at(x) < 2;
+        EXPECT_EQ(r.volume.distance[x][y][z].item<float>(), surface ? 0.0f : 3.0f) << x << " " << y << " " << z;
+        EXPECT_EQ(r.volume.semantic[x][y][z].item<int32_t>(), left ? 3 : 0) << x << " " << y << " " << z;
+        EXPECT_EQ(r.volume.instance[x][y][z].item<int32_t>(), left ? 1 : 0) << x << " " << y << " " << z;
+      }
+  EXPECT_EQ(r.instance_classes, (std::map<int32_t, int32_t>{{1, 3}}));
+  EXPECT_EQ(r.instance_voxels, (std::map<int32_t, int64_t>{{1, 8}}));
+  // A detection that was not lifted (channel -1) labels nothing.
+  const reconstruct::PanopticPrediction none = reconstruct::backprojection_prediction(p, {-1}, o, grid, frustum);
+  EXPECT_EQ(none.volume.instance.count_nonzero().item<int64_t>(), 0);
+  EXPECT_EQ(none.volume.distance.eq(0).sum().item<int64_t>(), 16);
+}
