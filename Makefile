@@ -7,12 +7,16 @@ SAMPLE_ROOT := data/samples/front3d-boxroom
 SAMPLE := boxroom-1/0001
 DEMO_OUT := out/demo
 # A view of a room of another seed than the training set's (seed 1).
-DEMO_PHOTO := data/samples/front3d-furniture/synth-4-00000/rgb_0000.png
+DEMO_ROOT := data/samples/front3d-furniture
+DEMO_SAMPLE := synth-4-00000/0000
+DEMO_PHOTO := $(DEMO_ROOT)/synth-4-00000/rgb_0000.png
+PANOPTIC_MODEL := models/panoptic_cpu.pt
+PANOPTIC_MODEL_IC := models/panoptic_cpu_ic.pt
 FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset train-3d clean
+.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset train-3d train-3d-ic paper-tables clean
 
 all: build
 
@@ -37,6 +41,32 @@ demo: setup configure
 	@echo "demo: summary in $(DEMO_OUT)/inspect.json, point clouds in $(DEMO_OUT)/*.ply"
 	@echo "demo: 2D stage (models/model2d_cpu.pt) on $(DEMO_PHOTO): $(DEMO_OUT)/predict-2d/overlay.png, depth.exr, instances.json"
 	@echo "demo: open $(CURDIR)/$(DEMO_OUT)/viewer.html in a browser"
+	@if [ -f $(PANOPTIC_MODEL) ]; then \
+	  set -e; \
+	  $(BUILD)/panoptic3d reconstruct $(DEMO_PHOTO) --model $(PANOPTIC_MODEL) --out $(DEMO_OUT)/reconstruct; \
+	  echo $(DEMO_SAMPLE) > $(DEMO_OUT)/reconstruct/list.txt; \
+	  $(BUILD)/panoptic3d reconstruct --model $(PANOPTIC_MODEL) --pred-root $(DEMO_OUT)/reconstruct/pred \
+	    --data-root $(DEMO_ROOT) --list $(CURDIR)/$(DEMO_OUT)/reconstruct/list.txt; \
+	  $(BUILD)/panoptic3d evaluate --gt-root $(DEMO_ROOT) --pred-root $(DEMO_OUT)/reconstruct/pred \
+	    --list $(CURDIR)/$(DEMO_OUT)/reconstruct/list.txt \
+	    --voxel-size 0.06 --json $(DEMO_OUT)/reconstruct/evaluation.json; \
+	  rm -rf $(DEMO_OUT)/compare; \
+	  $(BUILD)/panoptic3d inspect --data-root $(DEMO_ROOT) --sample $(DEMO_SAMPLE) --json $(DEMO_OUT)/compare/inspect.json --out $(DEMO_OUT)/compare > /dev/null; \
+	  for m in panoptic semantic instance; do \
+	    cp $(DEMO_OUT)/reconstruct/rgb_0000/mesh_$$m.ply $(DEMO_OUT)/compare/prediction_mesh_$$m.ply; done; \
+	  $(BUILD)/panoptic3d view $(DEMO_OUT)/compare --out $(DEMO_OUT)/compare/viewer.html; \
+	  echo "demo: reconstruct ($(PANOPTIC_MODEL)) of $(DEMO_PHOTO): $(DEMO_OUT)/reconstruct/rgb_0000/ (meshes, prediction.npz, summary.json, viewer.html)"; \
+	  echo "demo: ground truth and prediction side by side: open $(CURDIR)/$(DEMO_OUT)/compare/viewer.html"; \
+	else \
+	  echo "demo: no panoptic model file $(PANOPTIC_MODEL) yet, so no 3D reconstruction (make train-3d trains one)"; \
+	fi
+
+# The paper's tables on the dataset's test list from the shipped models (make dataset first).
+PAPER_TABLES_OUT ?= out/paper-tables
+paper-tables: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d paper-tables --data-root $(DATASET_ROOT) --list test_list_3d.txt \
+	  --model $(PANOPTIC_MODEL) $$([ -f $(PANOPTIC_MODEL_IC) ] && echo --model-ic $(PANOPTIC_MODEL_IC)) --out $(PAPER_TABLES_OUT)
 
 test: build
 	cd $(BUILD) && ctest --output-on-failure -j$(JOBS)
@@ -69,6 +99,13 @@ train-3d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d train --stage 3d --config cpu --data-root $(DATASET_ROOT) --out $(TRAIN3D_OUT) \
 	  $$([ -f $(TRAIN3D_OUT)/checkpoint.pt ] && echo --resume)
+
+# The same for the "w/o instance propagation + IC" baseline (configs/cpu_ic.json).
+TRAIN3D_IC_OUT ?= runs/train3d_cpu_ic
+train-3d-ic: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d train --stage 3d --config cpu_ic --data-root $(DATASET_ROOT) --out $(TRAIN3D_IC_OUT) \
+	  $$([ -f $(TRAIN3D_IC_OUT)/checkpoint.pt ] && echo --resume)
 
 # libFuzzer targets of every file reader: FUZZ_SECONDS each, seeds from tests/fuzz/<target>/,
 # new interesting inputs collected in $(FUZZ_BUILD)/corpus/<target>/.

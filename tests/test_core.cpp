@@ -58,6 +58,26 @@ TEST(Config, ShippedConfigsLoadAndAgreeWithDesign) {
   }
 }
 
+// configs/cpu_ic.json is cpu with one key changed; a file may extend a path too, objects merge
+// key by key and a cycle is an error naming the file.
+TEST(Config, ExtendsMergesIntoTheBaseConfig) {
+  const Config cpu = Config::load("cpu"), ic = Config::load("cpu_ic");
+  EXPECT_EQ(ic.get_string("name"), "cpu_ic");
+  EXPECT_FALSE(ic.get_bool("model3d.use_instances"));
+  nlohmann::json expected = cpu.json();
+  expected["name"] = "cpu_ic";
+  expected["model3d"]["use_instances"] = false;
+  EXPECT_EQ(ic.json(), expected);
+  const std::string a = temp_path("a.json"), b = temp_path("b.json");
+  std::ofstream(a) << "{\"extends\": \"" << b << "\", \"x\": {\"p\": 1}}";
+  std::ofstream(b) << "{\"x\": {\"p\": 2, \"q\": 3}, \"y\": 4}";
+  EXPECT_EQ(Config::load(a).json(), nlohmann::json::parse(R"({"x": {"p": 1, "q": 3}, "y": 4})"));
+  std::ofstream(b) << "{\"extends\": \"" << a << "\"}";
+  EXPECT_NE(p3d::test::input_error_of([&] { Config::load(a); }).find("chain deeper than 8 (a cycle?)"), std::string::npos);
+  fs::remove(a);
+  fs::remove(b);
+}
+
 TEST(Config, ErrorsNameTheFileAndKey) {
   const std::string path = temp_path("config.json");
   {

@@ -28,6 +28,25 @@ Config Config::load(const std::string& name_or_path) {
   } catch (const nlohmann::json::parse_error& e) {
     throw InputError(str_cat(path, ": invalid JSON: ", e.what()));
   }
+  if (json.is_object() && json.contains("extends")) {
+    // A variant of another config: that config with this file's keys merged in (RFC 7386).
+    P3D_CHECK_INPUT(json["extends"].is_string(), path, ": \"extends\" must name a config");
+    const std::string base_name = json["extends"].get<std::string>();
+    static thread_local int depth = 0;  // configs extending each other in a cycle
+    P3D_CHECK_INPUT(depth < 8, path, ": \"extends\" chain deeper than 8 (a cycle?)");
+    ++depth;
+    nlohmann::json merged;
+    try {
+      merged = load(base_name).json();
+    } catch (...) {
+      --depth;
+      throw;
+    }
+    --depth;
+    json.erase("extends");
+    merged.merge_patch(json);
+    return from_json(std::move(merged), path);
+  }
   return from_json(std::move(json), path);
 }
 

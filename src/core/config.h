@@ -13,7 +13,8 @@ namespace p3d {
 class Config {
  public:
   /// Loads `name_or_path`: an existing file path, or a bare name ("paper", "cpu") looked up as
-  /// configs/<name>.json in the source tree.
+  /// configs/<name>.json in the source tree. A file with "extends": "<name or path>" is that
+  /// config with the file's other keys merged in (JSON merge patch: objects merge, values replace).
   static Config load(const std::string& name_or_path);
   static Config from_json(nlohmann::json json, std::string source);
 
