@@ -96,14 +96,26 @@ FrustumGrid FrustumGrid::downsampled(int factor) const {
 std::vector<uint8_t> FrustumGrid::compute_frustum_mask() const {
   const Intrinsics& k = options_.intrinsics;
   std::vector<uint8_t> mask(static_cast<size_t>(num_voxels()), 0);
+  // grid_to_camera is per axis, so each axis' camera coordinates are computed once (the same
+  // expressions, so the same bits as per voxel); the voxel test is Intrinsics::project's.
+  std::array<std::vector<double>, 3> camera;
+  for (int a = 0; a < 3; ++a) {
+    camera[a].resize(static_cast<size_t>(grid_dims_[a]));
+    for (int64_t i = 0; i < grid_dims_[a]; ++i) camera[a][i] = (static_cast<double>(i) - shift_[a]) / scale_[a];
+  }
+  std::vector<int64_t> in_depth;  // z with depth_min <= p_z <= depth_max
+  for (int64_t z = 0; z < grid_dims_[2]; ++z)
+    if (!(camera[2][z] < options_.depth_min || camera[2][z] > options_.depth_max)) in_depth.push_back(z);
   for (int64_t x = 0; x < grid_dims_[0]; ++x) {
+    const double fpx = k.fx * camera[0][x];
     for (int64_t y = 0; y < grid_dims_[1]; ++y) {
-      for (int64_t z = 0; z < grid_dims_[2]; ++z) {
-        const Vec3 p = grid_to_camera({static_cast<double>(x), static_cast<double>(y), static_cast<double>(z)});
-        if (p[2] < options_.depth_min || p[2] > options_.depth_max) continue;
-        const auto uv = k.project(p);
-        if (uv[0] < 0 || uv[0] > k.width || uv[1] < 0 || uv[1] > k.height) continue;
-        mask[static_cast<size_t>(flat_index({x, y, z}))] = 1;
+      const double fpy = k.fy * camera[1][y];
+      uint8_t* row = mask.data() + flat_index({x, y, 0});
+      for (int64_t z : in_depth) {
+        const double pz = camera[2][z];
+        const double u = fpx / pz + k.cx, v = fpy / pz + k.cy;
+        if (u < 0 || u > k.width || v < 0 || v > k.height) continue;
+        row[z] = 1;
       }
     }
   }

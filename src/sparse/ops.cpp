@@ -599,6 +599,16 @@ SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight,
   if (n == 0) return x;
   at::Tensor b = x.coordinates().select(1, 0).to(at::kLong);
   const int64_t batches = b.max().item<int64_t>() + 1;
+  if (batches == 1) {
+    // One item (inference, batch-1 training): plain column reductions, which LibTorch runs
+    // vectorised on all threads; the scatter_add below is serial and was ~14 % of a cpu forward.
+    const at::Tensor mean = f.mean(0, /*keepdim=*/true);
+    const at::Tensor centred = f - mean;
+    at::Tensor y = centred * at::rsqrt((centred * centred).mean(0, /*keepdim=*/true) + eps);
+    if (weight.defined()) y = y * weight;
+    if (bias.defined()) y = y + bias;
+    return x.with_features(y);
+  }
   at::Tensor count = at::bincount(b, {}, batches).to(f.scalar_type()).clamp_min(1).unsqueeze(1);
   at::Tensor index = b.unsqueeze(1).expand({n, c});
   at::Tensor mean = at::zeros({batches, c}, f.options()).scatter_add(0, index, f) / count;
