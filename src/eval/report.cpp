@@ -7,7 +7,6 @@
 #include "core/labels.h"
 
 namespace p3d::eval {
-namespace {
 
 nlohmann::json summary_json(const PanopticSummary& s) {
   return {{"prq", 100 * s.prq},
@@ -21,6 +20,8 @@ nlohmann::json summary_json(const PanopticSummary& s) {
           {"rrq_stuff", 100 * s.rrq_stuff},
           {"num_classes", s.num_classes}};
 }
+
+namespace {
 
 bool reported(const ClassStats& c) { return c.num_gt > 0 || c.tp + c.fp + c.fn > 0; }
 

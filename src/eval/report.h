@@ -9,6 +9,9 @@
 
 namespace p3d::eval {
 
+/// prq, rsq, rrq, prq_things, ..., rrq_stuff (percent) and num_classes of a summary.
+nlohmann::json summary_json(const PanopticSummary& summary);
+
 /// The results of a dataset as JSON (all quality values in percent):
 ///   prq, rsq, rrq, prq_things, rsq_things, rrq_things, prq_stuff, rsq_stuff, rrq_stuff,
 ///   per_class: {"<class id>": {name, prq, rsq, rrq, tp, fp, fn, num_gt}} for every class with

@@ -4,6 +4,7 @@
 #include <optional>
 
 #include "core/log.h"
+#include "eval/report.h"
 #include "eval/resolution.h"
 
 namespace p3d::reconstruct {
@@ -37,17 +38,9 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Da
 }
 
 nlohmann::json summary_json(const eval::PanopticAccumulator& acc) {
-  const eval::PanopticSummary m = acc.summary();
-  return {{"prq", 100 * m.prq},
-          {"rsq", 100 * m.rsq},
-          {"rrq", 100 * m.rrq},
-          {"prq_things", 100 * m.prq_things},
-          {"rsq_things", 100 * m.rsq_things},
-          {"rrq_things", 100 * m.rrq_things},
-          {"prq_stuff", 100 * m.prq_stuff},
-          {"rsq_stuff", 100 * m.rsq_stuff},
-          {"rrq_stuff", 100 * m.rrq_stuff},
-          {"num_images", acc.images().size()}};
+  nlohmann::json j = eval::summary_json(acc.summary());
+  j["num_images"] = acc.images().size();
+  return j;
 }
 
 }  // namespace p3d::reconstruct

@@ -31,7 +31,7 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& reconstructor, cons
                                               const std::vector<size_t>& picks, const EvaluationMethod& method,
                                               const std::string& progress = "");
 
-/// PRQ / RSQ / RRQ (all, things, stuff; percent), num_images.
+/// PRQ / RSQ / RRQ (all, things, stuff; percent; eval::summary_json), num_images.
 nlohmann::json summary_json(const eval::PanopticAccumulator& acc);
 
 }  // namespace p3d::reconstruct
