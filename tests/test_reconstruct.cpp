@@ -12,6 +12,8 @@
 #include <map>
 #include <set>
 
+#include <unistd.h>
+
 #include "core/config.h"
 #include "eval/prediction.h"
 #include "io/image.h"
@@ -33,8 +35,22 @@ const char* kFiles[] = {"mesh_panoptic.ply", "mesh_semantic.ply", "mesh_instance
                         "depth.exr",         "depth.png",         "overlay.png",       "summary.json",
                         "input.png",         "camera.json",       "viewer.html"};
 
+/// This process's scratch folder, removed at exit: ctest runs every test in a process of its own,
+/// two at a time, so fixed names would let one test delete another's files.
+const std::string& scratch_root() {
+  struct Root {
+    std::string path = ::testing::TempDir() + "/p3d_reconstruct_" + std::to_string(::getpid());
+    ~Root() {
+      std::error_code ec;
+      fs::remove_all(path, ec);
+    }
+  };
+  static const Root root;
+  return root.path;
+}
+
 std::string fresh_dir(const std::string& name) {
-  const std::string d = ::testing::TempDir() + "/p3d_reconstruct_" + name;
+  const std::string d = scratch_root() + "/" + name;
   fs::remove_all(d);
   fs::create_directories(d);
   return d;
