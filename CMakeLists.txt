@@ -60,22 +60,42 @@ list(FILTER P3D_SOURCES EXCLUDE REGEX ".*/src/cli/.*")
 # Subcommands register themselves statically: they are compiled into the executable.
 file(GLOB P3D_CLI_SOURCES CONFIGURE_DEPENDS ${CMAKE_SOURCE_DIR}/src/cli/*.cpp)
 
-# The browser viewer's assets (three.js from viewer/node_modules, installed by scripts/setup.sh
-# with npm ci) are embedded into the library as strings.
-set(P3D_THREE_JS ${CMAKE_SOURCE_DIR}/viewer/node_modules/three/build/three.module.min.js)
+# The browser pages' assets (three.js and uPlot from viewer/node_modules, installed by
+# scripts/setup.sh with npm ci) are embedded into the library as strings.
+set(P3D_WEB ${CMAKE_SOURCE_DIR}/viewer)
+set(P3D_THREE_JS ${P3D_WEB}/node_modules/three/build/three.module.min.js)
+set(P3D_UPLOT_JS ${P3D_WEB}/node_modules/uplot/dist/uPlot.iife.min.js)
+set(P3D_UPLOT_CSS ${P3D_WEB}/node_modules/uplot/dist/uPlot.min.css)
+foreach(lib P3D_THREE_JS P3D_UPLOT_JS)
+  if(NOT EXISTS ${${lib}})
+    message(WARNING "${${lib}} is missing: `panoptic3d view` / `report` will say they are unavailable. Run scripts/setup.sh (npm ci in viewer/).")
+  endif()
+endforeach()
+function(p3d_embed out namespace flag)
+  set(assets "")
+  set(inputs ${CMAKE_SOURCE_DIR}/cmake/embed_assets.cmake)
+  foreach(pair ${ARGN})
+    string(REGEX REPLACE "^[^=]*=" "" path "${pair}")
+    if(EXISTS ${path})
+      list(APPEND inputs ${path})
+    endif()
+    string(APPEND assets "|${pair}")
+  endforeach()
+  string(SUBSTRING "${assets}" 1 -1 assets)
+  add_custom_command(OUTPUT ${out}
+    COMMAND ${CMAKE_COMMAND} -DOUT=${out} -DNAMESPACE=${namespace} -DFLAG=${flag} "-DASSETS=${assets}"
+            -P ${CMAKE_SOURCE_DIR}/cmake/embed_assets.cmake
+    DEPENDS ${inputs}
+    COMMENT "Embedding ${flag}"
+    VERBATIM)
+endfunction()
 set(P3D_VIEWER_ASSETS ${CMAKE_BINARY_DIR}/generated/viewer_assets.cpp)
-set(P3D_VIEWER_INPUTS ${CMAKE_SOURCE_DIR}/viewer/viewer.html ${CMAKE_SOURCE_DIR}/viewer/viewer.js
-    ${CMAKE_SOURCE_DIR}/cmake/embed_viewer.cmake)
-if(EXISTS ${P3D_THREE_JS})
-  list(APPEND P3D_VIEWER_INPUTS ${P3D_THREE_JS})
-else()
-  message(WARNING "viewer/node_modules/three is missing: `panoptic3d view` will say it is unavailable. Run scripts/setup.sh (npm ci in viewer/).")
-endif()
-add_custom_command(OUTPUT ${P3D_VIEWER_ASSETS}
-  COMMAND ${CMAKE_COMMAND} -DOUT=${P3D_VIEWER_ASSETS} -DTEMPLATE=${CMAKE_SOURCE_DIR}/viewer/viewer.html
-          -DAPP=${CMAKE_SOURCE_DIR}/viewer/viewer.js -DTHREE=${P3D_THREE_JS} -P ${CMAKE_SOURCE_DIR}/cmake/embed_viewer.cmake
-  DEPENDS ${P3D_VIEWER_INPUTS}
-  COMMENT "Embedding the viewer assets")
+p3d_embed(${P3D_VIEWER_ASSETS} p3d::viewer kViewerAssetsEmbedded
+  kViewerTemplate=${P3D_WEB}/viewer.html kViewerApp=${P3D_WEB}/viewer.js kThreeModuleSource=${P3D_THREE_JS})
+set(P3D_REPORT_ASSETS ${CMAKE_BINARY_DIR}/generated/report_assets.cpp)
+p3d_embed(${P3D_REPORT_ASSETS} p3d::train kReportAssetsEmbedded
+  kReportTemplate=${P3D_WEB}/report.html kReportApp=${P3D_WEB}/report.js kUplotSource=${P3D_UPLOT_JS}
+  kUplotStyle=${P3D_UPLOT_CSS})
 
 # The SIMD kernels of the sparse convolution: one source that Google Highway compiles for every
 # instruction set it targets on this architecture (AVX-512, AVX2, SSE4, NEON, scalar), picked at
@@ -89,7 +109,7 @@ target_include_directories(p3d_conv_kernels PRIVATE ${CMAKE_SOURCE_DIR}/src)
 target_link_libraries(p3d_conv_kernels PRIVATE hwy::hwy)
 target_compile_options(p3d_conv_kernels PRIVATE -Wall -Wextra)
 
-add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS} $<TARGET_OBJECTS:p3d_conv_kernels>)
+add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS} ${P3D_REPORT_ASSETS} $<TARGET_OBJECTS:p3d_conv_kernels>)
 p3d_base_link(panoptic3d_lib)
 target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS})
 # Link-only: libhwy for whoever links the library, none of its compile flags on the sources.
@@ -125,6 +145,9 @@ if(P3D_BUILD_TESTS)
            COMMAND bash ${CMAKE_SOURCE_DIR}/tests/viewer/run.sh $<TARGET_FILE:panoptic3d>
            WORKING_DIRECTORY ${CMAKE_SOURCE_DIR})
   set_tests_properties(viewer.browser PROPERTIES TIMEOUT 300)
+  add_test(NAME report.browser
+           COMMAND bash ${CMAKE_SOURCE_DIR}/tests/report/run.sh $<TARGET_FILE:panoptic3d>)
+  set_tests_properties(report.browser PROPERTIES TIMEOUT 300)
 endif()
 
 if(P3D_BUILD_BENCH)

@@ -16,7 +16,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset train-3d train-3d-ic paper-tables clean
+.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset train-3d train-3d-ic paper-tables readme-picture clean
 
 all: build
 
@@ -60,6 +60,10 @@ demo: setup configure
 	else \
 	  echo "demo: no panoptic model file $(PANOPTIC_MODEL) yet, so no 3D reconstruction (make train-3d trains one)"; \
 	fi
+
+# The README's picture: the demo's ground truth | prediction viewer in headless chromium.
+readme-picture: demo
+	node scripts/screenshot.mjs $(DEMO_OUT)/compare/viewer.html docs/images/reconstruction.png 1200 520
 
 # The paper's tables on the dataset's test list from the shipped models (make dataset first).
 PAPER_TABLES_OUT ?= out/paper-tables

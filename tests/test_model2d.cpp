@@ -940,7 +940,8 @@ TEST_F(Model2dTest, CliTrainExportEvaluate) {
 
 // predict-2d writes what the model predicts: depth (EXR) equal to the in-process prediction,
 // an instance map consistent with instances.json and semantics.png, θ of the model's shape;
-// another photo size is resized; a missing or corrupt photo is a one-line error.
+// another photo size is resized, another aspect centre-cropped; a missing or corrupt photo is a
+// one-line error.
 TEST_F(Model2dTest, CliPredict2dWritesTheModelsPrediction) {
   const std::string dir = temp_dir("predict2d");
   torch::manual_seed(3);
@@ -1009,6 +1010,21 @@ TEST_F(Model2dTest, CliPredict2dWritesTheModelsPrediction) {
   EXPECT_EQ(j2["width"], 320);
   EXPECT_EQ(io::read_png_u16(dir + "/q/instances.png").width, 320);
   EXPECT_FALSE(fs::exists(dir + "/q/theta.npy"));
+
+  // Another aspect: the centred part of the model's aspect, not a stretched photo. The photo
+  // between two 160-pixel bands of noise at 640x240 predicts exactly the photo's depth.
+  io::Image8 wide(640, 240, 3);
+  for (int y = 0; y < 240; ++y)
+    for (int x = 0; x < 640; ++x)
+      for (int c = 0; c < 3; ++c)
+        wide.at(y, x, c) = x >= 160 && x < 480 ? img.at(y, x - 160, c) : static_cast<uint8_t>((x * 37 + y * 11 + c * 5) % 251);
+  io::write_png(dir + "/wide.png", wide);
+  r = test::run_cli("predict-2d " + dir + "/wide.png --model " + dir + "/m.pt --out " + dir + "/w");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("centred 320x240 part"), std::string::npos) << r.output;
+  const io::ImageF wide_depth = io::read_exr_depth(dir + "/w/depth.exr");
+  ASSERT_EQ(wide_depth.width, 32);
+  EXPECT_EQ(wide_depth.data, depth.data);
 
   // Bad input: one line naming the file, non-zero exit, nothing written.
   r = test::run_cli("predict-2d " + dir + "/none.png --model " + dir + "/m.pt --out " + dir + "/x");

@@ -74,6 +74,32 @@ TEST(Train3d, ResumedTrainingEqualsStraightTraining) {
   const std::string e = test::input_error_of(
       [&] { train::train_3d(Config::from_json(other, "other"), kModel2d, kRoot, resumed, true, 5); });
   EXPECT_NE(e.find("trained with another model3d config (differs in: widths)"), std::string::npos) << e;
+  // --init from the 2-iteration checkpoint continues the schedule at iteration 2: the weights it
+  // starts from and the batch are the straight run's, so the first logged loss is too.
+  const std::string init = temp_dir("init");
+  EXPECT_EQ(mid.trained_iterations, 2);
+  reconstruct::save_panoptic_model(mid, init + "/mid.pt", torch::kFloat);
+  const auto ri = train::train_3d(config, "", kRoot, init, false, 3, init + "/mid.pt");
+  EXPECT_EQ(ri.iterations_done, 3);
+  std::ifstream init_csv(init + "/losses.csv");
+  std::vector<std::string> init_rows;
+  while (std::getline(init_csv, line)) init_rows.push_back(line);
+  ASSERT_EQ(init_rows.size(), 2u);  // header + one row
+  std::ifstream straight_csv(straight + "/losses.csv");
+  std::vector<std::string> straight_rows;
+  while (std::getline(straight_csv, line)) straight_rows.push_back(line);
+  ASSERT_EQ(straight_rows.size(), 5u);
+  // Iteration 2 (row "3,...") of both, every column but seconds_per_iteration.
+  const auto without_time = [](const std::string& row) { return row.substr(0, row.rfind(',')); };
+  EXPECT_EQ(without_time(init_rows[1]), without_time(straight_rows[3]));
+  const auto after = reconstruct::load_panoptic_model(init + "/checkpoint.pt");
+  EXPECT_EQ(after.trained_iterations, 3);
+  EXPECT_GT(max_difference(after.model3d, mid.model3d), 1e-5);
+  EXPECT_NE(test::input_error_of([&] {
+              train::train_3d(Config::from_json(other, "other"), "", kRoot, init, false, 5, init + "/mid.pt");
+            }).find("trained with another model3d config"),
+            std::string::npos);
+  fs::remove_all(init);
   fs::remove_all(straight);
   fs::remove_all(resumed);
 }
@@ -92,6 +118,10 @@ TEST(Train3d, ModelFileRoundTripsInFloat16AndNamesWrongFiles) {
   EXPECT_GT(err, 0);     // float16 rounding happened
   EXPECT_LT(err, 2e-2);  // but only that
   EXPECT_EQ(back.config["model3d"], m.config["model3d"]);
+  EXPECT_EQ(back.trained_iterations, 0);
+  m.trained_iterations = 1234;
+  reconstruct::save_panoptic_model(m, dir + "/m.pt", torch::kHalf);
+  EXPECT_EQ(reconstruct::load_panoptic_model(dir + "/m.pt").trained_iterations, 1234);
   // A 2D model file is not a panoptic model.
   const std::string e = test::input_error_of([&] { reconstruct::load_panoptic_model(kModel2d); });
   EXPECT_NE(e.find("no model3d section"), std::string::npos) << e;

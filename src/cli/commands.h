@@ -18,6 +18,9 @@ struct Command {
 
 using CommandFactory = Command (*)(CLI::App& app);
 
+/// This process's command line, each argument shell-quoted where needed (run folders record it).
+const std::string& command_line();
+
 /// All registered subcommands, sorted by name (so --help lists them alphabetically).
 std::vector<std::pair<std::string, CommandFactory>>& command_registry();
 

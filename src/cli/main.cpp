@@ -13,6 +13,17 @@
 
 namespace {
 std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
+
+std::string g_command_line;
+
+std::string shell_quoted(const std::string& a) {
+  if (!a.empty() && a.find_first_not_of("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789_-./=:,+@%") ==
+                        std::string::npos)
+    return a;
+  std::string q = "'";
+  for (char c : a) q += c == '\'' ? std::string("'\\''") : std::string(1, c);
+  return q + "'";
+}
 }  // namespace
 
 namespace p3d::cli {
@@ -21,6 +32,8 @@ std::vector<std::pair<std::string, CommandFactory>>& command_registry() {
   static std::vector<std::pair<std::string, CommandFactory>> registry;
   return registry;
 }
+
+const std::string& command_line() { return g_command_line; }
 
 RegisterCommand::RegisterCommand(const char* name, CommandFactory factory) {
   auto& r = command_registry();
@@ -31,6 +44,7 @@ RegisterCommand::RegisterCommand(const char* name, CommandFactory factory) {
 }  // namespace p3d::cli
 
 int main(int argc, char** argv) {
+  for (int i = 0; i < argc; ++i) g_command_line += (i ? " " : "") + shell_quoted(argv[i]);
   CLI::App app{"panoptic3d: panoptic 3D scene reconstruction from a single RGB image", "panoptic3d"};
   app.set_version_flag("--version", std::string("panoptic3d ") + P3D_VERSION);
   app.require_subcommand(1);

@@ -22,9 +22,15 @@ torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height,
   *resized = img.width != width || img.height != height;
   if (!*resized) return rgb;
   const double aspect = static_cast<double>(img.width) / img.height, expected = static_cast<double>(width) / height;
-  if (std::abs(aspect / expected - 1) > 0.01)
+  if (std::abs(aspect / expected - 1) > 0.01) {
+    // Stretching would distort every object; the centred part of the model's aspect keeps shapes.
+    const int64_t cw = aspect > expected ? std::llround(img.height * expected) : img.width;
+    const int64_t ch = aspect > expected ? img.height : std::llround(img.width / expected);
     std::cerr << command << ": warning: " << path << " is " << img.width << "x" << img.height
-              << ", not of the model's aspect " << width << ":" << height << "; it is stretched\n";
+              << ", not of the model's aspect " << width << ":" << height << "; its centred " << cw << "x" << ch
+              << " part is used\n";
+    rgb = rgb.narrow(0, (img.height - ch) / 2, ch).narrow(1, (img.width - cw) / 2, cw).contiguous();
+  }
   return resize_photo(rgb, width, height);
 }
 

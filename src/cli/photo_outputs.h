@@ -12,8 +12,9 @@
 namespace p3d::cli {
 
 /// The photo as the model's data reader would give it: [H, W, 3] uint8 at width x height (resized
-/// with antialiasing when the photo has another size; a warning naming `command` when the aspect
-/// differs). Throws InputError naming the file when it cannot be read.
+/// with antialiasing when the photo has another size; of another aspect, its centred part of the
+/// model's aspect, with a warning naming `command`). Throws InputError naming the file when it
+/// cannot be read.
 torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height, bool* resized, const char* command);
 
 /// A photo [H, W, 3] uint8 resized to width x height as load_photo does.

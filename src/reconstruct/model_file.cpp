@@ -16,6 +16,7 @@ void write_panoptic_model(const PanopticModel& model, torch::serialize::OutputAr
   archive.write("model2d", m2);
   archive.write("model3d", m3);
   archive.write("config_json", c10::IValue(model.config.dump()));
+  archive.write("trained_iterations", torch::tensor(model.trained_iterations, torch::kLong));
 }
 
 void save_panoptic_model(const PanopticModel& model, const std::string& path, torch::Dtype weights) {
@@ -36,6 +37,12 @@ PanopticModel read_panoptic_model(torch::serialize::InputArchive& archive, const
                   ": no model2d/model3d weights (not a panoptic model file)");
   read_module_state(*m.model2d, a2, path, "model2d.");
   read_module_state(*m.model3d, a3, path, "model3d.");
+  // Files written before the count was stored hold none; a training checkpoint also has `iteration`.
+  torch::Tensor n;
+  if (archive.try_read("trained_iterations", n) || archive.try_read("iteration", n)) {
+    P3D_CHECK_INPUT(n.numel() == 1, path, ": trained_iterations is not one number");
+    m.trained_iterations = n.item<int64_t>();
+  }
   return m;
 }
 

@@ -19,9 +19,13 @@ struct PanopticModel {
   model2d::Model2d model2d{nullptr};
   model3d::Model3d model3d{nullptr};
   nlohmann::json config;  ///< the whole config (model2d, model3d, data, grid, ...)
+  /// Training iterations of the 3D stage behind these weights (0: unknown); `train --stage 3d
+  /// --init` continues its schedule from here.
+  int64_t trained_iterations = 0;
 };
 
-/// Writes both models and the config into `archive` (floating-point weights as `weights`).
+/// Writes both models, the config and trained_iterations into `archive` (floating-point weights as
+/// `weights`).
 void write_panoptic_model(const PanopticModel& model, torch::serialize::OutputArchive& archive,
                           torch::Dtype weights = torch::kFloat);
 /// Saves a model file atomically.

@@ -32,6 +32,11 @@ torch::Tensor flat_indices(const sparse::SparseTensor& x, const c10::IntArrayRef
   return (c.select(1, 1).div(s, "floor") * dims[1] + c.select(1, 2).div(s, "floor")) * dims[2] +
          c.select(1, 3).div(s, "floor");
 }
+// Voxels per instance id of an instance volume (one bincount pass), indexed by id.
+std::vector<int64_t> instance_voxel_counts(const torch::Tensor& instance) {
+  const torch::Tensor counts = instance.reshape({-1}).to(torch::kLong).bincount().contiguous();
+  return {counts.data_ptr<int64_t>(), counts.data_ptr<int64_t>() + counts.numel()};
+}
 }  // namespace
 
 lifting::LiftedVolume lift_prediction(const model2d::Prediction2d& p, const std::vector<int64_t>& channels,
@@ -72,8 +77,9 @@ PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const m
   PanopticPrediction p;
   p.volume = {distance, fused.semantic, fused.instance};
   p.instance_classes = fused.instance_classes;
-  const torch::Tensor ids = fused.instance.reshape({-1});
-  for (const auto& [id, cls] : fused.instance_classes) p.instance_voxels[id] = ids.eq(id).sum().item<int64_t>();
+  const std::vector<int64_t> counts = instance_voxel_counts(fused.instance);
+  for (const auto& [id, cls] : fused.instance_classes)
+    p.instance_voxels[id] = static_cast<size_t>(id) < counts.size() ? counts[static_cast<size_t>(id)] : 0;
   return p;
 }
 
@@ -121,11 +127,10 @@ PanopticPrediction backprojection_prediction(const model2d::Prediction2d& p, con
         torch::tensor(channel_class, torch::kInt32).index_select(0, voxel_channel.to(torch::kLong));
     semantic.view({-1}).index_put_({flat}, voxel_class);
     instance.view({-1}).index_put_({flat}, voxel_channel);
-    const torch::Tensor ids = instance.view({-1});
+    const std::vector<int64_t> counts = instance_voxel_counts(instance);
     for (size_t ch = 1; ch < channel_class.size(); ++ch) {
-      if (channel_class[ch] == 0) continue;
-      const int64_t n = ids.eq(static_cast<int32_t>(ch)).sum().item<int64_t>();
-      if (n == 0) continue;
+      const int64_t n = ch < counts.size() ? counts[ch] : 0;
+      if (channel_class[ch] == 0 || n == 0) continue;
       r.instance_classes[static_cast<int32_t>(ch)] = channel_class[ch];
       r.instance_voxels[static_cast<int32_t>(ch)] = n;
     }
@@ -161,14 +166,14 @@ Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::In
   const geometry::FrustumGrid grid = model_grid(config_, k);
   const torch::Tensor& frustum = frustum_mask(k);
   r.channels = lifting::inference_channels(p2.detections.scores, o.lift_score_threshold, o.max_instances);
-  const lifting::LiftedVolume lifted = lift_prediction(p2, r.channels, o, grid, frustum, seed);
-  r.lifted_voxels = lifted.coords.size(0);
-  r.seconds.insert(lap("lifting"));
-
   if (method == Method::kBackprojection) {
+    // No 3D network: the depth's own voxels, not the lifted band, are the prediction.
     r.panoptic = backprojection_prediction(p2, r.channels, o, grid, frustum);
     r.seconds.insert(lap("fusion"));
   } else {
+    const lifting::LiftedVolume lifted = lift_prediction(p2, r.channels, o, grid, frustum, seed);
+    r.lifted_voxels = lifted.coords.size(0);
+    r.seconds.insert(lap("lifting"));
     model3d::Output3d out;
     if (r.lifted_voxels > 0)
       out = model3d_->forward(lifting::to_sparse({lifted}), model3d::frustum_pyramid(frustum, o));

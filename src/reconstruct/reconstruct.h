@@ -67,7 +67,7 @@ PanopticPrediction backprojection_prediction(const model2d::Prediction2d& predic
 struct Reconstruction {
   model2d::Prediction2d prediction2d;
   std::vector<int64_t> channels;  ///< instance channel of each 2D detection (-1: not lifted)
-  int64_t lifted_voxels = 0;
+  int64_t lifted_voxels = 0;  ///< voxels of the lifted band (0 with Method::kBackprojection: none lifted)
   PanopticPrediction panoptic;
   io::Mesh mesh;                          ///< camera space, metres, labelled vertices
   std::map<std::string, double> seconds;  ///< per stage: 2d, lifting, 3d, fusion, mesh

@@ -51,6 +51,7 @@ LoopOptions loop_options(const std::string& name, const TrainSchedule& schedule,
   o.csv_path = out_dir + "/losses.csv";
   o.validation_path = out_dir + "/validation.jsonl";
   o.loss_keys = std::move(loss_keys);
+  o.report_dir = out_dir;
   return o;
 }
 

@@ -68,6 +68,7 @@ struct LoopOptions {
   int64_t log_every = 20, checkpoint_every = 1000, validate_every = 1000;
   std::string csv_path, validation_path;
   std::vector<std::string> loss_keys;  ///< the CSV's loss columns; "total" among them
+  std::string report_dir;              ///< rewrite its report.html at every checkpoint (empty: none)
 };
 
 struct LoopResult {
@@ -85,7 +86,8 @@ LoopOptions loop_options(const std::string& name, const TrainSchedule& schedule,
 ///   prepare(it) -> Batch (on a second thread, one iteration ahead; must derive every random
 ///     choice from it so that a resumed run replays the same batches);
 ///   step(batch, it) -> {loss key: value} plus the learning rate used under key "lr";
-///   checkpoint(done) every checkpoint_every iterations, at the end and on a stop signal;
+///   checkpoint(done) every checkpoint_every iterations, at the end and on a stop signal (then
+///     report_dir's report.html is rewritten, after that iteration's validation);
 ///   validate(done) -> a JSON row (nullopt: none) every validate_every iterations and at the end.
 template <class Batch>
 LoopResult run_training_loop(const LoopOptions& o, const std::function<Batch(int64_t)>& prepare,

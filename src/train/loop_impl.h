@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "core/log.h"
+#include "train/report.h"
 
 namespace p3d::train {
 
@@ -51,15 +52,18 @@ LoopResult run_training_loop(const LoopOptions& o, const std::function<Batch(int
       in_interval = 0;
       interval_start = std::chrono::steady_clock::now();
     }
-    if (done % o.checkpoint_every == 0 || done == o.total) checkpoint(done);
+    const bool checkpointed = done % o.checkpoint_every == 0 || done == o.total;
+    if (checkpointed) checkpoint(done);
     if (done % o.validate_every == 0 || done == o.total) {
       if (std::optional<nlohmann::json> m = validate(done)) {
         (*m)["iteration"] = done;
         std::ofstream(o.validation_path, std::ios::app) << m->dump() << "\n";
       }
     }
+    if (checkpointed && !o.report_dir.empty()) refresh_run_report(o.report_dir);
     if (const int sig = StopOnSignal::stop_signal(); sig != 0 && done < o.total) {
       if (done % o.checkpoint_every != 0) checkpoint(done);
+      if (!o.report_dir.empty()) refresh_run_report(o.report_dir);
       if (next.valid()) next.wait();
       result.stopped_by_signal = sig;
       log_info(o.name + ": stopped by signal " + std::to_string(sig) + " at iteration " + std::to_string(done) +

@@ -107,8 +107,9 @@ nlohmann::json evaluate_model_3d(model2d::Model2d& model2d, model3d::Model3d& mo
 
 namespace {
 
-void save_checkpoint(const reconstruct::PanopticModel& model, torch::optim::Adam& optimizer, int64_t iteration,
+void save_checkpoint(reconstruct::PanopticModel model, torch::optim::Adam& optimizer, int64_t iteration,
                      const std::string& path) {
+  model.trained_iterations = iteration;
   torch::serialize::OutputArchive archive;
   reconstruct::write_panoptic_model(model, archive);
   write_training_state(archive, optimizer, iteration);
@@ -118,7 +119,7 @@ void save_checkpoint(const reconstruct::PanopticModel& model, torch::optim::Adam
 }  // namespace
 
 Train3dResult train_3d(const Config& run_config, const std::string& model2d_path, const std::string& data_root,
-                       const std::string& out_dir, bool resume, int64_t iterations) {
+                       const std::string& out_dir, bool resume, int64_t iterations, const std::string& init_model) {
   const Train3dOptions to = Train3dOptions::from_config(run_config);
   const int64_t total_iterations = iterations > 0 ? iterations : to.iterations;
   make_directories(out_dir);
@@ -130,17 +131,29 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   reconstruct::PanopticModel model;
   int64_t start = 0;
   std::optional<torch::serialize::InputArchive> resumed;
+  auto check_same_model3d = [&](const std::string& path, const std::string& hint) {
+    if (model.config["model3d"] == run_config.json()["model3d"]) return;
+    std::string keys;
+    for (const auto& [k, v] : run_config.json()["model3d"].items())
+      if (!model.config["model3d"].contains(k) || model.config["model3d"][k] != v) keys += (keys.empty() ? "" : ", ") + k;
+    throw InputError(path + ": trained with another model3d config (differs in: " + keys + "); " + hint);
+  };
+  P3D_CHECK_INPUT(!(resume && !init_model.empty()), "train-3d: --resume and --init exclude each other");
   if (resume) {
     P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
     resumed.emplace(open_archive(ckpt));
     model = reconstruct::read_panoptic_model(*resumed, ckpt);
-    if (model.config["model3d"] != run_config.json()["model3d"]) {
-      std::string keys;
-      for (const auto& [k, v] : run_config.json()["model3d"].items())
-        if (!model.config["model3d"].contains(k) || model.config["model3d"][k] != v) keys += (keys.empty() ? "" : ", ") + k;
-      throw InputError(ckpt + ": trained with another model3d config (differs in: " + keys + "); resume with the run's " +
-                       (fs::path(out_dir) / "config.json").string());
-    }
+    check_same_model3d(ckpt, "resume with the run's " + (fs::path(out_dir) / "config.json").string());
+  } else if (!init_model.empty()) {
+    // Both stages and the iteration count from a model file; the optimizer starts afresh.
+    model = reconstruct::load_panoptic_model(init_model);
+    check_same_model3d(init_model, "start it with the config it was trained with");
+    nlohmann::json config2d = model.config["model2d"];
+    model.config = run_config.json();
+    model.config["model2d"] = std::move(config2d);
+    start = model.trained_iterations;
+    log_info("initialized from " + init_model + ": both stages, the schedule continues at iteration " +
+             std::to_string(start) + " with a new optimizer state");
   } else {
     nlohmann::json config2d;
     model.model2d = model2d::load_model2d(model2d_path, &config2d);

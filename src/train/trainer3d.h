@@ -65,8 +65,12 @@ struct Train3dResult {
 /// reconstruct::load_panoptic_model), losses.csv, validation.jsonl, config.json. `resume`
 /// continues from out_dir/checkpoint.pt (refused when its model3d config differs); `iterations`
 /// > 0 overrides the config's count. SIGINT/SIGTERM stop after the current iteration with a
-/// checkpoint. Every random choice derives from (seed, iteration).
+/// checkpoint. Every random choice derives from (seed, iteration). `init_model` (a panoptic model
+/// file or checkpoint of the same model3d config; excludes `resume`, replaces `model2d_path`)
+/// starts from its two stages at its trained_iterations with a new optimizer state: the batches
+/// are those of a straight run, the Adam moments start again from zero.
 Train3dResult train_3d(const Config& config, const std::string& model2d_path, const std::string& data_root,
-                       const std::string& out_dir, bool resume, int64_t iterations = 0);
+                       const std::string& out_dir, bool resume, int64_t iterations = 0,
+                       const std::string& init_model = "");
 
 }  // namespace p3d::train

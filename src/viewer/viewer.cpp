@@ -14,6 +14,7 @@
 
 #include "core/atomic_file.h"
 #include "core/error.h"
+#include "core/html.h"
 #include "core/labels.h"
 #include "io/ply.h"
 
@@ -72,21 +73,6 @@ nlohmann::json layer_json(const std::string& name, const io::Mesh& mesh) {
   return j;
 }
 
-// Text placed inside a <script> element must not close it.
-std::string script_safe(std::string s) {
-  size_t pos = 0;
-  while ((pos = s.find("</", pos)) != std::string::npos) {
-    s.replace(pos, 2, "<\\/");
-    pos += 3;
-  }
-  return s;
-}
-
-void replace_once(std::string& s, const std::string& key, const std::string& value) {
-  const size_t pos = s.find(key);
-  if (pos != std::string::npos) s.replace(pos, key.size(), value);
-}
-
 }  // namespace
 
 std::string build_viewer_html(const std::string& dir) {
@@ -139,7 +125,7 @@ std::string build_viewer_html(const std::string& dir) {
   }
 
   std::string html = kViewerTemplate;
-  replace_once(html, "{{TITLE}}", data["title"].get<std::string>());
+  replace_once(html, "{{TITLE}}", html_escape(data["title"].get<std::string>()));
   replace_once(html, "{{DATA}}", script_safe(data.dump()));
   replace_once(html, "{{THREE}}", script_safe(kThreeModuleSource));
   replace_once(html, "{{APP}}", script_safe(kViewerApp));
