@@ -327,11 +327,29 @@ TEST_F(SynthTest, DatasetIsReadableConsistentAndReproducible) {
   int64_t counted = 0;
   for (const auto& [why, n] : st.dropped) counted += n;
   EXPECT_EQ(counted, rejected);
-  // Same seed, two threads, two shards: same bytes.
+  // Same seed, two threads, two shards in roots of their own joined by merge_shards: same bytes.
   opt.threads = 2;
-  generate_rooms(b, lib, opt, 3, 1, 2);
-  generate_rooms(b, lib, opt, 3, 0, 1);
-  write_file_lists(b, opt, 3, 2);
+  const std::string shard0 = root_ + "/shard0", shard1 = root_ + "/shard1";
+  generate_rooms(shard1, lib, opt, 3, 1, 2);
+  generate_rooms(shard0, lib, opt, 3, 0, 1);
+  {
+    // Refused before anything moves: a room in two shards, a room in none, an unfinished view.
+    const std::string dup = root_ + "/dup";
+    fs::create_directories(dup);
+    fs::copy(shard0 + "/" + room_folder(3, 0), dup + "/" + room_folder(3, 0), fs::copy_options::recursive);
+    const std::string e1 = test::input_error_of([&] { merge_shards({shard0, shard1, dup}, b, opt, 3, 2); });
+    EXPECT_NE(e1.find(room_folder(3, 0) + " is in both " + shard0 + " and " + dup + " (overlapping shards)"),
+              std::string::npos) << e1;
+    const std::string e2 = test::input_error_of([&] { merge_shards({shard1}, b, opt, 3, 2); });
+    EXPECT_NE(e2.find("1 of 2 rooms are in no shard (first: " + room_folder(3, 0) + ")"), std::string::npos) << e2;
+    fs::remove(dup + "/" + room_folder(3, 0) + "/view_0001.json");
+    const std::string e3 = test::input_error_of([&] { merge_shards({dup, shard1}, b, opt, 3, 2); });
+    EXPECT_NE(e3.find(room_folder(3, 0) + ": view 0001 is not finished"), std::string::npos) << e3;
+    EXPECT_FALSE(fs::exists(b));
+    fs::remove_all(dup);
+  }
+  EXPECT_EQ(merge_shards({shard0, shard1}, b, opt, 3, 2), 2);
+  EXPECT_FALSE(fs::exists(shard0 + "/" + room_folder(3, 0)));
   int64_t compared = 0;
   for (const auto& e : fs::recursive_directory_iterator(a)) {
     if (!e.is_regular_file()) continue;

@@ -117,8 +117,35 @@ Command add_synth(CLI::App& app) {
   }};
 }
 
+Command add_synth_merge(CLI::App& app) {
+  auto* cmd = app.add_subcommand(
+      "synth-merge", "Join the shard roots of one synth dataset (synth --shard I/N, e.g. on several machines) into one root");
+  struct Args {
+    std::string out;
+    std::vector<std::string> shards;
+    int64_t rooms = 1;
+    uint32_t seed = 1;
+    int views = 10;
+  };
+  auto args = std::make_shared<Args>();
+  cmd->add_option("SHARD_ROOT", args->shards, "The --out folders of the shards")->required();
+  cmd->add_option("--out", args->out, "Dataset root to merge into (created; rooms already there count)")->required();
+  cmd->add_option("--rooms", args->rooms, "Number of rooms of the whole dataset (as given to synth)")->required();
+  cmd->add_option("--seed", args->seed, "Dataset seed (as given to synth)")->capture_default_str();
+  cmd->add_option("--views-per-room", args->views, "View slots per room (as given to synth)")->capture_default_str();
+  return {cmd, [args]() {
+    synth::SynthOptions opt;
+    opt.views_per_room = args->views;
+    const int64_t moved = synth::merge_shards(args->shards, args->out, opt, args->seed, args->rooms);
+    std::cout << "synth-merge: " << moved << " rooms moved into " << args->out << "; file lists cover all " << args->rooms
+              << " rooms\n";
+    return 0;
+  }};
+}
+
 }  // namespace
 
 P3D_REGISTER_COMMAND("synth", add_synth);
+P3D_REGISTER_COMMAND("synth-merge", add_synth_merge);
 
 }  // namespace p3d::cli

@@ -734,6 +734,94 @@ int64_t write_file_lists(const std::string& root, const SynthOptions& options, u
   return complete;
 }
 
+int64_t merge_shards(const std::vector<std::string>& shards, const std::string& root, const SynthOptions& options,
+                     uint32_t seed, int64_t rooms) {
+  namespace fs = std::filesystem;
+  P3D_CHECK_INPUT(rooms >= 1, "synth-merge: --rooms must be at least 1");
+  P3D_CHECK_INPUT(!shards.empty(), "synth-merge: no shard folder given");
+  for (const std::string& s : shards) {
+    P3D_CHECK_INPUT(fs::is_directory(s), s, ": no such shard folder");
+    std::error_code ec;  // a root that does not exist yet is no shard
+    P3D_CHECK_INPUT(!fs::equivalent(s, root, ec), s, ": is the merge root itself");
+  }
+  const std::string prefix = room_folder(seed, 0).substr(0, room_folder(seed, 0).size() - 5);  // "synth-<seed>-"
+  // Where each room is: the root (merged before) or one shard.
+  std::vector<std::string> source(static_cast<size_t>(rooms));
+  if (fs::is_directory(root))
+    for (int64_t r = 0; r < rooms; ++r)
+      if (fs::is_directory(root + "/" + room_folder(seed, r))) source[static_cast<size_t>(r)] = root;
+  for (const std::string& s : shards) {
+    for (const auto& e : fs::directory_iterator(s)) {
+      const std::string name = e.path().filename().string();
+      if (!e.is_directory() || name.rfind("synth-", 0) != 0) continue;
+      int64_t r = -1;
+      if (name.rfind(prefix, 0) == 0 && name.size() == prefix.size() + 5 &&
+          name.find_first_not_of("0123456789", prefix.size()) == std::string::npos)
+        r = std::stoll(name.substr(prefix.size()));
+      P3D_CHECK_INPUT(r >= 0 && r < rooms, s, "/", name, ": not a room of seed ", seed, " rooms 0..", rooms - 1,
+                      " (another --seed or --rooms?)");
+      std::string& src = source[static_cast<size_t>(r)];
+      P3D_CHECK_INPUT(src.empty(), name, " is in both ", src, " and ", s, " (overlapping shards)");
+      src = s;
+    }
+  }
+  int64_t missing = 0;
+  std::string first_missing;
+  for (int64_t r = 0; r < rooms; ++r) {
+    const std::string& src = source[static_cast<size_t>(r)];
+    if (src.empty()) {
+      if (missing++ == 0) first_missing = room_folder(seed, r);
+      continue;
+    }
+    for (int v = 0; v < options.views_per_room; ++v) {
+      const std::string marker = src + "/" + room_folder(seed, r) + "/view_" + image_id(v) + ".json";
+      P3D_CHECK_INPUT(file_exists(marker), src, "/", room_folder(seed, r), ": view ", image_id(v),
+                      " is not finished (no view_", image_id(v), ".json; rerun that shard's synth command)");
+    }
+  }
+  P3D_CHECK_INPUT(missing == 0, "synth-merge: ", missing, " of ", rooms, " rooms are in no shard (first: ", first_missing,
+                  ")");
+  // One grid: every frustum mask the same bytes.
+  std::string mask_source;
+  std::vector<uint8_t> mask;
+  std::vector<std::string> folders{root};
+  folders.insert(folders.end(), shards.begin(), shards.end());
+  for (const std::string& s : folders) {
+    const std::string m = s + "/frustum_mask.npz";
+    if (!file_exists(m)) continue;
+    std::vector<uint8_t> bytes = read_file_bytes(m);
+    if (mask_source.empty()) {
+      mask_source = m;
+      mask = std::move(bytes);
+    } else {
+      P3D_CHECK_INPUT(bytes == mask, m, " differs from ", mask_source, " (shards of another grid or camera)");
+    }
+  }
+  P3D_CHECK_INPUT(!mask_source.empty(), "synth-merge: no frustum_mask.npz in the root or any shard");
+
+  make_directories(root);
+  if (!file_exists(root + "/frustum_mask.npz")) write_file_atomic(root + "/frustum_mask.npz", mask);
+  int64_t moved = 0;
+  for (int64_t r = 0; r < rooms; ++r) {
+    const std::string& src = source[static_cast<size_t>(r)];
+    if (src == root) continue;
+    const fs::path from = fs::path(src) / room_folder(seed, r), to = fs::path(root) / room_folder(seed, r);
+    std::error_code ec;
+    fs::rename(from, to, ec);
+    if (ec) {  // another file system: copy, then remove the shard's copy
+      const fs::path tmp = to.string() + ".tmp.merge";
+      fs::remove_all(tmp);
+      fs::copy(from, tmp, fs::copy_options::recursive);
+      fs::rename(tmp, to);
+      fs::remove_all(from);
+    }
+    ++moved;
+  }
+  const int64_t complete = write_file_lists(root, options, seed, rooms);
+  P3D_CHECK_INPUT(complete == rooms, root, ": after merging, ", complete, " of ", rooms, " rooms are complete");
+  return moved;
+}
+
 void write_contact_sheet(const std::string& root, const std::vector<std::string>& names, const std::string& path,
                          int max_views) {
   const int n = std::min<int>(max_views, static_cast<int>(names.size()));

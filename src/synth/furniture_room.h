@@ -108,6 +108,16 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
 /// the number of rooms that are complete (all views judged).
 int64_t write_file_lists(const std::string& root, const SynthOptions& options, uint32_t seed, int64_t rooms);
 
+/// Shards of one dataset (`synth --shard I/N` run in separate roots, e.g. on other machines)
+/// joined into `root`: every room of [0, rooms) must be in exactly one of `shards` or already
+/// in `root`, with a view_XXXX.json for each of options.views_per_room slots, and every
+/// frustum_mask.npz byte-identical (one grid); a folder synth-<seed>-* outside the range is
+/// refused. All of it is checked before anything moves (InputError naming the room, view or file
+/// otherwise); then the room folders are moved into `root` (renamed; copied and removed across
+/// file systems) and the file lists rebuilt. Returns the number of rooms moved.
+int64_t merge_shards(const std::vector<std::string>& shards, const std::string& root, const SynthOptions& options,
+                     uint32_t seed, int64_t rooms);
+
 /// A contact sheet of up to `max_views` kept views, one row each: RGB | depth | semantics |
 /// instances, read back from the files of `names` ("scene/image").
 void write_contact_sheet(const std::string& root, const std::vector<std::string>& names, const std::string& path,
