@@ -109,9 +109,17 @@ target_include_directories(p3d_conv_kernels PRIVATE ${CMAKE_SOURCE_DIR}/src)
 target_link_libraries(p3d_conv_kernels PRIVATE hwy::hwy)
 target_compile_options(p3d_conv_kernels PRIVATE -Wall -Wextra)
 
+# Data-parallel training on LibTorch's c10d with Gloo (src/train/distributed.cpp, the only file
+# that sees their headers; the Gloo headers come from libgloo-dev, in the default include path,
+# the symbols from libtorch_cpu and libgloo).
+find_library(P3D_GLOO_LIBRARY gloo REQUIRED)
+find_path(P3D_GLOO_INCLUDE gloo/algorithm.h REQUIRED)
+set_source_files_properties(${CMAKE_SOURCE_DIR}/src/train/distributed.cpp PROPERTIES COMPILE_DEFINITIONS USE_C10D_GLOO)
+
 add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS} ${P3D_REPORT_ASSETS} $<TARGET_OBJECTS:p3d_conv_kernels>)
 p3d_base_link(panoptic3d_lib)
-target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS})
+target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS}
+                      PRIVATE ${P3D_GLOO_LIBRARY})
 # Link-only: libhwy for whoever links the library, none of its compile flags on the sources.
 target_link_libraries(panoptic3d_lib INTERFACE $<LINK_ONLY:hwy::hwy>)
 target_compile_options(panoptic3d_lib PRIVATE -Wall -Wextra)

@@ -90,11 +90,14 @@ sample-furniture: setup configure
 	rm -rf data/samples/front3d-furniture
 	$(BUILD)/panoptic3d synth --out data/samples/front3d-furniture --rooms 1 --seed 4 --views-per-room 2 --threads 2
 
-# The synthetic training/evaluation dataset (resumable; rerun after an interruption).
+# The synthetic training/evaluation dataset (resumable; rerun after an interruption). The shipped
+# 3D model was trained on its first 60 rooms: make dataset DATASET_ROOMS=60 (the same rooms, the
+# lists of those only; ~27 min on 2 cores).
 DATASET_ROOT ?= runs/synth
+DATASET_ROOMS ?= 300
 dataset: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
-	$(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms 300 --seed 1 --threads $(JOBS)
+	$(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms $(DATASET_ROOMS) --seed 1 --threads $(JOBS)
 
 # The cpu 3D stage on the dataset, from the shipped 2D model (resumable: rerun continues from the
 # run folder's checkpoint).

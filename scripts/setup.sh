@@ -9,6 +9,8 @@ packages=(
   # LibTorch links the generic reference BLAS unless OpenBLAS is installed: GEMMs are ~30x slower
   # without it, so the two always go together.
   libtorch-dev libopenblas0-pthread
+  # Gloo's headers: LibTorch's c10d process groups for data-parallel training (src/train/distributed)
+  libgloo-dev
   zlib1g-dev libpng-dev libjpeg-dev libopenexr-dev
   nlohmann-json3-dev libcli11-dev
   libgtest-dev libgmock-dev libbenchmark-dev

@@ -1,0 +1,146 @@
+// SPDX-License-Identifier: MIT
+#include "train/distributed.h"
+
+#include <torch/csrc/distributed/c10d/ProcessGroupGloo.hpp>
+#include <torch/csrc/distributed/c10d/TCPStore.hpp>
+
+#include <cstdlib>
+#include <map>
+
+#include "core/error.h"
+
+namespace p3d::train {
+
+namespace {
+
+int env_int(const char* name, int fallback, int lo, int hi) {
+  const char* v = std::getenv(name);
+  if (v == nullptr || *v == '\0') return fallback;
+  char* end = nullptr;
+  const long x = std::strtol(v, &end, 10);
+  P3D_CHECK_INPUT(*end == '\0' && x >= lo && x <= hi, "environment: ", name, "='", v, "' must be an integer in ", lo,
+                  "..", hi);
+  return static_cast<int>(x);
+}
+
+}  // namespace
+
+DistributedOptions DistributedOptions::from_environment() {
+  DistributedOptions o;
+  o.world_size = env_int("WORLD_SIZE", 1, 1, 65536);
+  o.rank = env_int("RANK", 0, 0, o.world_size - 1);
+  if (const char* a = std::getenv("MASTER_ADDR"); a != nullptr && *a != '\0') o.master_addr = a;
+  o.master_port = env_int("MASTER_PORT", o.master_port, 1, 65535);
+  return o;
+}
+
+struct ProcessGroup::Impl {
+  c10::intrusive_ptr<c10d::TCPStore> store;
+  c10::intrusive_ptr<c10d::ProcessGroupGloo> group;
+};
+
+ProcessGroup::ProcessGroup(const DistributedOptions& options) : options_(options) {
+  P3D_CHECK_INPUT(options.world_size >= 1 && options.rank >= 0 && options.rank < options.world_size,
+                  "distributed: rank ", options.rank, " is not in 0..", options.world_size - 1);
+  P3D_CHECK_INPUT(options.master_port >= 1 && options.master_port <= 65535, "distributed: master port ",
+                  options.master_port, " is not in 1..65535");
+  if (options.world_size == 1) return;
+  impl_ = std::make_unique<Impl>();
+  try {
+    c10d::TCPStoreOptions so;
+    so.port = static_cast<uint16_t>(options.master_port);
+    so.isServer = options.rank == 0;
+    so.numWorkers = static_cast<size_t>(options.world_size);
+    so.waitWorkers = true;
+    so.timeout = options.timeout;
+    impl_->store = c10::make_intrusive<c10d::TCPStore>(options.master_addr, so);
+    auto go = c10d::ProcessGroupGloo::Options::create(options.timeout);
+    // One machine: the loopback interface; several: the interface of this machine's hostname.
+    const bool local = options.master_addr == "127.0.0.1" || options.master_addr == "localhost";
+    go->devices.push_back(local ? c10d::ProcessGroupGloo::createDeviceForHostname("127.0.0.1")
+                                : c10d::ProcessGroupGloo::createDefaultDevice());
+    impl_->group = c10::make_intrusive<c10d::ProcessGroupGloo>(impl_->store, options.rank, options.world_size, go);
+  } catch (const std::exception& e) {
+    throw InputError(str_cat("distributed: rank ", options.rank, " of ", options.world_size, " could not join ",
+                             options.master_addr, ":", options.master_port, ": ", e.what()));
+  }
+}
+
+ProcessGroup::~ProcessGroup() = default;
+
+namespace {
+// Runs a collective; a failure (a peer that stopped or timed out) names this rank and the call.
+template <class F>
+void collective(const DistributedOptions& o, const char* what, F&& f) {
+  try {
+    f();
+  } catch (const std::exception& e) {
+    std::string m = e.what();
+    m = m.substr(0, m.find('\n'));
+    throw InputError(str_cat("distributed: rank ", o.rank, " of ", o.world_size, ": ", what,
+                             " failed (did another rank stop?): ", m));
+  }
+}
+}  // namespace
+
+void ProcessGroup::broadcast(const std::vector<torch::Tensor>& tensors, int root) {
+  if (!impl_) return;
+  torch::NoGradGuard no_grad;
+  collective(options_, "broadcast", [&] {
+    for (const torch::Tensor& t : tensors) {
+      std::vector<at::Tensor> one{t.is_contiguous() ? t : t.contiguous()};
+      c10d::BroadcastOptions bo;
+      bo.rootRank = root;
+      impl_->group->broadcast(one, bo)->wait();
+      if (!one[0].is_same(t)) t.copy_(one[0]);
+    }
+  });
+}
+
+void ProcessGroup::allreduce_mean(const std::vector<torch::Tensor>& tensors) {
+  if (!impl_) return;
+  torch::NoGradGuard no_grad;
+  // Buckets of one dtype in the given order, each up to bucket_bytes (a larger tensor alone).
+  std::vector<std::vector<torch::Tensor>> buckets;
+  int64_t bytes = 0;
+  for (const torch::Tensor& t : tensors) {
+    if (!t.defined()) continue;
+    const int64_t b = t.numel() * static_cast<int64_t>(t.element_size());
+    if (buckets.empty() || buckets.back().front().scalar_type() != t.scalar_type() ||
+        bytes + b > options_.bucket_bytes) {
+      buckets.emplace_back();
+      bytes = 0;
+    }
+    buckets.back().push_back(t);
+    bytes += b;
+  }
+  collective(options_, "allreduce", [&] {
+    for (const auto& bucket : buckets) {
+      std::vector<torch::Tensor> flat;
+      for (const torch::Tensor& t : bucket) flat.push_back(t.reshape({-1}));
+      std::vector<at::Tensor> one{torch::cat(flat)};
+      impl_->group->allreduce(one)->wait();
+      allreduce_bytes_ += one[0].numel() * static_cast<int64_t>(one[0].element_size());
+      one[0].div_(options_.world_size);
+      int64_t at = 0;
+      for (const torch::Tensor& t : bucket) {
+        t.copy_(one[0].narrow(0, at, t.numel()).view(t.sizes()));
+        at += t.numel();
+      }
+    }
+  });
+}
+
+double ProcessGroup::allreduce_sum(double value) {
+  if (!impl_) return value;
+  std::vector<at::Tensor> one{torch::tensor({value}, torch::kDouble)};
+  collective(options_, "allreduce", [&] { impl_->group->allreduce(one)->wait(); });
+  return one[0].item<double>();
+}
+
+void ProcessGroup::barrier() {
+  if (!impl_) return;
+  collective(options_, "barrier", [&] { impl_->group->barrier()->wait(); });
+}
+
+}  // namespace p3d::train

@@ -1,0 +1,54 @@
+// SPDX-License-Identifier: MIT
+// The shipped panoptic model (models/panoptic_cpu.pt) on the shipped furniture sample, a room of
+// another seed than the training set: it loads as the `cpu` config in float32 with the iterations
+// it was trained for, reconstructs deterministically and reaches the PRQ / RSQ / RRQ measured when
+// it was committed (README, "The shipped 3D model"), so a change to the reader, the lifting, the
+// network or the fusion that breaks it does not pass unnoticed.
+#include <gtest/gtest.h>
+#include <torch/types.h>
+
+#include <string>
+
+#include "core/config.h"
+#include "data/dataset.h"
+#include "eval/panoptic_quality.h"
+#include "reconstruct/evaluate_dataset.h"
+#include "reconstruct/model_file.h"
+#include "reconstruct/reconstruct.h"
+
+using namespace p3d;
+
+namespace {
+const std::string kModel = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt";
+const std::string kSample = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
+}  // namespace
+
+TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
+  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
+  EXPECT_EQ(m.config["name"], "cpu");
+  EXPECT_EQ(m.trained_iterations, 4000);
+  for (const auto& p : m.model3d->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
+  const Config config = Config::from_json(m.config, kModel);
+  reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+  const data::Dataset ds(kSample, "train_list_3d.txt",
+                         reconstruct::evaluation_dataset_options(
+                             data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+  ASSERT_EQ(ds.size(), 1u);
+  const nlohmann::json q = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0}, {}));
+  // Measured when committed (`panoptic3d paper-tables --data-root data/samples/front3d-furniture
+  // --list train_list_3d.txt`, row "full"; `make demo`'s `evaluate` prints the same):
+  // PRQ 4.80, RSQ 4.80, RRQ 14.29; stuff 16.80 / 16.80 / 50.00 (the floor matched, IoU > 0.25,
+  // the wall not); things 0 (4 predicted cabinets, none matching). The bounds leave room for
+  // rounding on other CPUs only. An untrained 3D stage matches nothing: PRQ 0.
+  EXPECT_NEAR(q["prq"].get<double>(), 4.80, 0.5) << q.dump();
+  EXPECT_NEAR(q["rrq"].get<double>(), 14.29, 0.01) << q.dump();
+  EXPECT_NEAR(q["prq_stuff"].get<double>(), 16.80, 1.5) << q.dump();
+  EXPECT_NEAR(q["rrq_stuff"].get<double>(), 50.0, 0.01) << q.dump();
+  EXPECT_EQ(q["prq_things"].get<double>(), 0.0) << q.dump();
+  // Deterministic: the same photo twice gives the same volumes.
+  const data::Sample s = ds.load(0);
+  const auto a = rec.run(s.color, s.intrinsics, false, 0), b = rec.run(s.color, s.intrinsics, false, 0);
+  EXPECT_TRUE(torch::equal(a.panoptic.volume.distance, b.panoptic.volume.distance));
+  EXPECT_TRUE(torch::equal(a.panoptic.volume.instance, b.panoptic.volume.instance));
+  EXPECT_EQ(a.panoptic.instance_classes, b.panoptic.instance_classes);
+}
