@@ -36,7 +36,8 @@ std::vector<std::string> split_fields(const std::string& line) {
   return f;
 }
 
-// A CSV field as a number; nullopt when it is none (NaN and inf are kept as JSON null).
+// A CSV field as a number: false when the whole field is not one (NaN and inf parse; the caller
+// stores them as JSON null).
 bool parse_number(const std::string& s, double* v) {
   if (s.empty()) return false;
   char* end = nullptr;
