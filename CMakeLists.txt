@@ -16,10 +16,14 @@ option(P3D_FUZZ "Build only the libFuzzer targets of the file readers (needs cla
 find_package(ZLIB REQUIRED)
 find_package(PNG REQUIRED)
 find_package(JPEG REQUIRED)
+find_package(tinyobjloader REQUIRED)
 find_package(PkgConfig REQUIRED)
 # pkg-config rather than OpenEXRConfig.cmake: Debian's Imath CMake files reference a Python
 # module that is not installed and warn on every configure.
 pkg_check_modules(OPENEXR REQUIRED IMPORTED_TARGET OpenEXR)
+# pkg-config for libzip too: Debian's libzip-targets.cmake requires the zipcmp/zipmerge/ziptool
+# programs of the separate libzip-tools package and fails the configure without them.
+pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)
 
 # The file readers and what they need: the fuzz build compiles only these (no LibTorch).
 file(GLOB P3D_BASE_SOURCES CONFIGURE_DEPENDS
@@ -28,7 +32,8 @@ file(GLOB P3D_BASE_SOURCES CONFIGURE_DEPENDS
 
 function(p3d_base_link target)
   target_include_directories(${target} PUBLIC ${CMAKE_SOURCE_DIR}/src)
-  target_link_libraries(${target} PUBLIC ZLIB::ZLIB PNG::PNG JPEG::JPEG PkgConfig::OPENEXR)
+  target_link_libraries(${target} PUBLIC ZLIB::ZLIB PNG::PNG JPEG::JPEG PkgConfig::OPENEXR PkgConfig::LIBZIP
+                        tinyobjloader::tinyobjloader)
   target_compile_definitions(${target} PUBLIC P3D_VERSION="${PROJECT_VERSION}")
 endfunction()
 

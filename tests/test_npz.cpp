@@ -62,9 +62,9 @@ std::string npz_error(const std::vector<uint8_t>& z, const std::string& name = "
 }
 
 std::vector<uint8_t> zip_of(const std::string& member, const std::vector<uint8_t>& content,
-                            ZipMethod method, bool force_zip64 = false) {
+                            ZipMethod method) {
   std::ostringstream out;
-  ZipWriter zip(out, force_zip64);
+  ZipWriter zip(out);
   zip.add(member, content, method);
   zip.finish();
   const std::string s = out.str();
@@ -196,30 +196,90 @@ TEST(Npz, DeflateLevelsTradeSizeAndReadBackEqual) {
   EXPECT_THROW(write_npz(temp_path("bad_level.npz"), {{"data", &vol, false}}, true, 12), InputError);
 }
 
-TEST(Zip, ForcedZip64RecordsAreReadBack) {
-  const std::vector<uint8_t> text(1000, 'z');
+// A one-member stored archive in the ZIP64 form a writer uses past 4 GiB: 0xffffffff sizes and
+// offsets with the real values in zip64 extra fields, an EOCD64 record and its locator.
+std::vector<uint8_t> zip64_archive(const std::string& name, const std::vector<uint8_t>& content) {
+  std::vector<uint8_t> z;
+  auto put = [&](uint64_t v, int bytes) {
+    for (int i = 0; i < bytes; ++i) z.push_back(static_cast<uint8_t>(v >> (8 * i)));
+  };
+  const uint32_t crc = crc32_update(0, content.data(), content.size());
+  const uint64_t n = content.size();
+  put(0x04034b50, 4), put(45, 2), put(0, 2), put(0, 2), put(0, 2), put(0x21, 2), put(crc, 4);
+  put(0xffffffff, 4), put(0xffffffff, 4), put(name.size(), 2), put(20, 2);
+  z.insert(z.end(), name.begin(), name.end());
+  put(1, 2), put(16, 2), put(n, 8), put(n, 8);
+  z.insert(z.end(), content.begin(), content.end());
+  const uint64_t cd_start = z.size();
+  put(0x02014b50, 4), put(0x031e, 2), put(45, 2), put(0, 2), put(0, 2), put(0, 2), put(0x21, 2);
+  put(crc, 4), put(0xffffffff, 4), put(0xffffffff, 4), put(name.size(), 2), put(28, 2);
+  put(0, 2), put(0, 2), put(0, 2), put(0, 4), put(0xffffffff, 4);
+  z.insert(z.end(), name.begin(), name.end());
+  put(1, 2), put(24, 2), put(n, 8), put(n, 8), put(0, 8);
+  const uint64_t cd_size = z.size() - cd_start;
+  const uint64_t eocd64 = z.size();
+  put(0x06064b50, 4), put(44, 8), put(45, 2), put(45, 2), put(0, 4), put(0, 4);
+  put(1, 8), put(1, 8), put(cd_size, 8), put(cd_start, 8);
+  put(0x07064b50, 4), put(0, 4), put(eocd64, 8), put(1, 4);
+  put(0x06054b50, 4), put(0, 2), put(0, 2), put(0xffff, 2), put(0xffff, 2);
+  put(0xffffffff, 4), put(0xffffffff, 4), put(0, 2);
+  return z;
+}
+
+TEST(Zip, Zip64RecordsAreRead) {
+  std::mt19937 rng(7);
+  const std::vector<uint8_t> npy = encode_npy(random_array(DType::kFloat32, {3, 5}, rng));
+  const std::vector<uint8_t> z = zip64_archive("v.npy", npy);
   const std::string path = temp_path("z64.zip");
-  {
-    ZipWriter zip(path, /*force_zip64=*/true);
+  write_file_atomic(path, z);
+  const ZipReader zip(path);
+  ASSERT_THAT(zip.names(), ElementsAre("v.npy"));
+  EXPECT_EQ(zip.entry("v.npy").uncompressed_size, npy.size());
+  EXPECT_EQ(zip.entry("v.npy").compressed_size, npy.size());
+  EXPECT_EQ(zip.read("v.npy"), npy);
+  const ZipReader mem(z.data(), z.size());
+  EXPECT_EQ(mem.read("v.npy"), npy);
+  EXPECT_EQ(decode_npz(z.data(), z.size()).at("v").shape, (std::vector<int64_t>{3, 5}));
+  std::filesystem::remove(path);
+}
+
+TEST(Zip, NumpysForcedZip64LocalHeadersAreRead) {
+  // numpy's savez opens every member with force_zip64: local headers of version 45 with
+  // 0xffffffff sizes and a zip64 extra field, a plain central directory.
+  const std::vector<uint8_t> z = read_file_bytes(kDir + "savez.npz");
+  ASSERT_EQ(rd32(z, 28) & 0xffff, 20u);          // extra field length
+  ASSERT_EQ(rd32(z, 30 + 5) & 0xffff, 0x0001u);  // after "a.npy": the zip64 extra field
+  expect_savez_content(decode_npz(z.data(), z.size()));
+}
+
+TEST(Zip, WriterIsReproducibleAndDeflates) {
+  const std::vector<uint8_t> text(1000, 'z');
+  auto archive = [&] {
+    std::ostringstream out;
+    ZipWriter zip(out);
     zip.add("stored.txt", text, ZipMethod::kStored);
     zip.add("deflated.txt", text, ZipMethod::kDeflated, 9);
     zip.add("empty", std::vector<uint8_t>(), ZipMethod::kDeflated);
-    EXPECT_FALSE(std::filesystem::exists(path));  // nothing visible before finish()
     zip.finish();
-  }
-  const std::vector<uint8_t> bytes = read_file_bytes(path);
-  // EOCD64 record + locator precede the EOCD; local headers carry 0xffffffff sizes.
-  EXPECT_EQ(rd32(bytes, bytes.size() - 22 - 20), 0x07064b50u);
-  EXPECT_EQ(rd32(bytes, 18), 0xffffffffu);
-  const ZipReader zip(path);
+    return out.str();
+  };
+  const std::string s = archive();
+  EXPECT_EQ(archive(), s);  // fixed timestamps: byte-identical
+  const std::vector<uint8_t> bytes(s.begin(), s.end());
+  const ZipReader zip(bytes.data(), bytes.size());
   EXPECT_THAT(zip.names(), ElementsAre("stored.txt", "deflated.txt", "empty"));
+  EXPECT_EQ(zip.entry("stored.txt").method, 0);
+  EXPECT_EQ(zip.entry("deflated.txt").method, 8);
   EXPECT_EQ(zip.read("stored.txt"), text);
   EXPECT_EQ(zip.read("deflated.txt"), text);
   EXPECT_LT(zip.entry("deflated.txt").compressed_size, 100u);
   EXPECT_TRUE(zip.read("empty").empty());
-  const ZipReader mem(bytes.data(), bytes.size());
-  EXPECT_EQ(mem.read("deflated.txt"), text);
-  std::filesystem::remove(path);
+  // The first local header: stored, CRC and sizes filled in (no data descriptor), 1980-01-01.
+  EXPECT_EQ(rd32(bytes, 0), 0x04034b50u);
+  EXPECT_EQ(bytes[6] & 0x08, 0);
+  EXPECT_EQ(rd32(bytes, 14), crc32_update(0, text.data(), text.size()));
+  EXPECT_EQ(rd32(bytes, 18), 1000u);
+  EXPECT_EQ(rd32(bytes, 10), uint32_t{(1 << 5) | 1} << 16);
 }
 
 TEST(Zip, WriterWithoutFinishWritesNothing) {
@@ -279,13 +339,15 @@ TEST(Zip, CorruptArchivesThrowNamingTheMember) {
   z = stored;
   wr16(z, cd + 8, 1);
   EXPECT_THAT(npz_error(z), HasSubstr("member 'a.npy': encrypted members are not supported"));
-  // Broken local header signature, or offset pointing past the data.
+  // A local header whose name length moves the data, or an offset pointing past the data.
+  // (libzip reads the data where the local header says without checking its signature; the
+  // CRC-32 still guards the bytes.)
   z = stored;
-  z[0] = 'X';
-  EXPECT_THAT(npz_error(z), HasSubstr("member 'a.npy': bad local header signature at offset 0"));
+  wr16(z, 26, 200);
+  EXPECT_THAT(npz_error(z), HasSubstr("t.npz: member 'a.npy': "));
   z = stored;
   wr32(z, cd + 42, 0x7fffffff);
-  EXPECT_THAT(npz_error(z), HasSubstr("member 'a.npy': local header offset 2147483647 is out of range"));
+  EXPECT_THAT(npz_error(z), HasSubstr("t.npz: member 'a.npy': cannot open its data ("));
   // Stored member whose sizes disagree, or reach into the central directory.
   z = stored;
   wr32(z, cd + 20, rd32(z, cd + 20) + 1);
@@ -293,21 +355,21 @@ TEST(Zip, CorruptArchivesThrowNamingTheMember) {
   z = stored;
   wr32(z, cd + 20, 100000);
   wr32(z, cd + 24, 100000);
-  EXPECT_THAT(npz_error(z), HasSubstr("extends into the central directory"));
+  EXPECT_THAT(npz_error(z), HasSubstr("member 'a.npy': data (100000 bytes) extends past the end of the archive"));
   // Not a zip at all, and a broken central directory.
   const std::vector<uint8_t> npy = read_file_bytes(kDir + "float32_c.npy");
-  EXPECT_THAT(npz_error(npy), HasSubstr("t.npz: not a zip archive (no end-of-central-directory"));
+  EXPECT_THAT(npz_error(npy), HasSubstr("t.npz: not a readable zip archive (Not a zip archive)"));
   EXPECT_THAT(npz_error({1, 2, 3}), HasSubstr("t.npz: not a zip archive (3 bytes"));
   z = stored;
   z[cd] = 'X';
-  EXPECT_THAT(npz_error(z), HasSubstr("bad central directory signature for entry 0"));
+  EXPECT_THAT(npz_error(z), HasSubstr("t.npz: not a readable zip archive ("));
   z = stored;
   wr16(z, eocd_of(z) + 10, 60000);
   wr16(z, eocd_of(z) + 8, 60000);
-  EXPECT_THAT(npz_error(z), HasSubstr("entry count 60000 does not fit"));
+  EXPECT_THAT(npz_error(z), HasSubstr("t.npz: not a readable zip archive (Zip archive inconsistent)"));
   z = stored;
   wr32(z, eocd_of(z) + 16, 0xfffffff0u);
-  EXPECT_THAT(npz_error(z), HasSubstr("central directory (offset 4294967280"));
+  EXPECT_THAT(npz_error(z), HasSubstr("t.npz: not a readable zip archive (Zip archive inconsistent)"));
 }
 
 TEST(Zip, CorruptDeflateData) {
@@ -321,21 +383,21 @@ TEST(Zip, CorruptDeflateData) {
   // Declared size larger / smaller than the stream's real content.
   std::vector<uint8_t> bad = z;
   wr32(bad, cd + 24, 6000);
-  EXPECT_THAT(read_err(bad), HasSubstr("d.zip: member 't.txt': deflate stream ends after 5000 bytes"));
+  EXPECT_THAT(read_err(bad), HasSubstr("d.zip: member 't.txt': data ends after 5000 bytes, central directory says 6000"));
   bad = z;
   wr32(bad, cd + 24, 4000);
-  EXPECT_THAT(read_err(bad), HasSubstr("deflate stream is longer than the declared 4000 bytes"));
+  EXPECT_THAT(read_err(bad), HasSubstr("d.zip: member 't.txt': data is longer than the declared 4000 bytes"));
   bad = z;
   wr32(bad, cd + 24, 0x7fffffff);
   EXPECT_THAT(read_err(bad), HasSubstr("declared size 2147483647 is impossible"));
   // Compressed size cut short: the stream is truncated.
   bad = z;
   wr32(bad, cd + 20, rd32(bad, cd + 20) - 2);
-  EXPECT_THAT(read_err(bad), HasSubstr("truncated deflate stream"));
+  EXPECT_THAT(read_err(bad), HasSubstr("d.zip: member 't.txt': "));
   // Garbage deflate data.
   bad = z;
   bad[data_start] = 0xff;
-  EXPECT_THAT(read_err(bad), HasSubstr("member 't.txt': corrupt deflate stream ("));
+  EXPECT_THAT(read_err(bad), HasSubstr("d.zip: member 't.txt': corrupt or truncated data after 0 of 5000 bytes (Zlib error"));
   // Every single-byte corruption of the compressed data is caught (inflate error or CRC).
   for (size_t i = data_start; i < cd; ++i) {
     bad = z;

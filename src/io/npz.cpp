@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 #include "io/npz.h"
 
+#include <deque>
 #include <sstream>
 
 #include "core/atomic_file.h"
@@ -35,17 +36,19 @@ void write_members(ZipWriter& zip, const std::vector<NpzMember>& members, bool c
                    const std::string& where, int deflate_level = -1) {
   const ZipMethod method = compressed ? ZipMethod::kDeflated : ZipMethod::kStored;
   std::map<std::string, int> seen;
+  // The zip writer reads the members' bytes in finish(): headers and converted copies live
+  // until then (a deque keeps their addresses).
+  std::deque<std::vector<uint8_t>> headers, converted;
   for (const NpzMember& m : members) {
     P3D_CHECK_INPUT(m.array != nullptr, where, ": key '", m.key, "' has no array");
     P3D_CHECK_INPUT(++seen[m.key] == 1, where, ": duplicate key '", m.key, "'");
-    std::vector<uint8_t> header;
+    std::vector<uint8_t>& header = headers.emplace_back();
     try {
       header = npy_header_bytes(*m.array, m.fortran_order);
     } catch (const InputError& e) {
       throw InputError(str_cat(where, ": key '", m.key, "': ", e.what()));
     }
-    std::vector<uint8_t> storage;
-    const std::vector<uint8_t>& data = npy_data_bytes(*m.array, m.fortran_order, storage);
+    const std::vector<uint8_t>& data = npy_data_bytes(*m.array, m.fortran_order, converted.emplace_back());
     zip.add(m.key + kSuffix, {ByteSpan{header.data(), header.size()}, ByteSpan{data.data(), data.size()}},
             method, deflate_level);
   }
