@@ -32,15 +32,6 @@ std::string obj_error(const std::string& text,
   return "<no error>";
 }
 
-std::string mtl_error(const std::string& text) {
-  try {
-    parse_mtl(text, "bad.mtl");
-  } catch (const InputError& e) {
-    return e.what();
-  }
-  return "<no error>";
-}
-
 const std::string kSquare =
     "v 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\n"
     "vt 0 0\nvt 1 0\nvt 1 1\n"
@@ -98,7 +89,7 @@ TEST(Obj, VertexExtrasLinesAndWhitespace) {
       "o object\r\ng group a\r\ns 1\r\nmg off\r\n"
       "v\t1 2 3 1.0\r\n"                          // w
       "v 4 5 6 0.5 0.25 0.125\r\n"                // vertex colour
-      "v 7 \\\r\n  8 9   # trailing comment\r\n"  // continuation
+      "v 7 8 9   # trailing comment\r\n"
       "vt 0.5\r\nvt 0.25 0.75 0\r\n"
       "l 1 2\r\np 3\r\n"
       "f\t1 2 3\r\n";
@@ -127,7 +118,7 @@ TEST(Obj, MaterialsFromMtllibAndUsemtl) {
     return it->second;
   };
   const ObjModel m = parse_obj(kSquare +
-                                   "mtllib a.mtl b.mtl\n"
+                                   "mtllib a.mtl\nmtllib b.mtl\n"
                                    "f 1 2 3\n"
                                    "usemtl green\nf 1 2 3\n"
                                    "usemtl red\nf 1 2 4\n"
@@ -172,77 +163,57 @@ TEST(Obj, MtlValues) {
       "Ns 20\n"  // before any newmtl: ignored
       "newmtl wood\n"
       "\tKa 0.1 0.2 0.3\n"
-      "Kd 0.5\n"
+      "Kd 0.5 0.5 0.5\n"
       "Ks 0.9 0.8 0.7\n"
       "Ns 96.078431\n"
       "Ni 1.5\nillum 2\nKe 0 0 0\n"
       "d 0.75\n"
-      "map_Kd -s 2 2 1 -o 0.5 0.5 -bm 0.3 -clamp on textures/oak floor.jpg\n"
+      "map_Kd -s 2 2 1 -o 0.5 0.5 0 textures/oak.jpg\n"
       "map_Bump bump.png\n"
       "newmtl glass\n"
+      "d 0.5\n"
       "Tr 0.25\n"
-      "d -halo 0.5\n"
       "newmtl tinted\n"
-      "Ka spectral file.rfl\n"
       "Tr 0.9\n"
-      "map_Kd plain.png\n",
+      "map_Kd plain texture.png\n"
+      "newmtl name with spaces # and a hash\n",
       "m.mtl");
-  ASSERT_EQ(mats.size(), 3u);
+  ASSERT_EQ(mats.size(), 4u);
   const Material& w = mats[0];
   EXPECT_EQ(w.name, "wood");
   EXPECT_EQ(w.ambient, (F3{0.1f, 0.2f, 0.3f}));
   EXPECT_EQ(w.diffuse, (F3{0.5f, 0.5f, 0.5f}));
   EXPECT_EQ(w.specular, (F3{0.9f, 0.8f, 0.7f}));
-  EXPECT_EQ(w.shininess, 96.078431f);
+  EXPECT_FLOAT_EQ(w.shininess, 96.078431f);
   EXPECT_EQ(w.opacity, 0.75f);
-  EXPECT_EQ(w.diffuse_texture, "textures/oak floor.jpg");
+  EXPECT_EQ(w.diffuse_texture, "textures/oak.jpg");
   EXPECT_EQ(mats[1].name, "glass");
-  EXPECT_EQ(mats[1].opacity, 0.5f);  // the later d wins over Tr
-  EXPECT_EQ(mats[1].diffuse, (F3{0.8f, 0.8f, 0.8f}));
-  EXPECT_EQ(mats[2].ambient, (F3{0, 0, 0}));
-  EXPECT_FLOAT_EQ(mats[2].opacity, 0.1f);  // 1 - Tr
-  EXPECT_EQ(mats[2].diffuse_texture, "plain.png");
-}
-
-TEST(Obj, MtlErrors) {
-  EXPECT_THAT(mtl_error("newmtl\n"), HasSubstr("bad.mtl:1: 'newmtl' without a material name"));
-  EXPECT_THAT(mtl_error("newmtl a\nKd 1 x 1\n"), HasSubstr("bad.mtl:2: 'Kd': invalid number 'x'"));
-  EXPECT_THAT(mtl_error("newmtl a\nKd 1 1\n"),
-              HasSubstr("bad.mtl:2: 'Kd' needs 1 or 3 numbers, got 2"));
-  EXPECT_THAT(mtl_error("newmtl a\nNs\n"), HasSubstr("'Ns' needs 1 numbers, got 0"));
-  EXPECT_THAT(mtl_error("newmtl a\nmap_Kd -s 1 1\n"),
-              HasSubstr("bad.mtl:2: 'map_Kd' has no file name"));
-  EXPECT_THAT(mtl_error("newmtl a\nmap_Kd -bm\n"), HasSubstr("option -bm needs 1 argument(s)"));
-  EXPECT_THAT(mtl_error("newmtl a\nd nan\n"), HasSubstr("'d': non-finite value 'nan'"));
+  EXPECT_EQ(mats[1].opacity, 0.5f);           // d wins over Tr (tinyobjloader, in any order)
+  EXPECT_EQ(mats[1].diffuse, (F3{0, 0, 0}));  // no Kd: tinyobjloader's 0
+  EXPECT_FLOAT_EQ(mats[2].opacity, 0.1f);     // 1 - Tr
+  EXPECT_EQ(mats[2].diffuse_texture, "plain texture.png");  // no options: the rest of the line
+  // A name is the rest of its line: a '#' in it is part of it (Sweet Home 3D's Reallusion
+  // models use materials such as "Material#25").
+  EXPECT_EQ(mats[3].name, "name with spaces # and a hash");
 }
 
 TEST(Obj, ParseErrors) {
   EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 0\n"),
-              HasSubstr("bad.obj:4: vertex index 0 (OBJ indices start at 1)"));
+              HasSubstr("bad.obj:4: vertex index 0 or not a number (OBJ indices start at 1)"));
+  EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 two 3\n"),
+              HasSubstr("bad.obj:4: vertex index 0 or not a number"));
   EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n"),
               HasSubstr("bad.obj:4: vertex index 4 out of range (the file defines 3)"));
   EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nf -3 1 2\n"),
               HasSubstr("bad.obj:3: vertex index -3 out of range (2 defined so far)"));
   EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/1 2/1 3/1\n"),
               HasSubstr("bad.obj:4: texcoord index 1 out of range (the file defines 0)"));
-  EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1//2 2//1 3//1\nvn 0 0 1\n"),
-              HasSubstr("bad.obj:4: normal index 2 out of range (the file defines 1)"));
-  EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/ 2 3\n"),
-              HasSubstr("bad.obj:4: malformed face corner '1/'"));
-  EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1/1/1/1 2 3\n"),
-              HasSubstr("malformed face corner '1/1/1/1'"));
-  EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 two 3\n"),
-              HasSubstr("bad.obj:4: invalid vertex index 'two'"));
-  EXPECT_THAT(obj_error("v 0 0\n"), HasSubstr("bad.obj:1: 'v' needs 3 to 7 numbers, got 2"));
-  EXPECT_THAT(obj_error("v 0 0 abc\n"), HasSubstr("bad.obj:1: 'v': invalid number 'abc'"));
-  EXPECT_THAT(obj_error("v 0 0 inf\n"), HasSubstr("'v': non-finite value 'inf'"));
-  EXPECT_THAT(obj_error("v 0 0 1e39\n"), HasSubstr("'v': invalid number '1e39'"));
-  EXPECT_THAT(obj_error("vn 0 0\n"), HasSubstr("'vn' needs 3 numbers, got 2"));
-  EXPECT_THAT(obj_error("v 0 0 0\n\nbogus 1 2\n"),
-              HasSubstr("bad.obj:3: unknown statement 'bogus'"));
-  EXPECT_THAT(obj_error("usemtl\n"), HasSubstr("bad.obj:1: 'usemtl' without a material name"));
-  // Line numbers count physical lines across continuations.
-  EXPECT_THAT(obj_error("v 0 \\\n0 0\nv x 0 0\n"), HasSubstr("bad.obj:3: 'v': invalid number 'x'"));
+  // A face's line is found among the faces of 3+ corners (those tinyobjloader hands over).
+  EXPECT_THAT(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2\nf 1 2 3\nf 1//2 2//1 3//1\nvn 0 0 1\n"),
+              HasSubstr("bad.obj:6: normal index 2 out of range (the file defines 1)"));
+  EXPECT_THAT(obj_error("v 0 0 0\nv 0 0 1e39\n"), HasSubstr("bad.obj:2: non-finite vertex position"));
+  EXPECT_THAT(obj_error("v 0 0 0\nvn 0 1e39 0\n"), HasSubstr("bad.obj:2: non-finite normal"));
+  EXPECT_THAT(obj_error("vt 0 1e39\n"), HasSubstr("bad.obj:1: non-finite texture coordinate"));
 }
 
 TEST(Obj, RealModelFixture) {

@@ -141,6 +141,30 @@ TEST_F(SynthTest, MeshIsScaledToTheCatalogBox) {
   EXPECT_EQ(checked, 3);
 }
 
+// Every model of the Debian 12 catalogs loads (OBJ + MTL through tinyobjloader, textures):
+// triangles with finite vertices in the catalog box, materials in range, and the Reallusion
+// figures' "Material#25"-style names resolve to their textured materials.
+TEST_F(SynthTest, EveryCatalogModelLoads) {
+  std::vector<std::string> archives;
+  for (const auto& de : fs::directory_iterator(kFurnitureDir))
+    if (de.path().extension() == ".sh3f") archives.push_back(de.path().string());
+  size_t entries = 0, textured_reallusion = 0;
+  for (const std::string& archive : archives)
+    for (const CatalogEntry& e : read_catalog(archive)) {
+      ++entries;
+      const FurnitureMesh m = load_furniture_mesh(e);
+      ASSERT_GT(m.num_triangles(), 0u) << archive << " #" << e.index;
+      ASSERT_EQ(m.vertices.size(), 3 * m.num_triangles());
+      for (const auto& v : m.vertices)
+        for (int a = 0; a < 3; ++a) ASSERT_TRUE(std::isfinite(v[a])) << archive << " #" << e.index;
+      for (int32_t k : m.material) ASSERT_LT(static_cast<size_t>(k), m.materials.size());
+      if (e.model == "reallusion/holdingFemale03/holdingFemale03.obj")
+        for (const auto& mat : m.materials) textured_reallusion += mat.texture != nullptr;
+    }
+  EXPECT_EQ(entries, 820u) << "sweethome3d-furniture of Debian 12 has 820 models";
+  EXPECT_EQ(textured_reallusion, 3u);
+}
+
 TEST_F(SynthTest, PointTriangleDistanceMatchesDenseSampling) {
   std::mt19937 rng(0);
   std::uniform_real_distribution<double> u(-1, 1);

@@ -1,10 +1,14 @@
 // SPDX-License-Identifier: MIT
 #include "io/obj.h"
 
+#include <tiny_obj_loader.h>
+
 #include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <filesystem>
+#include <map>
+#include <sstream>
 #include <string_view>
 #include <unordered_map>
 
@@ -14,9 +18,6 @@
 namespace p3d::io {
 namespace {
 
-// ---------------------------------------------------------------------------------------------
-// Line and token handling shared by the OBJ and MTL parsers
-
 bool is_blank(char c) { return c == ' ' || c == '\t' || c == '\v' || c == '\f' || c == '\r'; }
 
 std::string_view trim(std::string_view s) {
@@ -25,174 +26,225 @@ std::string_view trim(std::string_view s) {
   return s;
 }
 
-/// Yields logical lines: CR stripped, backslash continuations joined, comments removed.
-class LineReader {
- public:
-  explicit LineReader(const std::string& text) : text_(text) {}
+// 1-based line of the `k`-th (0-based) line whose trimmed text satisfies `match`; 0 when there
+// is none. Only used to name the line of an error found after parsing (tinyobjloader's
+// callbacks do not say which line they come from).
+template <class Match>
+int find_line(const std::string& text, size_t k, const Match& match) {
+  size_t pos = 0;
+  int line = 0;
+  while (pos < text.size()) {
+    size_t end = text.find('\n', pos);
+    if (end == std::string::npos) end = text.size();
+    ++line;
+    const std::string_view body = trim(std::string_view(text).substr(pos, end - pos));
+    pos = end + 1;
+    if (match(body) && k-- == 0) return line;
+  }
+  return 0;
+}
 
-  /// Next logical line in `*line` (comment and surrounding blanks removed); false at the end.
-  /// `*line_no` is the 1-based number of its first physical line.
-  bool next(std::string* line, int* line_no) {
-    if (pos_ >= text_.size()) return false;
-    line->clear();
-    *line_no = physical_ + 1;
-    while (pos_ < text_.size()) {
-      size_t end = text_.find('\n', pos_);
-      if (end == std::string::npos) end = text_.size();
-      std::string_view part(text_.data() + pos_, end - pos_);
-      pos_ = end + 1;
-      ++physical_;
-      while (!part.empty() && part.back() == '\r') part.remove_suffix(1);
-      std::string_view body = part;
-      while (!body.empty() && is_blank(body.back())) body.remove_suffix(1);
-      if (!body.empty() && body.back() == '\\') {
-        body.remove_suffix(1);
-        line->append(body.data(), body.size());
-        line->push_back(' ');
-        continue;
+// Whether the trimmed line `body` is a `keyword` statement.
+bool is_statement(std::string_view body, std::string_view keyword) {
+  return body.size() > keyword.size() && body.substr(0, keyword.size()) == keyword &&
+         is_blank(body[keyword.size()]);
+}
+
+// Line of the `k`-th statement `keyword`; for `f`, of the k-th face with 3 or more corners (the
+// faces tinyobjloader hands over).
+int line_of_statement(const std::string& text, std::string_view keyword, size_t k) {
+  return find_line(text, k, [&](std::string_view body) {
+    if (!is_statement(body, keyword)) return false;
+    if (keyword != "f") return true;
+    int corners = 0;
+    bool in_token = false;
+    for (char c : body.substr(1)) {
+      if (is_blank(c)) {
+        in_token = false;
+      } else if (!in_token) {
+        in_token = true;
+        ++corners;
       }
-      line->append(part.data(), part.size());
-      break;
     }
-    const size_t hash = line->find('#');
-    if (hash != std::string::npos) line->resize(hash);
-    const std::string_view t = trim(*line);
-    *line = std::string(t);
-    return true;
+    return corners >= 3;
+  });
+}
+
+Material from_tinyobj(const tinyobj::material_t& m) {
+  Material out;
+  out.name = m.name;
+  for (int c = 0; c < 3; ++c) {
+    out.ambient[c] = m.ambient[c];
+    out.diffuse[c] = m.diffuse[c];
+    out.specular[c] = m.specular[c];
   }
-
- private:
-  const std::string& text_;
-  size_t pos_ = 0;
-  int physical_ = 0;
-};
-
-struct Token {
-  std::string_view text;
-  size_t offset;  // into the line
-};
-
-std::vector<Token> tokenize(std::string_view line) {
-  std::vector<Token> out;
-  size_t i = 0;
-  while (i < line.size()) {
-    while (i < line.size() && is_blank(line[i])) ++i;
-    size_t j = i;
-    while (j < line.size() && !is_blank(line[j])) ++j;
-    if (j > i) out.push_back({line.substr(i, j - i), i});
-    i = j;
-  }
+  out.shininess = m.shininess;
+  out.opacity = m.dissolve;
+  out.diffuse_texture = m.diffuse_texname;
   return out;
 }
 
-bool parse_float(std::string_view s, float* out) {
-  const char* b = s.data();
-  const char* e = s.data() + s.size();
-  if (b < e && *b == '+') ++b;
-  const auto r = std::from_chars(b, e, *out);
-  return r.ec == std::errc() && r.ptr == e && b < e;
+std::vector<Material> load_mtl_text(const std::string& text) {
+  std::map<std::string, int> names;
+  std::vector<tinyobj::material_t> parsed;
+  std::istringstream in(text);
+  std::string warn, err;
+  tinyobj::LoadMtl(&names, &parsed, &in, &warn, &err);
+  std::vector<Material> out;
+  // tinyobjloader also returns the unnamed material it starts with when nothing precedes the
+  // first newmtl (or the text is empty): not a material of the file.
+  for (const tinyobj::material_t& m : parsed)
+    if (!m.name.empty()) out.push_back(from_tinyobj(m));
+  return out;
 }
 
-std::string shown(std::string_view s) {
-  return s.size() > 40 ? str_cat(s.substr(0, 40), "...") : std::string(s);
-}
+// What tinyobjloader's callbacks build: the model, with the OBJ's own index rules applied.
+struct ObjBuilder {
+  ObjModel model;
+  std::unordered_map<std::string, int32_t> material_index;
+  std::vector<bool> placeholder;  // created by usemtl, not (yet) defined by an MTL file
+  int32_t current_material = -1;
+  size_t face_statements = 0;  // faces with 3+ corners seen, for line_of_statement
+  // The first problem met inside a callback (tinyobjloader cannot be stopped from one):
+  // which statement (keyword, index among its kind) and what.
+  std::string error;
+  std::string error_keyword;
+  size_t error_statement = 0;
 
-/// Parses tokens[first..] as exactly one of the allowed counts of finite floats.
-std::vector<float> parse_floats(const std::vector<Token>& tokens, size_t first, size_t min_count,
-                                size_t max_count, const std::string& where) {
-  const size_t n = tokens.size() - first;
-  P3D_CHECK_INPUT(
-      n >= min_count && n <= max_count, where, ": '", tokens[0].text, "' needs ",
-      min_count == max_count ? str_cat(min_count) : str_cat(min_count, " to ", max_count),
-      " numbers, got ", n);
-  std::vector<float> v(n);
-  for (size_t i = 0; i < n; ++i) {
-    const std::string_view t = tokens[first + i].text;
-    P3D_CHECK_INPUT(parse_float(t, &v[i]), where, ": '", tokens[0].text, "': invalid number '",
-                    shown(t), "'");
-    P3D_CHECK_INPUT(std::isfinite(v[i]), where, ": '", tokens[0].text, "': non-finite value '",
-                    shown(t), "'");
+  void fail(std::string_view keyword, size_t statement, std::string what) {
+    if (!error.empty()) return;
+    error = std::move(what);
+    error_keyword = std::string(keyword);
+    error_statement = statement;
   }
-  return v;
-}
 
-/// The rest of the line after the keyword token, trimmed.
-std::string rest_of_line(const std::string& line, const std::vector<Token>& tokens) {
-  if (tokens.size() < 2) return std::string();
-  return std::string(trim(std::string_view(line).substr(tokens[1].offset)));
-}
-
-bool is_ignored_obj_statement(std::string_view k) {
-  static const char* const kIgnored[] = {
-      "o",         "g",     "s",      "mg",    "l",        "p",        "usemap",
-      "maplib",    "vp",    "cstype", "deg",   "bmat",     "step",     "curv",
-      "curv2",     "surf",  "parm",   "trim",  "hole",     "scrv",     "sp",
-      "end",       "con",   "lod",    "bevel", "c_interp", "d_interp", "shadow_obj",
-      "trace_obj", "ctech", "stech",  "call",  "csh",      "res"};
-  for (const char* s : kIgnored) {
-    if (k == s) return true;
-  }
-  return false;
-}
-
-// ---------------------------------------------------------------------------------------------
-// MTL helpers
-
-std::array<float, 3> parse_color(const std::vector<Token>& tokens, const std::string& where,
-                                 const std::array<float, 3>& current) {
-  if (tokens.size() >= 2 && (tokens[1].text == "spectral" || tokens[1].text == "xyz")) {
-    return current;  // spectral curves / CIE XYZ are not converted; keep the previous value
-  }
-  const std::vector<float> v = parse_floats(tokens, 1, 1, 3, where);
-  P3D_CHECK_INPUT(v.size() != 2, where, ": '", tokens[0].text, "' needs 1 or 3 numbers, got 2");
-  if (v.size() == 1) return {v[0], v[0], v[0]};
-  return {v[0], v[1], v[2]};
-}
-
-/// map_Kd [options] file: returns the file name with the options removed.
-std::string parse_texture(const std::string& line, const std::vector<Token>& tokens,
-                          const std::string& where) {
-  // Option name -> number of arguments; -o/-s/-t take 1 to 3 numbers (marked 3, numeric).
-  struct Opt {
-    const char* name;
-    int args;
-    bool numeric_1_to_3;
-  };
-  static const Opt kOpts[] = {{"-blendu", 1, false}, {"-blendv", 1, false}, {"-boost", 1, false},
-                              {"-cc", 1, false},     {"-clamp", 1, false},  {"-imfchan", 1, false},
-                              {"-texres", 1, false}, {"-bm", 1, false},     {"-type", 1, false},
-                              {"-mm", 2, false},     {"-o", 3, true},       {"-s", 3, true},
-                              {"-t", 3, true}};
-  size_t i = 1;
-  while (i < tokens.size()) {
-    const Opt* opt = nullptr;
-    for (const Opt& o : kOpts) {
-      if (tokens[i].text == o.name) opt = &o;
-    }
-    if (opt == nullptr) break;  // first non-option token starts the file name
-    ++i;
-    if (opt->numeric_1_to_3) {
-      int taken = 0;
-      float f;
-      while (taken < 3 && i < tokens.size() && parse_float(tokens[i].text, &f)) {
-        ++i;
-        ++taken;
+  void add_materials(const std::vector<Material>& mats) {
+    for (const Material& m : mats) {
+      const auto it = material_index.find(m.name);
+      if (it == material_index.end()) {
+        material_index.emplace(m.name, static_cast<int32_t>(model.materials.size()));
+        model.materials.push_back(m);
+        placeholder.push_back(false);
+      } else if (placeholder[static_cast<size_t>(it->second)]) {
+        model.materials[static_cast<size_t>(it->second)] = m;
+        placeholder[static_cast<size_t>(it->second)] = false;
       }
-      P3D_CHECK_INPUT(taken >= 1, where, ": '", tokens[0].text, "': option ", opt->name,
-                      " needs 1 to 3 numbers");
-    } else {
-      P3D_CHECK_INPUT(i + static_cast<size_t>(opt->args) <= tokens.size(), where, ": '",
-                      tokens[0].text, "': option ", opt->name, " needs ", opt->args,
-                      " argument(s)");
-      i += static_cast<size_t>(opt->args);
     }
   }
-  P3D_CHECK_INPUT(i < tokens.size(), where, ": '", tokens[0].text, "' has no file name");
-  return std::string(trim(std::string_view(line).substr(tokens[i].offset)));
-}
 
-// ---------------------------------------------------------------------------------------------
-// Writer helpers
+  // A raw OBJ index (1-based, negative = relative, 0 = absent for vt/vn) against `count`
+  // elements so far. Positive indices may point further down the file (checked at the end).
+  bool resolve(int raw, size_t count, const char* what, size_t face, int32_t* out) {
+    if (raw > 0) {
+      *out = raw - 1;
+      return true;
+    }
+    const int64_t resolved = static_cast<int64_t>(count) + raw;
+    if (resolved < 0) {
+      fail("f", face, str_cat(what, " index ", raw, " out of range (", count, " defined so far)"));
+      return false;
+    }
+    *out = static_cast<int32_t>(resolved);
+    return true;
+  }
+
+  static ObjBuilder& of(void* user) { return *static_cast<ObjBuilder*>(user); }
+
+  static void vertex(void* user, tinyobj::real_t x, tinyobj::real_t y, tinyobj::real_t z, tinyobj::real_t) {
+    ObjBuilder& b = of(user);
+    if (!std::isfinite(x) || !std::isfinite(y) || !std::isfinite(z))
+      b.fail("v", b.model.positions.size(), "non-finite vertex position");
+    b.model.positions.push_back({x, y, z});
+  }
+  static void normal(void* user, tinyobj::real_t x, tinyobj::real_t y, tinyobj::real_t z) {
+    ObjBuilder& b = of(user);
+    if (!std::isfinite(x) || !std::isfinite(y) || !std::isfinite(z))
+      b.fail("vn", b.model.normals.size(), "non-finite normal");
+    b.model.normals.push_back({x, y, z});
+  }
+  static void texcoord(void* user, tinyobj::real_t u, tinyobj::real_t v, tinyobj::real_t) {
+    ObjBuilder& b = of(user);
+    if (!std::isfinite(u) || !std::isfinite(v)) b.fail("vt", b.model.texcoords.size(), "non-finite texture coordinate");
+    b.model.texcoords.push_back({u, v});
+  }
+  static void face(void* user, tinyobj::index_t* corners, int n) {
+    ObjBuilder& b = of(user);
+    // Faces with fewer than 3 corners (exporters emit 2-corner "faces" for edges) make no
+    // triangle; polygons are fanned as (0, i, i + 1).
+    if (n < 3) return;
+    const size_t statement = b.face_statements++;
+    std::vector<std::array<int32_t, 3>> resolved(static_cast<size_t>(n));
+    for (int i = 0; i < n; ++i) {
+      const tinyobj::index_t& c = corners[i];
+      std::array<int32_t, 3>& r = resolved[static_cast<size_t>(i)];
+      r = {-1, -1, -1};
+      if (c.vertex_index == 0) return b.fail("f", statement, "vertex index 0 or not a number (OBJ indices start at 1)");
+      if (!b.resolve(c.vertex_index, b.model.positions.size(), "vertex", statement, &r[0])) return;
+      if (c.texcoord_index != 0 && !b.resolve(c.texcoord_index, b.model.texcoords.size(), "texcoord", statement, &r[1])) return;
+      if (c.normal_index != 0 && !b.resolve(c.normal_index, b.model.normals.size(), "normal", statement, &r[2])) return;
+    }
+    for (int i = 1; i + 1 < n; ++i) {
+      ObjModel::Face f;
+      const int tri[3] = {0, i, i + 1};
+      for (int k = 0; k < 3; ++k) {
+        const auto& r = resolved[static_cast<size_t>(tri[k])];
+        f.v[k] = r[0];
+        f.vt[k] = r[1];
+        f.vn[k] = r[2];
+      }
+      f.material = b.current_material;
+      b.model.faces.push_back(f);
+      b.face_of_triangle.push_back(statement);
+    }
+  }
+  static void usemtl(void* user, const char* name, int) {
+    ObjBuilder& b = of(user);
+    const std::string mat(trim(name));
+    const auto it = b.material_index.find(mat);
+    if (it != b.material_index.end()) {
+      b.current_material = it->second;
+      return;
+    }
+    // A name no MTL file defines (yet): a material with the defaults, under that name.
+    b.current_material = static_cast<int32_t>(b.model.materials.size());
+    b.material_index.emplace(mat, b.current_material);
+    Material m;
+    m.name = mat;
+    b.model.materials.push_back(std::move(m));
+    b.placeholder.push_back(true);
+  }
+
+  std::vector<size_t> face_of_triangle;  // face statement of each triangle
+};
+
+// Hands the mtllib files to the caller's loader and parses them with tinyobjloader.
+class MtlLoader final : public tinyobj::MaterialReader {
+ public:
+  MtlLoader(const std::function<std::string(const std::string&)>& load, ObjBuilder& builder)
+      : load_(load), builder_(builder) {}
+  bool operator()(const std::string& file, std::vector<tinyobj::material_t>*,
+                  std::map<std::string, int>*, std::string*, std::string*) override {
+    std::string text;
+    try {
+      text = load_(file);
+    } catch (const InputError& e) {
+      if (error_.empty()) {
+        error_ = e.what();
+        file_ = file;
+      }
+      return false;
+    }
+    builder_.add_materials(load_mtl_text(text));
+    return true;
+  }
+  const std::string& error() const { return error_; }
+  const std::string& file() const { return file_; }
+
+ private:
+  const std::function<std::string(const std::string&)>& load_;
+  ObjBuilder& builder_;
+  std::string error_, file_;  // the first loader error and its file
+};
 
 void put_float(std::string* out, float f) {
   char buf[64];
@@ -230,179 +282,42 @@ bool writable_name(const std::string& s) {
 }  // namespace
 
 std::vector<Material> parse_mtl(const std::string& text, const std::string& name) {
-  std::vector<Material> out;
-  LineReader reader(text);
-  std::string line;
-  int line_no = 0;
-  while (reader.next(&line, &line_no)) {
-    const std::vector<Token> tokens = tokenize(line);
-    if (tokens.empty()) continue;
-    const std::string_view key = tokens[0].text;
-    const std::string where = str_cat(name, ":", line_no);
-    if (key == "newmtl") {
-      Material m;
-      m.name = rest_of_line(line, tokens);
-      P3D_CHECK_INPUT(!m.name.empty(), where, ": 'newmtl' without a material name");
-      out.push_back(std::move(m));
-      continue;
-    }
-    const bool known = key == "Ka" || key == "Kd" || key == "Ks" || key == "Ns" || key == "d" ||
-                       key == "Tr" || key == "map_Kd";
-    if (!known) continue;       // illum, Ke, Ni, other maps, PBR extensions: not needed
-    if (out.empty()) continue;  // Blender writes a stray "Ns" before the first newmtl
-    Material& m = out.back();
-    if (key == "Ka") {
-      m.ambient = parse_color(tokens, where, m.ambient);
-    } else if (key == "Kd") {
-      m.diffuse = parse_color(tokens, where, m.diffuse);
-    } else if (key == "Ks") {
-      m.specular = parse_color(tokens, where, m.specular);
-    } else if (key == "Ns") {
-      m.shininess = parse_floats(tokens, 1, 1, 1, where)[0];
-    } else if (key == "d") {
-      const size_t first = tokens.size() >= 2 && tokens[1].text == "-halo" ? 2 : 1;
-      m.opacity = parse_floats(tokens, first, 1, 1, where)[0];
-    } else if (key == "Tr") {
-      m.opacity = 1.0f - parse_floats(tokens, 1, 1, 1, where)[0];
-    } else {
-      m.diffuse_texture = parse_texture(line, tokens, where);
-    }
-  }
-  return out;
+  (void)name;  // tinyobjloader reports nothing about MTL text that would need it
+  return load_mtl_text(text);
 }
 
 ObjModel parse_obj(const std::string& text, const std::string& name,
                    const std::function<std::string(const std::string& mtl_file)>& load_mtl) {
-  ObjModel model;
-  std::unordered_map<std::string, int32_t> material_index;
-  std::vector<bool> placeholder;  // created by usemtl, not (yet) defined by an MTL file
-  int32_t current_material = -1;
-
-  auto add_materials = [&](std::vector<Material> mats) {
-    for (Material& m : mats) {
-      const auto it = material_index.find(m.name);
-      if (it == material_index.end()) {
-        material_index.emplace(m.name, static_cast<int32_t>(model.materials.size()));
-        model.materials.push_back(std::move(m));
-        placeholder.push_back(false);
-      } else if (placeholder[static_cast<size_t>(it->second)]) {
-        model.materials[static_cast<size_t>(it->second)] = std::move(m);
-        placeholder[static_cast<size_t>(it->second)] = false;
-      }
-    }
-  };
-
-  struct Corner {
-    int32_t v, vt, vn;
-  };
-  std::vector<Corner> corners;
-
-  // Resolves a 1-based or negative (relative) index against `count` elements read so far.
-  auto resolve = [&](std::string_view s, size_t count, const char* what,
-                     const std::string& where) -> int32_t {
-    int64_t i = 0;
-    const auto r = std::from_chars(s.data(), s.data() + s.size(), i);
-    P3D_CHECK_INPUT(r.ec == std::errc() && r.ptr == s.data() + s.size() && !s.empty(), where,
-                    ": invalid ", what, " index '", shown(s), "'");
-    P3D_CHECK_INPUT(i != 0, where, ": ", what, " index 0 (OBJ indices start at 1)");
-    const int64_t n = static_cast<int64_t>(count);
-    // Positive indices may refer to elements defined further down (some exporters write all
-    // faces before their texture coordinates); they are range-checked once the file is read.
-    P3D_CHECK_INPUT(i <= INT32_MAX, where, ": ", what, " index ", i, " out of range");
-    const int64_t resolved = i > 0 ? i - 1 : n + i;
-    P3D_CHECK_INPUT(resolved >= 0, where, ": ", what, " index ", i, " out of range (", n,
-                    " defined so far)");
-    return static_cast<int32_t>(resolved);
-  };
-  std::vector<int> face_line;  // source line of each triangle, for the final range check
-
-  LineReader reader(text);
-  std::string line;
-  int line_no = 0;
-  while (reader.next(&line, &line_no)) {
-    const std::vector<Token> tokens = tokenize(line);
-    if (tokens.empty()) continue;
-    const std::string_view key = tokens[0].text;
-    const std::string where = str_cat(name, ":", line_no);
-    if (key == "v") {
-      const std::vector<float> v = parse_floats(tokens, 1, 3, 7, where);
-      model.positions.push_back({v[0], v[1], v[2]});
-    } else if (key == "vt") {
-      const std::vector<float> v = parse_floats(tokens, 1, 1, 3, where);
-      model.texcoords.push_back({v[0], v.size() > 1 ? v[1] : 0.0f});
-    } else if (key == "vn") {
-      const std::vector<float> v = parse_floats(tokens, 1, 3, 3, where);
-      model.normals.push_back({v[0], v[1], v[2]});
-    } else if (key == "f" || key == "fo") {
-      // Faces with fewer than 3 corners (exporters emit 2-corner "faces" for edges) are
-      // checked but make no triangle.
-      corners.clear();
-      for (size_t t = 1; t < tokens.size(); ++t) {
-        const std::string_view c = tokens[t].text;
-        const size_t s1 = c.find('/');
-        const size_t s2 = s1 == std::string_view::npos ? s1 : c.find('/', s1 + 1);
-        P3D_CHECK_INPUT(
-            s2 == std::string_view::npos || c.find('/', s2 + 1) == std::string_view::npos, where,
-            ": malformed face corner '", shown(c), "'");
-        Corner k{-1, -1, -1};
-        k.v = resolve(c.substr(0, s1), model.positions.size(), "vertex", where);
-        if (s1 != std::string_view::npos) {
-          const std::string_view vt =
-              c.substr(s1 + 1, s2 == std::string_view::npos ? std::string_view::npos : s2 - s1 - 1);
-          if (!vt.empty()) k.vt = resolve(vt, model.texcoords.size(), "texcoord", where);
-          P3D_CHECK_INPUT(!vt.empty() || s2 != std::string_view::npos, where,
-                          ": malformed face corner '", shown(c), "'");
-          if (s2 != std::string_view::npos) {
-            k.vn = resolve(c.substr(s2 + 1), model.normals.size(), "normal", where);
-          }
-        }
-        corners.push_back(k);
-      }
-      for (size_t i = 1; i + 1 < corners.size(); ++i) {
-        ObjModel::Face f;
-        const Corner* tri[3] = {&corners[0], &corners[i], &corners[i + 1]};
-        for (int k = 0; k < 3; ++k) {
-          f.v[k] = tri[k]->v;
-          f.vt[k] = tri[k]->vt;
-          f.vn[k] = tri[k]->vn;
-        }
-        f.material = current_material;
-        model.faces.push_back(f);
-        face_line.push_back(line_no);
-      }
-    } else if (key == "usemtl") {
-      const std::string mat = rest_of_line(line, tokens);
-      P3D_CHECK_INPUT(!mat.empty(), where, ": 'usemtl' without a material name");
-      const auto it = material_index.find(mat);
-      if (it != material_index.end()) {
-        current_material = it->second;
-      } else {
-        current_material = static_cast<int32_t>(model.materials.size());
-        material_index.emplace(mat, current_material);
-        Material m;
-        m.name = mat;
-        model.materials.push_back(std::move(m));
-        placeholder.push_back(true);
-      }
-    } else if (key == "mtllib") {
-      if (!load_mtl) continue;
-      for (size_t t = 1; t < tokens.size(); ++t) {
-        const std::string file(tokens[t].text);
-        std::vector<Material> mats;
-        try {
-          mats = parse_mtl(load_mtl(file), file);
-        } catch (const InputError& e) {
-          throw InputError(str_cat(where, ": mtllib '", file, "': ", e.what()));
-        }
-        add_materials(std::move(mats));
-      }
-    } else if (!is_ignored_obj_statement(key)) {
-      throw InputError(str_cat(where, ": unknown statement '", shown(key), "'"));
-    }
+  ObjBuilder builder;
+  tinyobj::callback_t callbacks;
+  callbacks.vertex_cb = &ObjBuilder::vertex;
+  callbacks.normal_cb = &ObjBuilder::normal;
+  callbacks.texcoord_cb = &ObjBuilder::texcoord;
+  callbacks.index_cb = &ObjBuilder::face;
+  callbacks.usemtl_cb = &ObjBuilder::usemtl;
+  MtlLoader mtl_loader(load_mtl, builder);
+  std::istringstream in(text);
+  std::string warn, err;
+  const bool ok = tinyobj::LoadObjWithCallback(in, callbacks, &builder, load_mtl ? &mtl_loader : nullptr,
+                                               &warn, &err);
+  if (!mtl_loader.error().empty()) {
+    const int line = find_line(text, 0, [&](std::string_view body) {
+      return is_statement(body, "mtllib") && body.find(mtl_loader.file()) != std::string_view::npos;
+    });
+    throw InputError(str_cat(name, ":", line, ": mtllib '", mtl_loader.file(), "': ", mtl_loader.error()));
   }
-  auto check = [&](int32_t i, size_t n, const char* what, size_t face) {
-    P3D_CHECK_INPUT(i < 0 || static_cast<size_t>(i) < n, name, ":", face_line[face], ": ", what,
-                    " index ", int64_t{i} + 1, " out of range (the file defines ", n, ")");
+  if (!ok) throw InputError(str_cat(name, ": ", trim(err.substr(0, err.find('\n')))));
+  if (!builder.error.empty()) {
+    const int line = line_of_statement(text, builder.error_keyword, builder.error_statement);
+    throw InputError(line > 0 ? str_cat(name, ":", line, ": ", builder.error)
+                              : str_cat(name, ": ", builder.error));
+  }
+  ObjModel& model = builder.model;
+  auto check = [&](int32_t i, size_t n, const char* what, size_t triangle) {
+    if (i < 0 || static_cast<size_t>(i) < n) return;
+    const int line = line_of_statement(text, "f", builder.face_of_triangle[triangle]);
+    throw InputError(str_cat(name, ":", line, ": ", what, " index ", int64_t{i} + 1,
+                             " out of range (the file defines ", n, ")"));
   };
   for (size_t f = 0; f < model.faces.size(); ++f) {
     for (int k = 0; k < 3; ++k) {
@@ -411,7 +326,7 @@ ObjModel parse_obj(const std::string& text, const std::string& name,
       check(model.faces[f].vn[k], model.normals.size(), "normal", f);
     }
   }
-  return model;
+  return std::move(builder.model);
 }
 
 ObjModel read_obj(const std::string& path) {

@@ -11,8 +11,9 @@
 
 namespace p3d::io {
 
-/// One Wavefront MTL material. Defaults are those a renderer assumes for statements that are
-/// absent (and those given to materials named by `usemtl` but defined in no MTL file).
+/// One Wavefront MTL material, as tinyobjloader reads it. The defaults below are those given to
+/// materials named by `usemtl` but defined in no MTL file; an MTL material without `Kd` has
+/// tinyobjloader's 0.
 struct Material {
   std::string name;
   std::array<float, 3> ambient{0, 0, 0};           ///< Ka, RGB 0..1
@@ -20,8 +21,8 @@ struct Material {
   std::array<float, 3> specular{0, 0, 0};          ///< Ks, RGB 0..1
   float shininess = 0;                             ///< Ns
   float opacity = 1;                               ///< d, or 1 - Tr (whichever comes last)
-  /// map_Kd file name exactly as written (relative to the MTL file), with options such as
-  /// -s/-o/-bm/-clamp removed; empty when the material has no diffuse texture.
+  /// map_Kd file name (relative to the MTL file) with tinyobjloader's option parsing (-s/-o/-t
+  /// take 3 numbers, -clamp/-blendu/... on|off); empty when the material has no diffuse texture.
   std::string diffuse_texture;
 };
 
@@ -40,28 +41,29 @@ struct ObjModel {
   std::vector<Material> materials;  ///< from mtllib files, in order, plus usemtl-only names
 };
 
-/// Parses OBJ text; `name` (a path or "<memory>") starts every error message, with the line.
+/// Parses OBJ text with tinyobjloader; `name` (a path or "<memory>") starts every error message,
+/// with the line where one is known.
 ///
-/// Statements: `v x y z [w | r g b [a]]`, `vt u [v [w]]`, `vn x y z`, `f` with corners
-/// `v`, `v/vt`, `v//vn` or `v/vt/vn` (1-based, or negative = relative to the vertices read so
-/// far), polygons fan-triangulated as (0,i,i+1), faces with fewer than 3 corners (edges some
-/// exporters write as `f a b`) parsed but making no triangle; `usemtl <name>` switches the material
-/// of the following faces; `mtllib a.mtl [b.mtl ...]` calls `load_mtl(file)` for each file and
-/// parses the returned text with parse_mtl (when `load_mtl` is empty, mtllib lines are ignored). A
-/// `usemtl` name that no MTL file defines creates a Material with that name and the defaults above;
-/// if a later mtllib defines it, the definition replaces those defaults. When two MTL files define
-/// the same name, the first definition wins. Ignored: `o`, `g`, `s`, `mg`, `l`, `p`, `usemap`,
-/// `maplib`, curve/surface statements and comments (`#` to end of line). A line ending in `\`
-/// continues on the next line; CRLF and tabs are accepted. Throws InputError on unknown statements,
-/// malformed numbers, non-finite values, index 0 or indices outside the arrays, and on errors
-/// thrown by `load_mtl` (prefixed with the OBJ line).
+/// tinyobjloader reads `v x y z [w]` (vertex colours dropped), `vt u [v]`, `vn x y z`, `f` with
+/// corners `v`, `v/vt`, `v//vn` or `v/vt/vn` (1-based, or negative = relative to the elements
+/// read so far), `usemtl <name>` (the rest of the line) and `mtllib <file>`; everything else
+/// (o, g, s, l, p, curves, unknown statements) is skipped, and a number it cannot read is 0.
+/// On top of it: polygons are fan-triangulated as (0,i,i+1); faces with fewer than 3 corners
+/// (edges some exporters write as `f a b`) make no triangle; `mtllib` calls `load_mtl(file)` and
+/// parses the text with parse_mtl (with an empty `load_mtl`, mtllib lines are ignored; of a line
+/// naming several files, tinyobjloader loads the first that loads); a `usemtl` name that no MTL
+/// file defines creates a Material with that name and the defaults above, replaced by a later
+/// definition; when two MTL files define a name, the first definition wins.
+/// Throws InputError on an index 0 or one that is not a number, indices outside the arrays (with
+/// the face's line), non-finite values (with their line), and errors thrown by `load_mtl`
+/// (prefixed with the mtllib line and file).
 ObjModel parse_obj(const std::string& text, const std::string& name,
                    const std::function<std::string(const std::string& mtl_file)>& load_mtl);
 
-/// Parses MTL text: `newmtl`, `Ka`, `Kd`, `Ks` (one grey value or r g b), `Ns`, `d` (also
-/// `d -halo f`), `Tr` (opacity = 1 - Tr), `map_Kd [options] file`. Other statements (illum, Ke,
-/// Ni, bump maps, PBR extensions...) and statements before the first `newmtl` are ignored.
-/// Throws InputError naming `name` and the line on malformed values or a `newmtl` without name.
+/// Parses MTL text with tinyobjloader: `newmtl` (the rest of the line), `Ka`, `Kd`, `Ks`, `Ns`,
+/// `d` (wins over `Tr`), `Tr` (opacity = 1 - Tr), `map_Kd [options] file`; other statements and
+/// those before the first `newmtl` are ignored. tinyobjloader reports no errors for MTL text
+/// (what it cannot read is 0); `name` is kept for the callers' messages.
 std::vector<Material> parse_mtl(const std::string& text, const std::string& name);
 
 /// Reads the OBJ file at `path`; mtllib files are loaded relative to its folder. A missing MTL
