@@ -7,6 +7,7 @@
 #include <cstring>
 #include <filesystem>
 
+#include "bench_main.h"
 #include "data/dataset.h"
 #include "io/npz.h"
 
@@ -78,4 +79,4 @@ BENCHMARK(BM_ComputeFrustumMask)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 
-BENCHMARK_MAIN();
+P3D_BENCHMARK_MAIN()

@@ -12,6 +12,7 @@
 #include <cmath>
 #include <functional>
 
+#include "bench_main.h"
 #include "data/dataset.h"
 #include "eval/panoptic_quality.h"
 #include "eval/prediction.h"
@@ -224,4 +225,4 @@ BENCHMARK(BM_MeshDirectAt6cmImage)->Unit(benchmark::kMillisecond)->UseRealTime()
 
 }  // namespace
 
-BENCHMARK_MAIN();
+P3D_BENCHMARK_MAIN()

@@ -21,8 +21,8 @@
 #include <cmath>
 #include <map>
 
+#include "bench_main.h"
 #include "core/blas_check.h"
-#include "core/large_tensor.h"
 #include "sparse/ops.h"
 
 namespace {
@@ -136,9 +136,9 @@ void BM_SparseConv3x3(benchmark::State& state) {
   const double gemm_flops = 2.0 * n * kc * c * (backward ? 3 : 1);
   const int64_t sq = static_cast<int64_t>(std::cbrt(flops / 2.0));
   // [N, 27 C] is 660 MiB at C = 32: made once per C (constant values: GEMM time does not depend
-  // on them), huge-page backed like the engine's own large buffers.
+  // on them), huge-page backed by the caching allocator like the engine's own large buffers.
   static std::map<int64_t, torch::Tensor> gathered;
-  if (!gathered.count(c)) gathered[c] = p3d::full_large({n, kc}, 0.5, torch::kFloat);
+  if (!gathered.count(c)) gathered[c] = torch::full({n, kc}, 0.5, torch::kFloat);
   const torch::Tensor& ga = gathered[c];
   auto gb = torch::randn({kc, c}), gc = torch::empty({n, c}), gw = torch::empty({kc, c});
   auto sa = torch::randn({sq, sq}), sb = torch::randn({sq, sq}), sc = torch::empty({sq, sq});
@@ -294,4 +294,4 @@ BENCHMARK(BM_Scaling)
     ->Unit(benchmark::kMillisecond)
     ->Setup(Setup);
 
-BENCHMARK_MAIN();
+P3D_BENCHMARK_MAIN()

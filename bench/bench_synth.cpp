@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <optional>
 
+#include "bench_main.h"
 #include "synth/box_scene.h"
 #include "synth/furniture_room.h"
 
@@ -86,4 +87,4 @@ BENCHMARK(BM_SynthRoom)->Unit(benchmark::kSecond)->UseRealTime()->Iterations(3);
 
 }  // namespace
 
-BENCHMARK_MAIN();
+P3D_BENCHMARK_MAIN()

@@ -41,6 +41,37 @@ TEST(TensorRuntime, CachingAllocatorReusesFreedBuffers) {
   EXPECT_EQ(reinterpret_cast<uintptr_t>(c.data_ptr()) % 64, 0u);
 }
 
+// Buffers of >= 4 MiB (the sparse engine's kernel maps and features) are huge-page mappings:
+// their data starts on a 2 MiB boundary, they are recycled for similar sizes, and
+// release_cached_tensor_memory returns them all.
+TEST(TensorRuntime, LargeBuffersAreRecycledHugePageMappings) {
+  configure_tensor_runtime(at::get_num_threads());
+  release_cached_tensor_memory();
+  EXPECT_EQ(cached_tensor_bytes(), 0u);
+  const int64_t n = int64_t{8} << 20;  // bytes, as int8
+  at::Tensor a = at::empty({n}, at::kChar);
+  void* p = a.data_ptr();
+  EXPECT_EQ(reinterpret_cast<uintptr_t>(p) % (uintptr_t{2} << 20), 0u);
+  at::Tensor view = a.narrow(0, 10, 100);  // the block outlives the first tensor
+  a = at::Tensor();
+  EXPECT_EQ(cached_tensor_bytes(), 0u);
+  view.fill_(2);
+  EXPECT_EQ(view.sum().item<int64_t>(), 200);
+  view = at::Tensor();
+  EXPECT_GE(cached_tensor_bytes(), static_cast<size_t>(n));
+  at::Tensor b = at::empty({n - 1000}, at::kChar);
+  EXPECT_EQ(b.data_ptr(), p);
+  EXPECT_EQ(cached_tensor_bytes(), 0u);
+  at::Tensor c = at::full({8 * n}, 3, at::kChar);  // far larger: a new mapping
+  EXPECT_NE(c.data_ptr(), p);
+  EXPECT_TRUE(c.eq(3).all().item<bool>());
+  b = at::Tensor();
+  c = at::Tensor();
+  EXPECT_GE(cached_tensor_bytes(), static_cast<size_t>(9 * n));
+  release_cached_tensor_memory();
+  EXPECT_EQ(cached_tensor_bytes(), 0u);
+}
+
 TEST(TensorRuntime, ThreadsFromArgumentOrEnvironment) {
   const int before = at::get_num_threads();
   configure_tensor_runtime(1);

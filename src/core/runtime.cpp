@@ -5,9 +5,11 @@
 #include <c10/core/CPUAllocator.h>
 #include <c10/core/impl/alloc_cpu.h>
 #include <malloc.h>
+#include <sys/mman.h>
 #include <sched.h>
 
 #include <cctype>
+#include <cstdint>
 #include <cstdlib>
 #include <map>
 #include <mutex>
@@ -23,20 +25,65 @@ namespace {
 
 /// Blocks below this size come straight from malloc (its bins serve them without page faults).
 constexpr size_t kMinCachedBytes = size_t{64} << 10;
-/// At most this many bytes of freed blocks are kept; a block freed beyond it goes back to malloc.
+/// At most this many bytes of freed blocks are kept; a block freed beyond it goes back to the
+/// system.
 constexpr size_t kMaxCachedBytes = size_t{2} << 30;
+/// Blocks from this size on are huge-page mappings (see allocate_block).
+constexpr size_t kHugeBlockBytes = size_t{4} << 20;
+constexpr size_t kHugePage = size_t{2} << 20;
+/// In front of each block's data: its size and origin. 64 bytes keep the data 64-byte aligned,
+/// as LibTorch's own allocator guarantees.
+constexpr size_t kHeaderBytes = 64;
 
-/// Size class of n >= kMinCachedBytes: n rounded up to 1/8 of its power of two (<= 12.5% slack).
+/// Size class of n >= kMinCachedBytes: n rounded up to 1/8 of its power of two (<= 12.5% slack);
+/// from kHugeBlockBytes on, to whole 2 MiB pages.
 size_t size_class(size_t n) {
   size_t step = 1;
   while ((step << 4) <= n) step <<= 1;  // step = 2^(floor(log2 n) - 3)
-  return (n + step - 1) / step * step;
+  size_t size = (n + step - 1) / step * step;
+  if (size >= kHugeBlockBytes) size = (size + kHugePage - 1) / kHugePage * kHugePage;
+  return size;
 }
 
-/// Keeps freed tensor buffers for reuse. Freshly mapped memory costs a page fault per 4 KiB page
-/// on first touch (measured ~12 us each on this VM: a 30 MB buffer, 90 ms), and glibc 2.36
-/// serves LibTorch's 64-byte-aligned large requests from new memory even when an equal block was
-/// just freed, so without this cache one cpu training iteration took ~15k-70k page faults.
+enum class BlockOrigin : uint8_t { kMalloc, kCachedMalloc, kHugeMapping };
+
+struct BlockHeader {
+  size_t size;  // usable bytes after the header
+  BlockOrigin origin;
+};
+
+/// A block of `size` bytes (a multiple of 2 MiB) starting on a 2 MiB boundary, advised for
+/// transparent huge pages, with its header in the 4 KiB page before it (one more 2 MiB of
+/// address space, not advised, so the header costs one small page); returns the header's
+/// address (data = header + kHeaderBytes) or nullptr. Unmapped by unmap_huge.
+char* map_huge(size_t size) {
+  const size_t length = size + kHugePage;  // the header's page + the data
+  void* raw = ::mmap(nullptr, length + kHugePage, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+  if (raw == MAP_FAILED) return nullptr;
+  const uintptr_t begin = reinterpret_cast<uintptr_t>(raw);
+  const uintptr_t aligned = (begin + kHugePage - 1) / kHugePage * kHugePage;
+  if (aligned > begin) ::munmap(raw, aligned - begin);
+  const uintptr_t end = begin + length + kHugePage;
+  if (end > aligned + length) ::munmap(reinterpret_cast<void*>(aligned + length), end - aligned - length);
+  char* data = reinterpret_cast<char*>(aligned + kHugePage);
+  ::madvise(data, size, MADV_HUGEPAGE);  // advisory: without THP a plain mapping
+  return data - kHeaderBytes;
+}
+
+void unmap_huge(char* header, size_t size) {
+  ::munmap(header + kHeaderBytes - kHugePage, size + kHugePage);
+}
+
+/// LibTorch's CPU allocator for the whole process: keeps freed tensor buffers for reuse, and
+/// backs large ones with huge pages. Freshly mapped memory costs a page fault per 4 KiB page on
+/// first touch (measured ~12-20 us each on this VM: a 30 MB buffer, 90 ms; 4.6 ms per MiB, 40x
+/// a memset), and glibc 2.36 serves LibTorch's 64-byte-aligned large requests from new memory
+/// even when an equal block was just freed: without this cache one cpu training iteration took
+/// ~15k-70k page faults, and the sparse engine's kernel maps and features of 10^5-10^6 voxels
+/// ran at twice the time per voxel at 1M voxels as at 100k. Blocks of >= 4 MiB are 2 MiB-aligned
+/// mappings advised for transparent huge pages (a 2 MiB page faults in ~6 ms per 100 MiB, and
+/// the sparse gathers over large feature tensors miss the TLB less); their data starts on a
+/// 2 MiB boundary.
 class CachingCpuAllocator final : public c10::Allocator {
  public:
   c10::DataPtr allocate(size_t n) const override {
@@ -55,8 +102,13 @@ class CachingCpuAllocator final : public c10::Allocator {
       }
     }
     if (base == nullptr) {
-      base = static_cast<char*>(c10::alloc_cpu(size + kHeaderBytes));
-      *reinterpret_cast<Header*>(base) = {size, cached};
+      BlockOrigin origin = cached ? BlockOrigin::kCachedMalloc : BlockOrigin::kMalloc;
+      if (size >= kHugeBlockBytes) {
+        base = map_huge(size);
+        if (base != nullptr) origin = BlockOrigin::kHugeMapping;
+      }
+      if (base == nullptr) base = static_cast<char*>(c10::alloc_cpu(size + kHeaderBytes));
+      *reinterpret_cast<BlockHeader*>(base) = {size, origin};
     }
     char* data = base + kHeaderBytes;
     return {data, data, &release, c10::Device(c10::DeviceType::CPU)};
@@ -76,17 +128,30 @@ class CachingCpuAllocator final : public c10::Allocator {
     return cached_;
   }
 
+  void release_cached() const {
+    std::multimap<size_t, char*> blocks;
+    {
+      std::lock_guard<std::mutex> lock(mutex_);
+      blocks.swap(free_);
+      cached_ = 0;
+    }
+    for (const auto& [size, base] : blocks) give_back(base);
+  }
+
  private:
-  struct Header {
-    size_t size;
-    bool cached;
-  };
-  static constexpr size_t kHeaderBytes = 64;  // keeps the data 64-byte aligned, as LibTorch's allocator does
+  static void give_back(char* base) {
+    const BlockHeader h = *reinterpret_cast<const BlockHeader*>(base);
+    if (h.origin == BlockOrigin::kHugeMapping) {
+      unmap_huge(base, h.size);
+    } else {
+      c10::free_cpu(base);
+    }
+  }
 
   static void release(void* data) {
     char* base = static_cast<char*>(data) - kHeaderBytes;
-    const Header h = *reinterpret_cast<const Header*>(base);
-    if (h.cached) {
+    const BlockHeader h = *reinterpret_cast<const BlockHeader*>(base);
+    if (h.origin != BlockOrigin::kMalloc) {
       CachingCpuAllocator& a = instance();
       std::lock_guard<std::mutex> lock(a.mutex_);
       if (a.cached_ + h.size <= kMaxCachedBytes) {
@@ -95,7 +160,7 @@ class CachingCpuAllocator final : public c10::Allocator {
         return;
       }
     }
-    c10::free_cpu(base);
+    give_back(base);
   }
 
   mutable std::mutex mutex_;
@@ -155,5 +220,7 @@ void configure_tensor_runtime(int threads) {
 int tensor_threads() { return at::get_num_threads(); }
 
 size_t cached_tensor_bytes() { return CachingCpuAllocator::instance().cached_bytes(); }
+
+void release_cached_tensor_memory() { CachingCpuAllocator::instance().release_cached(); }
 
 }  // namespace p3d

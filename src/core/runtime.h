@@ -9,10 +9,13 @@ namespace p3d {
 /// tensor is made (the CLI and the benchmarks do). Each setting is measured on the 2-CPU VM
 /// this project is developed on (see runtime.cpp for the numbers):
 ///
-/// - LibTorch's CPU allocator becomes a caching one: freed buffers of >= 64 KiB are kept (at
-///   most 2 GiB) and handed to the next request they fit (best fit, at most 1.5x the request),
-///   so that steady-state inference and training make (almost) no page faults. malloc is told
-///   never to trim its heap and to serve blocks up to 32 MiB from it, for the same reason.
+/// - LibTorch's CPU allocator becomes the project's one caching allocator: freed buffers of
+///   >= 64 KiB are kept (at most 2 GiB) and handed to the next request they fit (best fit, at
+///   most 1.5x the request), so that steady-state inference and training make (almost) no page
+///   faults; buffers of >= 4 MiB (the sparse engine's kernel maps, hash tables and features) are
+///   2 MiB-aligned mappings advised for transparent huge pages. malloc is told never to trim its
+///   heap and to serve blocks up to 32 MiB from it, for the same reason. Without this call
+///   tensors come from LibTorch's own allocator: the same results, slower.
 /// - LibTorch intra-op threads: `threads` > 0 sets them; otherwise P3D_THREADS (a number) when
 ///   set, else OMP_NUM_THREADS when set (LibTorch reads it), else all CPUs this process may run
 ///   on when OMP_WAIT_POLICY=PASSIVE is in the environment, and 1 thread without it: OpenMP's
@@ -27,5 +30,8 @@ int tensor_threads();
 /// Bytes of freed tensor buffers the caching allocator currently keeps (0 before
 /// configure_tensor_runtime or when nothing was freed).
 size_t cached_tensor_bytes();
+
+/// Returns every kept buffer to the system.
+void release_cached_tensor_memory();
 
 }  // namespace p3d

@@ -7,7 +7,6 @@
 #include <atomic>
 #include <new>
 
-#include "core/large_tensor.h"
 
 namespace p3d::sparse {
 
@@ -158,7 +157,7 @@ int64_t CoordHash::build(const int32_t* coords, int64_t n) {
   capacity_ = 16;
   while (capacity_ < static_cast<uint64_t>(2 * n)) capacity_ <<= 1;
   mask_ = capacity_ - 1;
-  storage_ = p3d::empty_large({static_cast<int64_t>(capacity_ * sizeof(Slot))}, at::kByte);
+  storage_ = at::empty({static_cast<int64_t>(capacity_ * sizeof(Slot))}, at::kByte);
   slots_ = reinterpret_cast<Slot*>(storage_.data_ptr<uint8_t>());
   at::parallel_for(0, static_cast<int64_t>(capacity_), 1 << 16, [&](int64_t b, int64_t e) {
     for (int64_t s = b; s < e; ++s) {
@@ -247,7 +246,7 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   map->n_in = in.size();
   map->n_out = out.size();
   const int64_t n_in = map->n_in, n_out = map->n_out;
-  map->nbr = p3d::empty_large({K, n_out}, at::kInt);
+  map->nbr = at::empty({K, n_out}, at::kInt);
   int32_t* nbr = map->nbr.data_ptr<int32_t>();
   const int64_t s = step * sign;
   // Neighbours by merging sorted packed keys instead of hashing: for a fixed offset the packed
@@ -296,7 +295,7 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   map->symmetric = symmetric;
   if (!symmetric) {
     // Per offset an input feeds at most one output, so the rows of one offset never collide.
-    map->rev = p3d::full_large({K, n_in}, -1, at::kInt);
+    map->rev = at::full({K, n_in}, -1, at::kInt);
     int32_t* rev = map->rev.data_ptr<int32_t>();
     at::parallel_for(0, K, 1, [&](int64_t b, int64_t e) {
       for (int64_t k = b; k < e; ++k)

@@ -10,7 +10,6 @@
 #include <cstdlib>
 #include <cstring>
 
-#include "core/large_tensor.h"
 #include "sparse/conv_kernels.h"
 
 namespace p3d::sparse {
@@ -84,9 +83,10 @@ MapView load_view(AutogradContext* ctx) {
   return v;
 }
 
-// [rows, cols] uninitialised, huge-page backed when large (sparse features reach hundreds of MiB).
+// [rows, cols] uninitialised (large ones come huge-page backed and recycled from the caching
+// allocator of core/runtime.h: sparse features reach hundreds of MiB).
 at::Tensor empty_features(int64_t rows, int64_t cols, const at::Tensor& like) {
-  return p3d::empty_large({rows, cols}, like.scalar_type());
+  return at::empty({rows, cols}, at::TensorOptions().dtype(like.scalar_type()));
 }
 
 // The pairs of offset k in destination order: src_idx[t] = table_k[dst_idx[t]] >= 0.
