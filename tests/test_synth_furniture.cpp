@@ -187,6 +187,38 @@ TEST_F(SynthTest, PointTriangleDistanceMatchesDenseSampling) {
   }
 }
 
+// Triangles with coincident corners (zero area) are their segments: finite distances in every
+// Voronoi region (a zero edge once made 0/0 = NaN in the geometry of synth-1-00033/0001).
+TEST_F(SynthTest, PointTriangleDistanceOfDegenerateTriangles) {
+  const Vec3 a{0, 0, 0}, b{1, 0, 0};
+  auto segment = [](const Vec3& p, const Vec3& s0, const Vec3& s1) {
+    double t = 0, ee = 0;
+    for (int k = 0; k < 3; ++k) {
+      t += (p[k] - s0[k]) * (s1[k] - s0[k]);
+      ee += (s1[k] - s0[k]) * (s1[k] - s0[k]);
+    }
+    t = ee > 0 ? std::clamp(t / ee, 0.0, 1.0) : 0.0;
+    double d = 0;
+    for (int k = 0; k < 3; ++k) d += std::pow(p[k] - s0[k] - t * (s1[k] - s0[k]), 2);
+    return std::sqrt(d);
+  };
+  std::mt19937 rng(3);
+  std::uniform_real_distribution<double> u(-2, 2);
+  for (int trial = 0; trial < 200; ++trial) {
+    const Vec3 p{u(rng), u(rng), u(rng)};
+    const double want = segment(p, a, b);
+    for (const auto& [x, y, z] : {std::array<Vec3, 3>{a, a, b}, std::array<Vec3, 3>{a, b, b},
+                                  std::array<Vec3, 3>{a, b, a}, std::array<Vec3, 3>{b, a, a}}) {
+      const double d = point_triangle_distance(p, x, y, z);
+      ASSERT_TRUE(std::isfinite(d)) << trial;
+      EXPECT_NEAR(d, want, 1e-12);
+    }
+    EXPECT_NEAR(point_triangle_distance(p, a, a, a), segment(p, a, a), 1e-12);
+    // Collinear corners are their outer segment too.
+    EXPECT_NEAR(point_triangle_distance(p, a, {0.5, 0, 0}, b), want, 1e-12);
+  }
+}
+
 TEST_F(SynthTest, BvhAgreesWithBruteForce) {
   std::mt19937 rng(1);
   std::uniform_real_distribution<float> u(-1, 1);

@@ -99,6 +99,27 @@ TEST(Train3d, ResumedTrainingEqualsStraightTraining) {
               train::train_3d(Config::from_json(other, "other"), "", kRoot, init, false, 5, init + "/mid.pt");
             }).find("trained with another model3d config"),
             std::string::npos);
+  // Other loss settings (class weights recomputed for other data, loss weights): --init takes
+  // them, the run records them, and the first logged loss changes with them; --resume refuses.
+  nlohmann::json reweighted = tiny_config();
+  for (auto& w : reweighted["model3d"]["semantic_class_weights"]) w = 2.0 * w.get<double>();
+  reweighted["model3d"]["loss_weights"]["distance"] = 1.0 + reweighted["model3d"]["loss_weights"]["distance"].get<double>();
+  const std::string init2 = temp_dir("init_reweighted");
+  train::train_3d(Config::from_json(reweighted, "reweighted"), "", kRoot, init2, false, 3, init + "/mid.pt");
+  std::ifstream init2_csv(init2 + "/losses.csv");
+  std::vector<std::string> init2_rows;
+  while (std::getline(init2_csv, line)) init2_rows.push_back(line);
+  ASSERT_EQ(init2_rows.size(), 2u);
+  EXPECT_NE(without_time(init2_rows[1]), without_time(straight_rows[3]));
+  EXPECT_EQ(init2_rows[1].substr(0, init2_rows[1].find(',')), "3");
+  std::ifstream run_config(init2 + "/config.json");
+  const nlohmann::json recorded = nlohmann::json::parse(run_config);
+  EXPECT_EQ(recorded["model3d"]["semantic_class_weights"], reweighted["model3d"]["semantic_class_weights"]);
+  EXPECT_NE(test::input_error_of([&] {
+              train::train_3d(Config::from_json(reweighted, "reweighted"), kModel2d, kRoot, resumed, true, 5);
+            }).find("trained with another model3d config (differs in: loss_weights, semantic_class_weights)"),
+            std::string::npos);
+  fs::remove_all(init2);
   fs::remove_all(init);
   fs::remove_all(straight);
   fs::remove_all(resumed);

@@ -305,6 +305,18 @@ double point_triangle_distance(const Vec3& p, const Vec3& a, const Vec3& b, cons
     const Vec3 d = dsub(p, q);
     return std::sqrt(ddot(d, d));
   };
+  // A triangle with two coincident corners (catalog models have some) has no area: the edge
+  // regions below would divide 0 by 0 (the squared length of the zero edge) and give NaN.
+  const Vec3 n = dcross(ab, ac);
+  if (ddot(n, n) == 0) {
+    auto seg = [&](const Vec3& s0, const Vec3& s1) {
+      const Vec3 e = dsub(s1, s0);
+      const double ee = ddot(e, e);
+      const double t = ee > 0 ? std::clamp(ddot(dsub(p, s0), e) / ee, 0.0, 1.0) : 0.0;
+      return dist_to({s0[0] + t * e[0], s0[1] + t * e[1], s0[2] + t * e[2]});
+    };
+    return std::min({seg(a, b), seg(b, c), seg(c, a)});
+  }
   const double d1 = ddot(ab, ap), d2 = ddot(ac, ap);
   if (d1 <= 0 && d2 <= 0) return dist_to(a);
   const Vec3 bp = dsub(p, b);
@@ -328,16 +340,7 @@ double point_triangle_distance(const Vec3& p, const Vec3& a, const Vec3& b, cons
     const double w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
     return dist_to({b[0] + w * (c[0] - b[0]), b[1] + w * (c[1] - b[1]), b[2] + w * (c[2] - b[2])});
   }
-  const double denom = va + vb + vc;
-  if (std::abs(denom) < 1e-300) {  // degenerate triangle: nearest of its edges
-    auto seg = [&](const Vec3& s0, const Vec3& s1) {
-      const Vec3 e = dsub(s1, s0);
-      const double ee = ddot(e, e);
-      const double t = ee > 0 ? std::clamp(ddot(dsub(p, s0), e) / ee, 0.0, 1.0) : 0.0;
-      return dist_to({s0[0] + t * e[0], s0[1] + t * e[1], s0[2] + t * e[2]});
-    };
-    return std::min({seg(a, b), seg(b, c), seg(c, a)});
-  }
+  const double denom = va + vb + vc;  // = |ab x ac|^2 > 0 here
   const double v = vb / denom, w = vc / denom;
   return dist_to({a[0] + ab[0] * v + ac[0] * w, a[1] + ab[1] * v + ac[1] * w, a[2] + ab[2] * v + ac[2] * w});
 }

@@ -131,11 +131,23 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   reconstruct::PanopticModel model;
   int64_t start = 0;
   std::optional<torch::serialize::InputArchive> resumed;
-  auto check_same_model3d = [&](const std::string& path, const std::string& hint) {
-    if (model.config["model3d"] == run_config.json()["model3d"]) return;
+  // The loss settings (loss_weights, semantic_class_weights, e.g. recomputed by `class-weights`
+  // for other data) are not part of the network: --init takes the run's; --resume replays the
+  // run exactly and needs them unchanged too.
+  const auto network_keys = [](nlohmann::json m, bool losses_too) {
+    if (!losses_too) {
+      m.erase("loss_weights");
+      m.erase("semantic_class_weights");
+    }
+    return m;
+  };
+  auto check_same_model3d = [&](const std::string& path, const std::string& hint, bool losses_too) {
+    const nlohmann::json have = network_keys(model.config["model3d"], losses_too);
+    const nlohmann::json want = network_keys(run_config.json()["model3d"], losses_too);
+    if (have == want) return;
     std::string keys;
-    for (const auto& [k, v] : run_config.json()["model3d"].items())
-      if (!model.config["model3d"].contains(k) || model.config["model3d"][k] != v) keys += (keys.empty() ? "" : ", ") + k;
+    for (const auto& [k, v] : want.items())
+      if (!have.contains(k) || have[k] != v) keys += (keys.empty() ? "" : ", ") + k;
     throw InputError(path + ": trained with another model3d config (differs in: " + keys + "); " + hint);
   };
   P3D_CHECK_INPUT(!(resume && !init_model.empty()), "train-3d: --resume and --init exclude each other");
@@ -143,14 +155,18 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
     P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
     resumed.emplace(open_archive(ckpt));
     model = reconstruct::read_panoptic_model(*resumed, ckpt);
-    check_same_model3d(ckpt, "resume with the run's " + (fs::path(out_dir) / "config.json").string());
+    check_same_model3d(ckpt, "resume with the run's " + (fs::path(out_dir) / "config.json").string(), true);
   } else if (!init_model.empty()) {
     // Both stages and the iteration count from a model file; the optimizer starts afresh.
     model = reconstruct::load_panoptic_model(init_model);
-    check_same_model3d(init_model, "start it with the config it was trained with");
+    check_same_model3d(init_model, "start it with the config it was trained with", false);
     nlohmann::json config2d = model.config["model2d"];
     model.config = run_config.json();
     model.config["model2d"] = std::move(config2d);
+    const model3d::Model3dOptions run_options =
+        model3d::Model3dOptions::from_config(Config::from_json(model.config, run_config.source()));
+    model.model3d->options.weights = run_options.weights;
+    model.model3d->options.semantic_class_weights = run_options.semantic_class_weights;
     start = model.trained_iterations;
     log_info("initialized from " + init_model + ": both stages, the schedule continues at iteration " +
              std::to_string(start) + " with a new optimizer state");
