@@ -40,7 +40,7 @@ Command add_train(CLI::App& app) {
     warn_if_reference_blas();
     const Config config = Config::load(args->config);
     P3D_CHECK_INPUT(args->init.empty() || args->stage == "3d", "train: --init is for --stage 3d");
-    train::append_run_command(args->out_dir, command_line());
+    train::set_run_command(command_line());  // written to command.txt when the loop starts
     if (args->stage == "3d") {
       const auto r = train::train_3d(config, args->model2d, args->data_root, args->out_dir, args->resume, args->iterations,
                                      args->init);

@@ -19,6 +19,7 @@ LoopResult run_training_loop(const LoopOptions& o, const std::function<Batch(int
                              const std::function<std::map<std::string, double>(Batch&, int64_t)>& step,
                              const std::function<void(int64_t)>& checkpoint,
                              const std::function<std::optional<nlohmann::json>(int64_t)>& validate) {
+  if (!o.report_dir.empty()) append_pending_run_command(o.report_dir);  // every check has passed
   LoopResult result;
   result.iterations_done = o.start;
   std::map<std::string, double> sums;

@@ -5,6 +5,7 @@
 #include <cstdlib>
 #include <filesystem>
 #include <fstream>
+#include <mutex>
 #include <sstream>
 
 #include "core/atomic_file.h"
@@ -173,6 +174,25 @@ void write_report(const std::vector<std::string>& run_dirs, const std::string& o
 void append_run_command(const std::string& dir, const std::string& command) {
   make_directories(dir);
   std::ofstream(fs::path(dir) / "command.txt", std::ios::app) << command << "\n";
+}
+
+namespace {
+std::mutex pending_mutex;
+std::string pending_command;  // guarded by pending_mutex
+}  // namespace
+
+void set_run_command(const std::string& command) {
+  std::lock_guard<std::mutex> lock(pending_mutex);
+  pending_command = command;
+}
+
+void append_pending_run_command(const std::string& dir) {
+  std::string command;
+  {
+    std::lock_guard<std::mutex> lock(pending_mutex);
+    command.swap(pending_command);
+  }
+  if (!command.empty()) append_run_command(dir, command);
 }
 
 void refresh_run_report(const std::string& dir) {

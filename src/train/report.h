@@ -28,6 +28,13 @@ void write_report(const std::vector<std::string>& run_dirs, const std::string& o
 /// Appends the command line of a run part to RUN/command.txt (the report shows it).
 void append_run_command(const std::string& dir, const std::string& command);
 
+/// The command line that the next training loop of this process appends to its run folder's
+/// command.txt when it starts, i.e. once the config, data and checkpoint checks have passed (a
+/// refused command leaves no line). The CLI sets it; empty (the default): nothing is appended.
+void set_run_command(const std::string& command);
+/// Appends the command set by set_run_command (if any) to RUN/command.txt, once per process.
+void append_pending_run_command(const std::string& dir);
+
 /// Rewrites RUN/report.html (the trainers, after each checkpoint). Never throws: a failure is a
 /// warning in the log, training goes on; nothing is written when the build has no uPlot.
 void refresh_run_report(const std::string& dir);

@@ -179,6 +179,17 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
     model.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(Config::from_json(model.config, run_config.source())));
   }
   const Config config = Config::from_json(model.config, run_config.source());
+  // The data are checked before anything of the run folder is rewritten: a refused start leaves
+  // an earlier run's losses.csv and config.json as they were.
+  data::DatasetOptions dopts = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+  dopts.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d | data::kWeighting;
+  dopts.shuffle_instance_ids = true;
+  const data::Dataset train_set(data_root, to.train_list, dopts);
+  P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");
+  std::optional<data::Dataset> val_set;
+  if (fs::exists(fs::path(data_root) / to.val_list)) {
+    val_set.emplace(data_root, to.val_list, reconstruct::evaluation_dataset_options(dopts));
+  }
   const model3d::Model3dOptions& o = model.model3d->options;
   torch::optim::Adam optimizer(model.model3d->parameters(), torch::optim::AdamOptions(to.learning_rate));
   const std::vector<std::string> keys = loss_keys_3d(o, config);
@@ -191,15 +202,6 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   }
   write_file_atomic((fs::path(out_dir) / "config.json").string(), model.config.dump(2) + "\n");
 
-  data::DatasetOptions dopts = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
-  dopts.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d | data::kWeighting;
-  dopts.shuffle_instance_ids = true;
-  const data::Dataset train_set(data_root, to.train_list, dopts);
-  P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");
-  std::optional<data::Dataset> val_set;
-  if (fs::exists(fs::path(data_root) / to.val_list)) {
-    val_set.emplace(data_root, to.val_list, reconstruct::evaluation_dataset_options(dopts));
-  }
 
   model.model2d->eval();  // frozen: the paper trains the 3D stage on a fixed 2D stage
   for (auto& p : model.model2d->parameters()) p.set_requires_grad(false);

@@ -17,6 +17,10 @@ JSON
 "$cli" train --stage 3d --config "$work/config.json" --data-root "$root/data/samples/front3d-furniture" \
   --out "$work/run" --iterations 20 >/dev/null 2>"$work/train.log" || { cat "$work/train.log"; exit 1; }
 [ -f "$work/run/report.html" ] || { echo "report test: the trainer wrote no report.html"; exit 1; }
+# A refused command (no data there) adds no line to the run's command.txt.
+if "$cli" train --stage 3d --config "$work/config.json" --data-root "$work/nowhere" --out "$work/run" \
+  --iterations 30 >/dev/null 2>&1; then echo "report test: training without data succeeded"; exit 1; fi
+[ "$(wc -l < "$work/run/command.txt")" -eq 1 ] || { echo "report test: command.txt:"; cat "$work/run/command.txt"; exit 1; }
 # The trainer's page is the one the command writes for the finished run.
 "$cli" report "$work/run" --out "$work/good.html" >/dev/null
 cmp -s "$work/good.html" "$work/run/report.html" || { echo "report test: the trainer's report.html is not the final one"; exit 1; }
