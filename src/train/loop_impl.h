@@ -63,8 +63,10 @@ LoopResult run_training_loop(const LoopOptions& o, const std::function<Batch(int
     }
     if (checkpointed && !o.report_dir.empty()) refresh_run_report(o.report_dir);
     if (const int sig = StopOnSignal::stop_signal(); sig != 0 && done < o.total) {
-      if (done % o.checkpoint_every != 0) checkpoint(done);
-      if (!o.report_dir.empty()) refresh_run_report(o.report_dir);
+      if (!checkpointed) {  // else this iteration's checkpoint and report were just written
+        checkpoint(done);
+        if (!o.report_dir.empty()) refresh_run_report(o.report_dir);
+      }
       if (next.valid()) next.wait();
       result.stopped_by_signal = sig;
       log_info(o.name + ": stopped by signal " + std::to_string(sig) + " at iteration " + std::to_string(done) +
