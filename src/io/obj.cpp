@@ -105,6 +105,7 @@ struct ObjBuilder {
   std::vector<bool> placeholder;  // created by usemtl, not (yet) defined by an MTL file
   int32_t current_material = -1;
   size_t face_statements = 0;  // faces with 3+ corners seen, for line_of_statement
+  std::vector<size_t> face_of_triangle;  // the face statement of each triangle
   // The first problem met inside a callback (tinyobjloader cannot be stopped from one):
   // which statement (keyword, index among its kind) and what.
   std::string error;
@@ -213,8 +214,6 @@ struct ObjBuilder {
     b.model.materials.push_back(std::move(m));
     b.placeholder.push_back(true);
   }
-
-  std::vector<size_t> face_of_triangle;  // face statement of each triangle
 };
 
 // Hands the mtllib files to the caller's loader and parses them with tinyobjloader.

@@ -171,8 +171,7 @@ void ZipReader::list_entries() {
       entry.crc32 = st.crc;
       entry.compressed_size = st.comp_size;
       entry.uncompressed_size = st.size;
-      // libzip reports an encrypted member through its method; the flag is checked on open().
-      if (st.encryption_method != ZIP_EM_NONE) entry.method = 0xffff;
+      entry.encrypted = st.encryption_method != ZIP_EM_NONE;  // refused by open()
       P3D_CHECK_INPUT(index_.emplace(entry.name, entries_.size()).second, name_,
                       ": duplicate member name '", entry.name, "'");
       entries_.push_back(std::move(entry));
@@ -207,7 +206,7 @@ ZipMemberStream ZipReader::open(const std::string& name) const {
   }();
   const ZipEntry& e = entries_[index];
   std::string where = str_cat(name_, ": member '", e.name, "'");
-  P3D_CHECK_INPUT(e.method != 0xffff, where, ": encrypted members are not supported");
+  P3D_CHECK_INPUT(!e.encrypted, where, ": encrypted members are not supported");
   P3D_CHECK_INPUT(e.method == 0 || e.method == 8, where, ": unsupported compression method ",
                   e.method, " (only stored and deflated are supported)");
   // Checked before anything is allocated for the member: a hostile directory cannot make a
@@ -276,18 +275,19 @@ void ZipMemberStream::read(uint8_t* dst, size_t n) {
     // cache when it does (one 64 MiB call read the volume back from memory, ~12 % slower), and
     // stored data of that size bypasses the stdio buffer (one copy).
     const zip_int64_t got = zip_fread(file_, dst + done, std::min(n - done, kReadChunk));
-    if (got < 0) {
-      zip_error_t* error = zip_file_get_error(file_);
-      P3D_CHECK_INPUT(zip_error_code_zip(error) != ZIP_ER_CRC, where_,
-                      ": CRC-32 mismatch (central directory ", hex32(entry_.crc32), ")");
-      throw InputError(str_cat(where_, ": corrupt or truncated data after ", produced_, " of ",
-                               entry_.uncompressed_size, " bytes (", describe(error), ")"));
-    }
+    if (got < 0) throw_read_error(str_cat("after ", produced_, " of ", entry_.uncompressed_size, " bytes"));
     P3D_CHECK_INPUT(got > 0, where_, ": data ends after ", produced_, " bytes, central directory says ",
                     entry_.uncompressed_size);
     done += static_cast<size_t>(got);
     produced_ += static_cast<uint64_t>(got);
   }
+}
+
+void ZipMemberStream::throw_read_error(const std::string& at) const {
+  zip_error_t* error = zip_file_get_error(file_);
+  P3D_CHECK_INPUT(zip_error_code_zip(error) != ZIP_ER_CRC, where_, ": CRC-32 mismatch (central directory ",
+                  hex32(entry_.crc32), ")");
+  throw InputError(str_cat(where_, ": corrupt or truncated data ", at, " (", describe(error), ")"));
 }
 
 void ZipMemberStream::finish() {
@@ -297,12 +297,7 @@ void ZipMemberStream::finish() {
   // Reading at the end is what makes libzip compare the CRC-32 and size with the directory.
   uint8_t extra_byte;
   const zip_int64_t got = zip_fread(file_, &extra_byte, 1);
-  if (got < 0) {
-    zip_error_t* error = zip_file_get_error(file_);
-    P3D_CHECK_INPUT(zip_error_code_zip(error) != ZIP_ER_CRC, where_,
-                    ": CRC-32 mismatch (central directory ", hex32(entry_.crc32), ")");
-    throw InputError(str_cat(where_, ": corrupt or truncated data at its end (", describe(error), ")"));
-  }
+  if (got < 0) throw_read_error("at its end");
   P3D_CHECK_INPUT(got == 0, where_, ": data is longer than the declared ", entry_.uncompressed_size,
                   " bytes");
   close();
@@ -318,10 +313,12 @@ struct ZipWriter::Sink {
   std::streamoff base;
   uint64_t position = 0;  // write position relative to base
   uint64_t end = 0;       // bytes written so far (the largest position reached)
-  zip_error_t error;
+  ErrorHolder errors;
+
+  Sink(std::ostream* destination, std::streamoff start) : out(destination), base(start) {}
 
   zip_int64_t fail(int code) {
-    zip_error_set(&error, code, 0);
+    zip_error_set(&errors.error, code, 0);
     return -1;
   }
 
@@ -332,11 +329,11 @@ struct ZipWriter::Sink {
         return ZIP_SOURCE_SUPPORTS_WRITABLE;
       case ZIP_SOURCE_STAT: {
         // No archive there yet: zip_open_from_source(ZIP_CREATE) then starts an empty one.
-        zip_error_set(&s.error, ZIP_ER_READ, ENOENT);
+        zip_error_set(&s.errors.error, ZIP_ER_READ, ENOENT);
         return -1;
       }
       case ZIP_SOURCE_ERROR:
-        return zip_error_to_data(&s.error, data, len);
+        return zip_error_to_data(&s.errors.error, data, len);
       case ZIP_SOURCE_BEGIN_WRITE:
         s.position = 0;
         s.end = 0;
@@ -350,7 +347,7 @@ struct ZipWriter::Sink {
         return static_cast<zip_int64_t>(len);
       }
       case ZIP_SOURCE_SEEK_WRITE: {
-        const zip_int64_t at = zip_source_seek_compute_offset(s.position, s.end, data, len, &s.error);
+        const zip_int64_t at = zip_source_seek_compute_offset(s.position, s.end, data, len, &s.errors.error);
         if (at < 0) return -1;
         s.position = static_cast<uint64_t>(at);
         return 0;
@@ -406,12 +403,7 @@ void ZipWriter::write_archive(std::ostream& out) {
     P3D_CHECK_INPUT(out.good(), where, ": write failed");
     return;
   }
-  Sink sink{&out, static_cast<std::streamoff>(out.tellp()), 0, 0, {}};
-  zip_error_init(&sink.error);
-  struct ErrorFini {
-    zip_error_t* e;
-    ~ErrorFini() { zip_error_fini(e); }
-  } fini{&sink.error};
+  Sink sink(&out, static_cast<std::streamoff>(out.tellp()));
   P3D_CHECK_INPUT(sink.base >= 0, where, ": the output stream is not seekable");
 
   ErrorHolder e;

@@ -24,7 +24,8 @@ enum class ZipMethod : uint16_t {
 /// One member as described by the central directory (zip64 fields already applied).
 struct ZipEntry {
   std::string name;
-  uint16_t method = 0;  // 0 stored, 8 deflated (anything else is rejected on read)
+  uint16_t method = 0;     // 0 stored, 8 deflated (anything else is rejected on read)
+  bool encrypted = false;  // rejected on read
   uint32_t crc32 = 0;   // CRC-32 of the uncompressed bytes
   uint64_t compressed_size = 0;
   uint64_t uncompressed_size = 0;
@@ -61,6 +62,8 @@ class ZipMemberStream {
   friend class ZipReader;
   ZipMemberStream(std::string where, ZipEntry entry, zip_file* file);
   void close();
+  /// Throws the InputError of a failed zip_fread (CRC mismatch or corrupt data), `at` saying where.
+  [[noreturn]] void throw_read_error(const std::string& at) const;
 
   std::string where_;  // "<archive>: member '<name>'"
   ZipEntry entry_;
