@@ -100,18 +100,21 @@ dataset: setup configure
 	$(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms $(DATASET_ROOMS) --seed 1 --threads $(JOBS)
 
 # The cpu 3D stage on the dataset, from the shipped 2D model (resumable: rerun continues from the
-# run folder's checkpoint).
+# run folder's checkpoint). RANKS=N: N data-parallel processes on this machine
+# (scripts/train_ranks.sh; the config's batch_size must be at least N).
 TRAIN3D_OUT ?= runs/train3d_cpu
+RANKS ?= 1
+TRAIN_LAUNCH = $(if $(filter-out 1,$(RANKS)),RANKS=$(RANKS) scripts/train_ranks.sh,)
 train-3d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
-	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d train --stage 3d --config cpu --data-root $(DATASET_ROOT) --out $(TRAIN3D_OUT) \
+	OMP_WAIT_POLICY=PASSIVE $(TRAIN_LAUNCH) $(BUILD)/panoptic3d train --stage 3d --config cpu --data-root $(DATASET_ROOT) --out $(TRAIN3D_OUT) \
 	  $$([ -f $(TRAIN3D_OUT)/checkpoint.pt ] && echo --resume)
 
 # The same for the "w/o instance propagation + IC" baseline (configs/cpu_ic.json).
 TRAIN3D_IC_OUT ?= runs/train3d_cpu_ic
 train-3d-ic: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
-	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d train --stage 3d --config cpu_ic --data-root $(DATASET_ROOT) --out $(TRAIN3D_IC_OUT) \
+	OMP_WAIT_POLICY=PASSIVE $(TRAIN_LAUNCH) $(BUILD)/panoptic3d train --stage 3d --config cpu_ic --data-root $(DATASET_ROOT) --out $(TRAIN3D_IC_OUT) \
 	  $$([ -f $(TRAIN3D_IC_OUT)/checkpoint.pt ] && echo --resume)
 
 # libFuzzer targets of every file reader: FUZZ_SECONDS each, seeds from tests/fuzz/<target>/,

@@ -2,7 +2,7 @@
 // The c10d/Gloo process group of data-parallel training (src/train/distributed): two ranks on
 // localhost (threads of this process, each with its own store client and Gloo context, as two
 // processes would have) broadcast and all-reduce exactly, in buckets; a rank that stops makes the
-// other fail within the timeout, naming itself; the environment of torchrun is read and checked.
+// other fail within the timeout, naming itself and (of two) the other; the environment of torchrun is read and checked.
 #include <gtest/gtest.h>
 #include <torch/types.h>
 
@@ -80,7 +80,7 @@ TEST(Distributed, ARankThatStopsMakesTheOtherFailNamingItself) {
   const auto t0 = std::chrono::steady_clock::now();
   torch::Tensor g = torch::ones({16});
   const std::string e = test::input_error_of([&] { pg.allreduce_mean({g}); });
-  EXPECT_NE(e.find("distributed: rank 0 of 2: allreduce failed (did another rank stop?)"), std::string::npos) << e;
+  EXPECT_NE(e.find("distributed: rank 0 of 2: allreduce failed (did rank 1 stop?)"), std::string::npos) << e;
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count(), 30.0);
 }
 

@@ -24,6 +24,7 @@
 #include "model2d/detection_ops.h"
 #include "model2d/group_norm.h"
 #include "model2d/model2d.h"
+#include "test_models.h"
 #include "test_util.h"
 #include "train/trainer2d.h"
 
@@ -39,34 +40,7 @@ class Model2dTest : public ::testing::Test {
 };
 
 /// A tiny model (64x48 input, 32x24 depth) so that every test runs in well under a second.
-nlohmann::json tiny_config() {
-  nlohmann::json c = Config::load("cpu").json();
-  c["model2d"] = {
-      {"input_size", {64, 48}},
-      {"depth_size", {32, 24}},
-      {"theta_channels", 24},
-      {"resnet_base_width", 8},
-      {"depth_alpha", 0.5},
-      {"decoder",
-       {{"bottleneck", 16}, {"up_channels", {16, 8, 8, 8}}, {"mff_channels", 4}, {"up_kernel", 5},
-        {"refine_kernel", 3}, {"refine_channels", 24}, {"mff_at_block_resolution", true}}},
-      {"detection",
-       {{"num_classes", 10}, {"feature_stride", 16}, {"anchor_sizes", {16, 32}}, {"anchor_ratios", {0.5, 1.0, 2.0}},
-        {"rpn_iou", {0.7, 0.3}}, {"rpn_batch", 32}, {"rpn_positive_fraction", 0.5}, {"rpn_pre_nms_train", 40},
-        {"rpn_post_nms_train", 20}, {"rpn_pre_nms_test", 40}, {"rpn_post_nms_test", 20}, {"rpn_nms", 0.7},
-        {"roi_size", 8}, {"sampling_ratio", 2}, {"head_bottleneck", 8}, {"head_channels", 16}, {"head_blocks", 1},
-        {"roi_positive_iou", 0.5}, {"roi_batch", 16}, {"roi_positive_fraction", 0.25}, {"box_weights", {10, 10, 5, 5}},
-        {"mask_stage_stride", 2}, {"score_threshold", 0.0}, {"detection_nms", 0.5}, {"max_detections", 7}}},
-      {"loss_weights",
-       {{"depth", 1}, {"depth_gradient", 1}, {"depth_normal", 1}, {"rpn_objectness", 1}, {"rpn_box", 1},
-        {"roi_class", 1}, {"roi_box", 1}, {"mask", 1}}}};
-  c["train2d"]["batch_size"] = 1;
-  c["train2d"]["checkpoint_every"] = 2;
-  c["train2d"]["log_every"] = 1;
-  c["train2d"]["validate_every"] = 3;
-  c["train2d"]["validation_images"] = 1;
-  return c;
-}
+nlohmann::json tiny_config() { return test::tiny_model2d_config(); }
 
 Model2dOptions tiny_options() { return Model2dOptions::from_config(Config::from_json(tiny_config(), "tiny")); }
 

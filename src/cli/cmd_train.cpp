@@ -1,4 +1,6 @@
 // SPDX-License-Identifier: MIT
+#include <chrono>
+#include <cstdlib>
 #include <iostream>
 
 #include "cli/commands.h"
@@ -20,6 +22,9 @@ Command add_train(CLI::App& app) {
                 init;
     bool resume = false;
     int64_t iterations = 0;
+    int world_size = 0, rank = -1;
+    std::string master;
+    double timeout_s = 1800;
   };
   auto args = std::make_shared<Args>();
   cmd->add_option("--stage", args->stage, "Stage to train")->required()->check(CLI::IsMember({"2d", "3d"}));
@@ -36,24 +41,57 @@ Command add_train(CLI::App& app) {
       ->excludes(resume)
       ->excludes(model2d);
   cmd->add_option("--iterations", args->iterations, "Override the config's iteration count (0: keep)");
+  cmd->add_option("--world-size", args->world_size,
+                  "Data-parallel processes in the job (default: $WORLD_SIZE, else 1); batch_size is the global batch")
+      ->check(CLI::Range(1, 65536));
+  cmd->add_option("--rank", args->rank, "This process, 0 .. world size - 1; rank 0 writes the run folder (default: $RANK)")
+      ->check(CLI::NonNegativeNumber);
+  cmd->add_option("--master", args->master,
+                  "HOST:PORT of rank 0, where the ranks meet (default: $MASTER_ADDR:$MASTER_PORT, else 127.0.0.1:29500)");
+  cmd->add_option("--timeout", args->timeout_s,
+                  "Seconds a rank waits for the others before it fails (longer than rank 0's validation)")
+      ->capture_default_str()
+      ->check(CLI::PositiveNumber);
   return {cmd, [args]() {
     warn_if_reference_blas();
+    train::DistributedOptions dist = train::DistributedOptions::from_environment();
+    if (args->world_size > 0) dist.world_size = args->world_size;
+    if (args->rank >= 0) dist.rank = args->rank;
+    if (!args->master.empty()) {
+      const size_t colon = args->master.rfind(':');
+      P3D_CHECK_INPUT(colon != std::string::npos && colon > 0, "train: --master '", args->master, "' is not HOST:PORT");
+      dist.master_addr = args->master.substr(0, colon);
+      const std::string port = args->master.substr(colon + 1);
+      char* end = nullptr;
+      const long p = std::strtol(port.c_str(), &end, 10);
+      P3D_CHECK_INPUT(!port.empty() && *end == '\0' && p >= 1 && p <= 65535, "train: --master '", args->master,
+                      "': the port must be an integer in 1..65535");
+      dist.master_port = static_cast<int>(p);
+    }
+    P3D_CHECK_INPUT(dist.rank < dist.world_size, "train: rank ", dist.rank, " is not in 0..", dist.world_size - 1);
+    dist.timeout = std::chrono::milliseconds(static_cast<int64_t>(args->timeout_s * 1000));
     const Config config = Config::load(args->config);
     P3D_CHECK_INPUT(args->init.empty() || args->stage == "3d", "train: --init is for --stage 3d");
     train::set_run_command(command_line());  // written to command.txt when the loop starts
+    // One line for the run: iterations, where the checkpoint is (rank 0) and what a rank of a
+    // data-parallel job sent to the others.
+    auto report = [&](const char* stage, int64_t done, const std::vector<double>& totals, int64_t bytes, double seconds,
+                      int signal) {
+      std::cout << "train " << stage << ": " << done << " iterations";
+      if (dist.world_size > 1) std::cout << " (rank " << dist.rank << " of " << dist.world_size << ")";
+      if (dist.rank == 0) std::cout << "; checkpoint " << args->out_dir << "/checkpoint.pt";
+      if (!totals.empty()) std::cout << "; last logged total loss " << totals.back();
+      if (bytes > 0) std::cout << "; gradient all-reduce " << bytes << " bytes sent in " << seconds << " s";
+      std::cout << "\n";
+      return signal ? 128 + signal : 0;  // the shell's code for a signalled run
+    };
     if (args->stage == "3d") {
       const auto r = train::train_3d(config, args->model2d, args->data_root, args->out_dir, args->resume, args->iterations,
-                                     args->init);
-      std::cout << "train 3d: " << r.iterations_done << " iterations; checkpoint " << args->out_dir << "/checkpoint.pt";
-      if (!r.logged_totals.empty()) std::cout << "; last logged total loss " << r.logged_totals.back();
-      std::cout << "\n";
-      return r.stopped_by_signal ? 128 + r.stopped_by_signal : 0;
+                                     args->init, dist);
+      return report("3d", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds, r.stopped_by_signal);
     }
-    const auto r = train::train_2d(config, args->data_root, args->out_dir, args->resume, args->iterations);
-    std::cout << "train 2d: " << r.iterations_done << " iterations; checkpoint " << args->out_dir << "/checkpoint.pt";
-    if (!r.logged_totals.empty()) std::cout << "; last logged total loss " << r.logged_totals.back();
-    std::cout << "\n";
-    return r.stopped_by_signal ? 128 + r.stopped_by_signal : 0;  // the shell's code for a signalled run
+    const auto r = train::train_2d(config, args->data_root, args->out_dir, args->resume, args->iterations, dist);
+    return report("2d", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds, r.stopped_by_signal);
   }};
 }
 

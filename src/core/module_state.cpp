@@ -53,4 +53,21 @@ torch::serialize::InputArchive open_archive(const std::string& path) {
   return archive;
 }
 
+void copy_module_state(const torch::nn::Module& from, torch::nn::Module& to) {
+  torch::NoGradGuard no_grad;
+  auto params = to.named_parameters(), buffers = to.named_buffers();
+  for (const auto& p : from.named_parameters()) params[p.key()].copy_(p.value());
+  for (const auto& b : from.named_buffers()) buffers[b.key()].copy_(b.value());
+}
+
+torch::serialize::InputArchive open_archive_bytes(const std::string& bytes, const std::string& name) {
+  torch::serialize::InputArchive archive;
+  try {
+    archive.load_from(bytes.data(), bytes.size());
+  } catch (const c10::Error& e) {
+    throw InputError(name + ": not a LibTorch archive (" + std::string(e.what_without_backtrace()).substr(0, 200) + ")");
+  }
+  return archive;
+}
+
 }  // namespace p3d

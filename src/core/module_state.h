@@ -22,7 +22,13 @@ void write_module_state(const torch::nn::Module& module, torch::serialize::Outpu
 void read_module_state(torch::nn::Module& module, torch::serialize::InputArchive& archive, const std::string& path,
                        const std::string& prefix = "");
 
+/// Copies every parameter and buffer of `from` into `to`'s tensor of the same name, converting
+/// the dtype (e.g. a float32 copy of a model trained in float64, for inference).
+void copy_module_state(const torch::nn::Module& from, torch::nn::Module& to);
+
 /// Opens a LibTorch archive; InputError naming `path` when it is missing or not an archive.
 torch::serialize::InputArchive open_archive(const std::string& path);
+/// The same from a file's bytes already in memory (`name` for the errors).
+torch::serialize::InputArchive open_archive_bytes(const std::string& bytes, const std::string& name);
 
 }  // namespace p3d

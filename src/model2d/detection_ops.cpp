@@ -317,13 +317,14 @@ torch::Tensor match_boxes(const torch::Tensor& iou, int64_t num_columns, double 
   return matched;
 }
 
-std::pair<torch::Tensor, torch::Tensor> sample_labels(const torch::Tensor& labels, int64_t batch, double positive_fraction) {
+std::pair<torch::Tensor, torch::Tensor> sample_labels(const torch::Tensor& labels, int64_t batch, double positive_fraction,
+                                                      c10::optional<at::Generator> generator) {
   const torch::Tensor pos = (labels == 1).nonzero().reshape({-1});
   const torch::Tensor neg = (labels == 0).nonzero().reshape({-1});
   const int64_t num_pos = std::min(pos.size(0), static_cast<int64_t>(batch * positive_fraction));
   const int64_t num_neg = std::min(neg.size(0), batch - num_pos);
-  const torch::Tensor p = pos.index({torch::randperm(pos.size(0), torch::kLong).slice(0, 0, num_pos)});
-  const torch::Tensor n = neg.index({torch::randperm(neg.size(0), torch::kLong).slice(0, 0, num_neg)});
+  const torch::Tensor p = pos.index({torch::randperm(pos.size(0), generator, torch::kLong).slice(0, 0, num_pos)});
+  const torch::Tensor n = neg.index({torch::randperm(neg.size(0), generator, torch::kLong).slice(0, 0, num_neg)});
   return {p, n};
 }
 

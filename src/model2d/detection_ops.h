@@ -60,9 +60,10 @@ torch::Tensor match_boxes(const torch::Tensor& iou, int64_t num_columns, double 
                           bool allow_low_quality);
 
 /// Samples at most `batch` indices of `labels` [M] (1 positive, 0 negative, other ignored), at
-/// most batch * positive_fraction of them positive, uniformly at random (torch's generator).
-/// Returns (positive indices, negative indices), int64.
+/// most batch * positive_fraction of them positive, uniformly at random (from `generator`, torch's
+/// default one when none). Returns (positive indices, negative indices), int64.
 std::pair<torch::Tensor, torch::Tensor> sample_labels(const torch::Tensor& labels, int64_t batch,
-                                                      double positive_fraction);
+                                                      double positive_fraction,
+                                                      c10::optional<at::Generator> generator = c10::nullopt);
 
 }  // namespace p3d::model2d

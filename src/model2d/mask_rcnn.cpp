@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: MIT
 #include "model2d/mask_rcnn.h"
 
+#include <ATen/CPUGeneratorImpl.h>
+
 #include <torch/nn/functional/loss.h>
 #include <torch/nn/init.h>
 
@@ -243,8 +245,8 @@ torch::Tensor MaskRcnnImpl::mask_head(const torch::Tensor& c4, const torch::Tens
   return mask_logits(deconv_2x2(mask_stage->forward(pooled), *mask_deconv).relu_());
 }
 
-std::map<std::string, torch::Tensor> MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
-                                                           const std::vector<InstanceTargets>& targets) {
+LossTerms MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
+                                const std::vector<InstanceTargets>& targets) {
   const auto& o = options;
   const int64_t B = c4.size(0);
   TORCH_CHECK(static_cast<int64_t>(targets.size()) == B, "MaskRcnn::losses: ", targets.size(), " targets for batch ", B);
@@ -262,6 +264,8 @@ std::map<std::string, torch::Tensor> MaskRcnnImpl::losses(const torch::Tensor& c
   int64_t rpn_sampled = 0;
   for (int64_t b = 0; b < B; ++b) {
     const InstanceTargets& t = targets[b];
+    c10::optional<at::Generator> generator;
+    if (t.sampling_seed) generator = at::make_generator<at::CPUGeneratorImpl>(*t.sampling_seed);
     const torch::Tensor gt = t.boxes.to(torch::kFloat).reshape({-1, 4});
     // --- RPN targets: border-crossing anchors ignored ---
     torch::Tensor labels;
@@ -276,7 +280,7 @@ std::map<std::string, torch::Tensor> MaskRcnnImpl::losses(const torch::Tensor& c
       labels.masked_fill_(matched == -1, 0);
       labels.masked_fill_(outside, -1);
     }
-    const auto [pos, neg] = sample_labels(labels, o.rpn_batch, o.rpn_positive_fraction);
+    const auto [pos, neg] = sample_labels(labels, o.rpn_batch, o.rpn_positive_fraction, generator);
     const torch::Tensor sampled = torch::cat({pos, neg});
     obj_logits.push_back(r.objectness[b].index({sampled}));
     obj_labels.push_back(torch::cat({torch::ones({pos.size(0)}), torch::zeros({neg.size(0)})}));
@@ -293,7 +297,7 @@ std::map<std::string, torch::Tensor> MaskRcnnImpl::losses(const torch::Tensor& c
     const torch::Tensor fg = m >= 0;
     if (gt.size(0) > 0) cls.index_put_({fg}, t.labels.to(torch::kLong).index({m.index({fg})}));
     const torch::Tensor roi_flag = torch::where(fg, torch::ones_like(cls), torch::zeros_like(cls));
-    const auto [rpos, rneg] = sample_labels(roi_flag, o.roi_batch, o.roi_positive_fraction);
+    const auto [rpos, rneg] = sample_labels(roi_flag, o.roi_batch, o.roi_positive_fraction, generator);
     const torch::Tensor keep = torch::cat({rpos, rneg});
     roi_boxes.push_back(props.index({keep}));
     roi_labels.push_back(cls.index({keep}));
@@ -315,22 +319,29 @@ std::map<std::string, torch::Tensor> MaskRcnnImpl::losses(const torch::Tensor& c
     roi_targets.push_back(tgt);
   }
 
-  std::map<std::string, torch::Tensor> out;
-  out["rpn_objectness"] = rpn_loss_objectness(torch::cat(obj_logits), torch::cat(obj_labels));
-  out["rpn_box"] = rpn_pred.empty() ? zero_of(r.deltas)
-                                    : box_regression_loss(torch::cat(rpn_pred), torch::cat(rpn_target), rpn_sampled, 1.0 / 9);
+  LossTerms out;
+  const auto sampled_anchors = static_cast<double>(rpn_sampled);
+  out.add("rpn_objectness", rpn_loss_objectness(torch::cat(obj_logits), torch::cat(obj_labels)), sampled_anchors);
+  out.add("rpn_box",
+          rpn_pred.empty() ? zero_of(r.deltas)
+                           : box_regression_loss(torch::cat(rpn_pred), torch::cat(rpn_target), rpn_sampled, 1.0 / 9),
+          sampled_anchors);
   const torch::Tensor rois = rois_of(roi_boxes);
   const torch::Tensor labels = torch::cat(roi_labels);
   const auto [class_logits, deltas] = box_head(c4, rois);
-  out["roi_class"] = roi_classification_loss(class_logits, labels);
+  const auto sampled_rois = static_cast<double>(labels.size(0));
+  out.add("roi_class", roi_classification_loss(class_logits, labels), sampled_rois);
   const torch::Tensor pos_idx = (labels > 0).nonzero().reshape({-1});
   const torch::Tensor pd = deltas.view({deltas.size(0), -1, 4}).index({pos_idx, labels.index({pos_idx})});
-  out["roi_box"] = box_regression_loss(pd, torch::cat(roi_targets).index({pos_idx}), labels.size(0), 1.0 / 9);
+  out.add("roi_box", box_regression_loss(pd, torch::cat(roi_targets).index({pos_idx}), labels.size(0), 1.0 / 9),
+          sampled_rois);
   const torch::Tensor prois = rois_of(pos_boxes);
   if (prois.size(0) > 0) {
-    out["mask"] = mask_loss(mask_head(c4, prois), torch::cat(pos_labels), torch::cat(mask_targets));
+    const torch::Tensor mask_logits = mask_head(c4, prois);
+    out.add("mask", mask_loss(mask_logits, torch::cat(pos_labels), torch::cat(mask_targets)),
+            static_cast<double>(prois.size(0) * mask_logits.size(2) * mask_logits.size(3)));
   } else {
-    out["mask"] = zero_of(class_logits);
+    out.add("mask", zero_of(class_logits), 0);
   }
   return out;
 }

@@ -7,12 +7,14 @@
 #include <torch/nn/modules/conv.h>
 #include <torch/nn/modules/linear.h>
 #include "model2d/conv2d.h"
+#include "core/loss_terms.h"
 #include "model2d/group_norm.h"
 #include <torch/nn/pimpl.h>
 #include <torch/types.h>
 
 #include <array>
 #include <map>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -56,6 +58,10 @@ struct InstanceTargets {
   torch::Tensor labels;  // [K] int64 in 1..num_classes-1
   torch::Tensor masks;   // [K, Hm, Wm] float32 0/1
   double mask_scale = 1.0;  // mask pixels per model-input pixel
+  /// Seeds this image's anchor and RoI sampling (its own generator), so an image's loss does not
+  /// depend on the other images of its batch (a batch split across processes trains alike);
+  /// none: torch's default generator.
+  std::optional<uint64_t> sampling_seed;
 };
 
 /// Detections of one image, sorted by decreasing score.
@@ -117,8 +123,10 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
   void reset() override;
 
   /// Losses on a batch: c4 [B, C, h, w], image_size {height, width} of the model input, one
-  /// InstanceTargets per image. Keys: rpn_objectness, rpn_box, roi_class, roi_box, mask.
-  std::map<std::string, torch::Tensor> losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
+  /// InstanceTargets per image. Keys: rpn_objectness, rpn_box (both over the sampled anchors),
+  /// roi_class, roi_box (over the sampled RoIs), mask (over the positive RoIs' mask pixels);
+  /// weights 1.
+  LossTerms losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
                                               const std::vector<InstanceTargets>& targets);
   /// Inference: score >= score_threshold, per-class NMS, at most max_detections per image.
   std::vector<Detections> detect(const torch::Tensor& c4, std::array<int64_t, 2> image_size);

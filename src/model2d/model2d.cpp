@@ -173,7 +173,7 @@ Model2dOutput Model2dImpl::forward(const torch::Tensor& images) {
   return {d.depth.squeeze(1), d.theta, f.layer3};
 }
 
-std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch) {
+LossTerms Model2dImpl::loss_terms(const Batch2d& batch) {
   const Model2dOutput out = forward(batch.images);
   const double alpha = options.depth_alpha;
   TORCH_CHECK(batch.depth.dim() == 3 && batch.depth.size(0) == out.depth.size(0), "Model2d::losses: GT depth ",
@@ -187,10 +187,13 @@ std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch) {
                                                          .size(std::vector<int64_t>{out.depth.size(1), out.depth.size(2)})
                                                          .mode(torch::kNearest))
                 .squeeze(1);
-  std::map<std::string, torch::Tensor> l;
-  l["depth"] = depth_log_l1_loss(out.depth, gt_depth, alpha);
-  l["depth_gradient"] = depth_gradient_loss(out.depth, gt_depth, alpha);
-  l["depth_normal"] = depth_normal_loss(out.depth, gt_depth);
+  const auto& w = options.weights;
+  LossTerms l;
+  const auto depth_pixels = static_cast<double>((gt_depth > 0).sum().item<int64_t>());
+  const auto gradient_pixels = static_cast<double>(gradient_valid(gt_depth).sum().item<int64_t>());
+  l.add("depth", depth_log_l1_loss(out.depth, gt_depth, alpha), depth_pixels, w.depth);
+  l.add("depth_gradient", depth_gradient_loss(out.depth, gt_depth, alpha), gradient_pixels, w.depth_gradient);
+  l.add("depth_normal", depth_normal_loss(out.depth, gt_depth), gradient_pixels, w.depth_normal);
   // Boxes to model-input pixels; masks stay at image resolution (mask_scale maps back).
   const double sx = static_cast<double>(options.input_width) / batch.images.size(3);
   const double sy = static_cast<double>(options.input_height) / batch.images.size(2);
@@ -200,13 +203,15 @@ std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch) {
     t.boxes = t.boxes.to(torch::kFloat).reshape({-1, 4}) * scale;
     t.mask_scale = 1.0 / sx;
   }
-  for (auto& [k, v] : detection->losses(out.c4, {options.input_height, options.input_width}, targets)) l[k] = v;
-  const auto& w = options.weights;
-  l["total"] = w.depth * l["depth"] + w.depth_gradient * l["depth_gradient"] + w.depth_normal * l["depth_normal"] +
-               w.rpn_objectness * l["rpn_objectness"] + w.rpn_box * l["rpn_box"] + w.roi_class * l["roi_class"] +
-               w.roi_box * l["roi_box"] + w.mask * l["mask"];
+  const std::map<std::string, double> detection_weights{{"rpn_objectness", w.rpn_objectness}, {"rpn_box", w.rpn_box},
+                                                        {"roi_class", w.roi_class},           {"roi_box", w.roi_box},
+                                                        {"mask", w.mask}};
+  for (auto& [k, t] : detection->losses(out.c4, {options.input_height, options.input_width}, targets).terms)
+    l.add(k, t.mean, t.count, detection_weights.at(k));
   return l;
 }
+
+std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch) { return loss_terms(batch).means(); }
 
 std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images) {
   torch::NoGradGuard no_grad;
@@ -258,6 +263,10 @@ void save_model2d(Model2d& model, const nlohmann::json& config, const std::strin
 
 Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
   torch::serialize::InputArchive archive = open_model_archive(path);
+  return read_model2d(archive, path, config_out);
+}
+
+Model2d read_model2d(torch::serialize::InputArchive& archive, const std::string& path, nlohmann::json* config_out) {
   const nlohmann::json json = read_model_config(archive, path);
   Model2d model(Model2dOptions::from_config(Config::from_json(json, path + ":config_json")));
   read_model_state(model, archive, path);

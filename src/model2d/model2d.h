@@ -88,6 +88,10 @@ class Model2dImpl : public torch::nn::Cloneable<Model2dImpl> {
   /// Weighted losses of a batch; keys: depth, depth_gradient, depth_normal, rpn_objectness,
   /// rpn_box, roi_class, roi_box, mask and total (the weighted sum).
   std::map<std::string, torch::Tensor> losses(const Batch2d& batch);
+  /// The same terms with what each mean divides by (valid depth pixels, sampled anchors, sampled
+  /// RoIs, positive RoIs' mask pixels) and their weights: a batch split across processes sums
+  /// to these losses.
+  LossTerms loss_terms(const Batch2d& batch);
   /// Inference (no grad), one Prediction2d per image; masks pasted at the images' resolution.
   std::vector<Prediction2d> predict(const torch::Tensor& images);
 
@@ -112,6 +116,8 @@ void save_model2d(Model2d& model, const nlohmann::json& config, const std::strin
 /// the model's dtype). Throws InputError naming the path when unreadable, and the tensor when
 /// one is missing or of another shape.
 Model2d load_model2d(const std::string& path, nlohmann::json* config = nullptr);
+/// The same from an opened archive (e.g. a file's bytes received from another process).
+Model2d read_model2d(torch::serialize::InputArchive& archive, const std::string& path, nlohmann::json* config = nullptr);
 
 /// The pieces of load_model2d, for readers of files that hold more than the model (training
 /// checkpoints also hold the optimizer). Each throws InputError naming `path`.

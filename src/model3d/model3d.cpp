@@ -373,12 +373,10 @@ Output3d Model3dImpl::forward(const SparseTensor& input, const std::vector<torch
   return out;
 }
 
-std::map<std::string, torch::Tensor> Model3dImpl::losses(const Output3d& output,
-                                                          const std::vector<Targets3d>& targets) const {
+LossTerms Model3dImpl::loss_terms(const Output3d& output, const std::vector<Targets3d>& targets) const {
   const Model3dOptions& o = options;
   const int64_t L = o.levels;
-  std::map<std::string, torch::Tensor> result;
-  at::Tensor total = at::zeros({}, at::kFloat);
+  LossTerms result;
   const at::Tensor semantic_weights = at::tensor(std::vector<float>(o.semantic_class_weights.begin(), o.semantic_class_weights.end()));
   std::vector<float> iw(static_cast<size_t>(o.instance_channels()), 1.0f);
   iw[0] = static_cast<float>(o.weights.instance_no_object);
@@ -389,57 +387,72 @@ std::map<std::string, torch::Tensor> Model3dImpl::losses(const Output3d& output,
     for (const auto& t : targets) v.push_back(t.levels.at(l).*member);
     return v;
   };
+  // A term's mean and what it divides by.
+  struct Mean {
+    at::Tensor value;
+    double count = 0;
+  };
   // Class-weighted cross-entropy times the voxel weights, normalised by the class weights (the
   // mean torch's cross_entropy takes with class weights).
   auto weighted_ce = [](const at::Tensor& logits, const at::Tensor& labels, const at::Tensor& voxel_weights,
                         const at::Tensor& class_weights) {
     const at::Tensor nll = -at::log_softmax(logits, 1).gather(1, labels.unsqueeze(1)).squeeze(1);
     const at::Tensor cw = class_weights.index_select(0, labels);
-    return (cw * voxel_weights * nll).sum() / cw.sum().clamp_min(1e-12);
+    const double norm = cw.sum().item<double>();
+    return Mean{(cw * voxel_weights * nll).sum() / std::max(norm, 1e-12), norm};
   };
   for (int64_t l = 0; l < L; ++l) {
     const std::string dim =
         std::to_string(targets.empty() ? 0 : targets[0].levels.at(l).occupancy.size(0));
     const bool counted = o.hierarchy || l == L - 1;
     const bool computed = l < static_cast<int64_t>(output.levels.size());
-    auto term = [&](const std::string& key, double weight, const std::function<at::Tensor()>& value) {
-      at::Tensor v = at::zeros({}, at::kFloat);
-      if (counted && computed) v = value();
-      result[key + "_" + dim] = v;
-      total = total + weight * v;
+    auto term = [&](const std::string& key, double weight, const std::function<Mean()>& value) {
+      Mean m{at::zeros({}, at::kFloat), 0};
+      if (counted && computed) m = value();
+      result.add(key + "_" + dim, m.value, m.count, weight);
     };
     const LevelOutput* lo = computed ? &output.levels[l] : nullptr;
-    term("occupancy", o.weights.occupancy[l], [&]() -> at::Tensor {
-      if (!lo->occupancy.defined() || lo->occupancy.size() == 0) return at::zeros({}, at::kFloat);
-      const at::Tensor y = lookup(lo->occupancy, level_volumes(l, &LevelTargets::occupancy)).to(at::kFloat);
-      const at::Tensor w = lookup(lo->occupancy, level_volumes(l, &LevelTargets::weight));
-      return at::binary_cross_entropy_with_logits(lo->occupancy.features().select(1, 0), y, w);
+    const Mean none{at::zeros({}, at::kFloat), 0};
+    term("occupancy", o.weights.occupancy[l], [&]() -> Mean {
+      if (!lo->occupancy.defined() || lo->occupancy.size() == 0) return none;
+      const at::ScalarType type = lo->occupancy.features().scalar_type();
+      const at::Tensor y = lookup(lo->occupancy, level_volumes(l, &LevelTargets::occupancy)).to(type);
+      const at::Tensor w = lookup(lo->occupancy, level_volumes(l, &LevelTargets::weight)).to(type);
+      return {at::binary_cross_entropy_with_logits(lo->occupancy.features().select(1, 0), y, w),
+              static_cast<double>(lo->occupancy.size())};
     });
-    term("semantic", o.weights.semantic[l], [&]() -> at::Tensor {
-      if (!lo->semantic.defined() || lo->semantic.size() == 0) return at::zeros({}, at::kFloat);
+    term("semantic", o.weights.semantic[l], [&]() -> Mean {
+      if (!lo->semantic.defined() || lo->semantic.size() == 0) return none;
       const at::Tensor y = lookup(lo->semantic, level_volumes(l, &LevelTargets::semantic)).to(at::kLong);
-      const at::Tensor w = lookup(lo->semantic, level_volumes(l, &LevelTargets::weight));
-      return weighted_ce(lo->semantic.features(), y, w, semantic_weights);
+      const at::ScalarType type = lo->semantic.features().scalar_type();
+      const at::Tensor w = lookup(lo->semantic, level_volumes(l, &LevelTargets::weight)).to(type);
+      return weighted_ce(lo->semantic.features(), y, w, semantic_weights.to(type));
     });
     if (o.use_instances)
-      term("instance", o.weights.instance[l], [&]() -> at::Tensor {
-        if (!lo->instance.defined() || lo->instance.size() == 0) return at::zeros({}, at::kFloat);
+      term("instance", o.weights.instance[l], [&]() -> Mean {
+        if (!lo->instance.defined() || lo->instance.size() == 0) return none;
         const at::Tensor y = lookup(lo->instance, level_volumes(l, &LevelTargets::instance)).to(at::kLong);
-        const at::Tensor w = lookup(lo->instance, level_volumes(l, &LevelTargets::weight));
-        return weighted_ce(lo->instance.features(), y, w, instance_weights);
+        const at::ScalarType type = lo->instance.features().scalar_type();
+        const at::Tensor w = lookup(lo->instance, level_volumes(l, &LevelTargets::weight)).to(type);
+        return weighted_ce(lo->instance.features(), y, w, instance_weights.to(type));
       });
     if (l == L - 1)
-      term("distance", o.weights.distance, [&]() -> at::Tensor {
-        if (!lo->distance.defined() || lo->distance.size() == 0) return at::zeros({}, at::kFloat);
+      term("distance", o.weights.distance, [&]() -> Mean {
+        if (!lo->distance.defined() || lo->distance.size() == 0) return none;
         std::vector<at::Tensor> dist;
         for (const auto& t : targets) dist.push_back(t.distance);
-        const at::Tensor y = lookup(lo->distance, dist);
-        const at::Tensor w = lookup(lo->distance, level_volumes(l, &LevelTargets::weight));
-        return (w * (lo->distance.features().select(1, 0) - y).abs()).mean();
+        const at::ScalarType type = lo->distance.features().scalar_type();
+        const at::Tensor y = lookup(lo->distance, dist).to(type);
+        const at::Tensor w = lookup(lo->distance, level_volumes(l, &LevelTargets::weight)).to(type);
+        return {(w * (lo->distance.features().select(1, 0) - y).abs()).mean(), static_cast<double>(lo->distance.size())};
       });
   }
-  result["total"] = total;
   return result;
+}
+
+std::map<std::string, torch::Tensor> Model3dImpl::losses(const Output3d& output,
+                                                          const std::vector<Targets3d>& targets) const {
+  return loss_terms(output, targets).means();
 }
 
 std::vector<torch::Tensor> frustum_pyramid(const torch::Tensor& mask, const Model3dOptions& options) {

@@ -45,6 +45,7 @@
 
 #include "core/config.h"
 #include "sparse/modules.h"
+#include "core/loss_terms.h"
 #include "sparse/sparse_tensor.h"
 
 namespace p3d::model3d {
@@ -180,6 +181,9 @@ class Model3dImpl : public torch::nn::Cloneable<Model3dImpl> {
   /// voxel's weight; means over the voxels the head ran on (all inside the frustum). Without
   /// hierarchy only the finest level counts.
   std::map<std::string, torch::Tensor> losses(const Output3d& output, const std::vector<Targets3d>& targets) const;
+  /// The same terms with what each mean divides by (voxels; summed class weights for the
+  /// cross-entropies) and their weights: a batch split across processes sums to these losses.
+  LossTerms loss_terms(const Output3d& output, const std::vector<Targets3d>& targets) const;
 
   Model3dOptions options;
 

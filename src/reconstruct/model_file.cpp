@@ -9,7 +9,8 @@
 namespace p3d::reconstruct {
 
 void write_panoptic_model(const PanopticModel& model, torch::serialize::OutputArchive& archive, torch::Dtype weights) {
-  TORCH_CHECK(weights == torch::kFloat || weights == torch::kHalf, "model file: weights are stored as float32 or float16");
+  TORCH_CHECK(weights == torch::kFloat || weights == torch::kHalf || weights == torch::kDouble,
+              "model file: weights are stored as float32, float16 or (float64 training checkpoints) float64");
   torch::serialize::OutputArchive m2(archive.compilation_unit()), m3(archive.compilation_unit());
   write_module_state(*model.model2d, m2, weights);
   write_module_state(*model.model3d, m3, weights);

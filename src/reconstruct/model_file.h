@@ -25,7 +25,7 @@ struct PanopticModel {
 };
 
 /// Writes both models, the config and trained_iterations into `archive` (floating-point weights as
-/// `weights`).
+/// `weights`: float32, float16, or float64 for the checkpoints of float64 training).
 void write_panoptic_model(const PanopticModel& model, torch::serialize::OutputArchive& archive,
                           torch::Dtype weights = torch::kFloat);
 /// Saves a model file atomically.

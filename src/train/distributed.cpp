@@ -5,6 +5,7 @@
 #include <torch/csrc/distributed/c10d/TCPStore.hpp>
 
 #include <cstdlib>
+#include <cstring>
 #include <map>
 
 #include "core/error.h"
@@ -77,8 +78,9 @@ void collective(const DistributedOptions& o, const char* what, F&& f) {
   } catch (const std::exception& e) {
     std::string m = e.what();
     m = m.substr(0, m.find('\n'));
-    throw InputError(str_cat("distributed: rank ", o.rank, " of ", o.world_size, ": ", what,
-                             " failed (did another rank stop?): ", m));
+    // With two ranks the one that stopped is known; with more, Gloo does not say which.
+    const std::string who = o.world_size == 2 ? str_cat("did rank ", 1 - o.rank, " stop?") : "did another rank stop?";
+    throw InputError(str_cat("distributed: rank ", o.rank, " of ", o.world_size, ": ", what, " failed (", who, "): ", m));
   }
 }
 }  // namespace
@@ -98,6 +100,14 @@ void ProcessGroup::broadcast(const std::vector<torch::Tensor>& tensors, int root
 }
 
 void ProcessGroup::allreduce_mean(const std::vector<torch::Tensor>& tensors) {
+  allreduce_sum(tensors);
+  torch::NoGradGuard no_grad;
+  if (impl_)
+    for (const torch::Tensor& t : tensors)
+      if (t.defined()) t.div_(options_.world_size);
+}
+
+void ProcessGroup::allreduce_sum(const std::vector<torch::Tensor>& tensors) {
   if (!impl_) return;
   torch::NoGradGuard no_grad;
   // Buckets of one dtype in the given order, each up to bucket_bytes (a larger tensor alone).
@@ -121,7 +131,6 @@ void ProcessGroup::allreduce_mean(const std::vector<torch::Tensor>& tensors) {
       std::vector<at::Tensor> one{torch::cat(flat)};
       impl_->group->allreduce(one)->wait();
       allreduce_bytes_ += one[0].numel() * static_cast<int64_t>(one[0].element_size());
-      one[0].div_(options_.world_size);
       int64_t at = 0;
       for (const torch::Tensor& t : bucket) {
         t.copy_(one[0].narrow(0, at, t.numel()).view(t.sizes()));
@@ -131,11 +140,36 @@ void ProcessGroup::allreduce_mean(const std::vector<torch::Tensor>& tensors) {
   });
 }
 
-double ProcessGroup::allreduce_sum(double value) {
-  if (!impl_) return value;
-  std::vector<at::Tensor> one{torch::tensor({value}, torch::kDouble)};
+std::vector<double> ProcessGroup::allreduce_sum(std::vector<double> values) {
+  if (!impl_ || values.empty()) return values;
+  std::vector<at::Tensor> one{torch::tensor(values, torch::kDouble)};
   collective(options_, "allreduce", [&] { impl_->group->allreduce(one)->wait(); });
-  return one[0].item<double>();
+  const auto a = one[0].accessor<double, 1>();
+  for (size_t i = 0; i < values.size(); ++i) values[i] = a[static_cast<int64_t>(i)];
+  return values;
+}
+
+int64_t ProcessGroup::allreduce_max(int64_t value) {
+  if (!impl_) return value;
+  std::vector<at::Tensor> one{torch::tensor({value}, torch::kLong)};
+  c10d::AllreduceOptions ao;
+  ao.reduceOp = c10d::ReduceOp::MAX;
+  collective(options_, "allreduce", [&] { impl_->group->allreduce(one, ao)->wait(); });
+  return one[0].item<int64_t>();
+}
+
+void ProcessGroup::broadcast_bytes(std::string& bytes, int root) {
+  if (!impl_) return;
+  torch::Tensor size = torch::tensor({static_cast<int64_t>(bytes.size())}, torch::kLong);
+  broadcast({size}, root);
+  if (size.item<int64_t>() == 0) {
+    bytes.clear();
+    return;
+  }
+  torch::Tensor data = torch::empty({size.item<int64_t>()}, torch::kUInt8);
+  if (options_.rank == root) std::memcpy(data.data_ptr(), bytes.data(), bytes.size());
+  broadcast({data}, root);
+  if (options_.rank != root) bytes.assign(static_cast<const char*>(data.data_ptr()), static_cast<size_t>(data.numel()));
 }
 
 void ProcessGroup::barrier() {

@@ -48,8 +48,15 @@ class ProcessGroup {
   /// options.bucket_bytes of one dtype (flattened, reduced, copied back). Undefined tensors
   /// (parameters without a gradient) are skipped on every rank alike.
   void allreduce_mean(const std::vector<torch::Tensor>& tensors);
-  /// The sum over the ranks of one number (loss logging).
-  double allreduce_sum(double value);
+  /// The same with the sum over the ranks.
+  void allreduce_sum(const std::vector<torch::Tensor>& tensors);
+  /// The sums over the ranks of some numbers (loss normalisers, logged losses), in one message.
+  std::vector<double> allreduce_sum(std::vector<double> values);
+  double allreduce_sum(double value) { return allreduce_sum(std::vector<double>{value}).at(0); }
+  /// The largest of every rank's value (e.g. a stop signal one rank received).
+  int64_t allreduce_max(int64_t value);
+  /// Every rank's `bytes` become root's (any length; e.g. a checkpoint file only root can read).
+  void broadcast_bytes(std::string& bytes, int root = 0);
   void barrier();
 
   /// Bytes this process has sent in all-reduces so far (the cost per iteration in benchmarks).

@@ -32,6 +32,7 @@ void TrainSchedule::read(const Config& c, const std::string& section) {
   train_list = c.get_string(p + "train_list");
   val_list = c.get_string(p + "val_list");
   seed = static_cast<uint64_t>(c.get_int(p + "seed"));
+  float64 = c.has(p + "float64") && c.get_bool(p + "float64");
   P3D_CHECK_INPUT(batch_size > 0 && iterations > 0 && checkpoint_every > 0 && log_every > 0 && validate_every > 0 &&
                       learning_rate > 0,
                   c.source(), ": ", section,

@@ -32,6 +32,10 @@ struct TrainSchedule {
   int64_t checkpoint_every = 2000, log_every = 20, validate_every = 10000, validation_images = 200;
   std::string train_list = "train_list_3d.txt", val_list = "val_list_3d.txt";
   uint64_t seed = 0;
+  /// Train in float64 (optional key, default false): several times slower, for exactness checks
+  /// (data-parallel equality) where float32 rounding would be amplified by Adam in parameters
+  /// whose true gradient is zero.
+  bool float64 = false;
 
   /// Reads `<section>.*` and checks that the counts are positive.
   void read(const Config& config, const std::string& section);
@@ -69,6 +73,12 @@ struct LoopOptions {
   std::string csv_path, validation_path;
   std::vector<std::string> loss_keys;  ///< the CSV's loss columns; "total" among them
   std::string report_dir;              ///< rewrite its report.html at every checkpoint (empty: none)
+  /// False on the ranks > 0 of a data-parallel job: they train but write nothing (no log rows,
+  /// checkpoints, validation or report; rank 0 does).
+  bool writes = true;
+  /// Turns this process's stop signal into the job's (DataParallel::agree_stop), called once per
+  /// iteration on every rank; none: the local signal.
+  std::function<int(int)> agree_stop;
 };
 
 struct LoopResult {

@@ -19,7 +19,8 @@ LoopResult run_training_loop(const LoopOptions& o, const std::function<Batch(int
                              const std::function<std::map<std::string, double>(Batch&, int64_t)>& step,
                              const std::function<void(int64_t)>& checkpoint,
                              const std::function<std::optional<nlohmann::json>(int64_t)>& validate) {
-  if (!o.report_dir.empty()) append_pending_run_command(o.report_dir);  // every check has passed
+  const std::string report_dir = o.writes ? o.report_dir : std::string();
+  if (!report_dir.empty()) append_pending_run_command(report_dir);  // every check has passed
   LoopResult result;
   result.iterations_done = o.start;
   std::map<std::string, double> sums;
@@ -40,7 +41,7 @@ LoopResult run_training_loop(const LoopOptions& o, const std::function<Batch(int
     const int64_t done = it + 1;
     result.iterations_done = done;
     bar.advance();
-    if (done % o.log_every == 0 || done == o.total) {
+    if (o.writes && (done % o.log_every == 0 || done == o.total)) {
       const double secs =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - interval_start).count() / in_interval;
       std::ostringstream row;
@@ -53,19 +54,20 @@ LoopResult run_training_loop(const LoopOptions& o, const std::function<Batch(int
       in_interval = 0;
       interval_start = std::chrono::steady_clock::now();
     }
-    const bool checkpointed = done % o.checkpoint_every == 0 || done == o.total;
+    const bool checkpointed = o.writes && (done % o.checkpoint_every == 0 || done == o.total);
     if (checkpointed) checkpoint(done);
-    if (done % o.validate_every == 0 || done == o.total) {
+    if (o.writes && (done % o.validate_every == 0 || done == o.total)) {
       if (std::optional<nlohmann::json> m = validate(done)) {
         (*m)["iteration"] = done;
         std::ofstream(o.validation_path, std::ios::app) << m->dump() << "\n";
       }
     }
-    if (checkpointed && !o.report_dir.empty()) refresh_run_report(o.report_dir);
-    if (const int sig = StopOnSignal::stop_signal(); sig != 0 && done < o.total) {
-      if (!checkpointed) {  // else this iteration's checkpoint and report were just written
+    if (checkpointed && !report_dir.empty()) refresh_run_report(report_dir);
+    const int sig = o.agree_stop ? o.agree_stop(StopOnSignal::stop_signal()) : StopOnSignal::stop_signal();
+    if (sig != 0 && done < o.total) {
+      if (o.writes && !checkpointed) {  // else this iteration's checkpoint and report were just written
         checkpoint(done);
-        if (!o.report_dir.empty()) refresh_run_report(o.report_dir);
+        if (!report_dir.empty()) refresh_run_report(report_dir);
       }
       if (next.valid()) next.wait();
       result.stopped_by_signal = sig;

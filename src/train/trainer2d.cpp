@@ -12,8 +12,10 @@
 #include "core/atomic_file.h"
 #include "core/error.h"
 #include "core/log.h"
+#include "core/module_state.h"
 #include "eval/metrics_2d.h"
 #include "train/checkpoint.h"
+#include "train/data_parallel.h"
 #include "train/loop.h"
 
 namespace p3d::train {
@@ -93,10 +95,11 @@ namespace {
 const std::vector<std::string> kLossKeys = {"total",         "depth",   "depth_gradient", "depth_normal", "rpn_objectness",
                                             "rpn_box",       "roi_class", "roi_box",      "mask"};
 
+// Weights in the training dtype: a float64 run resumes exactly.
 void save_checkpoint(model2d::Model2d& model, torch::optim::Adam& optimizer, const nlohmann::json& config,
-                     int64_t iteration, const std::string& path) {
+                     int64_t iteration, const std::string& path, torch::Dtype dtype) {
   torch::serialize::OutputArchive archive;
-  model2d::write_model_state(model, archive);
+  model2d::write_model_state(model, archive, dtype);
   archive.write("config_json", c10::IValue(config.dump()));
   write_training_state(archive, optimizer, iteration);
   write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
@@ -105,27 +108,32 @@ void save_checkpoint(model2d::Model2d& model, torch::optim::Adam& optimizer, con
 }  // namespace
 
 Train2dResult train_2d(const Config& config, const std::string& data_root, const std::string& out_dir, bool resume,
-                       int64_t iterations) {
+                       int64_t iterations, const DistributedOptions& distributed) {
   const Train2dOptions to = Train2dOptions::from_config(config);
   const int64_t total_iterations = iterations > 0 ? iterations : to.iterations;
+  const std::vector<int64_t> slots = batch_slots(to.batch_size, distributed);  // before waiting for the others
+  DataParallel dp(distributed);
+  dp.check_same_config(config.json());
   data::DatasetOptions dopts = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
   dopts.fields = data::kAll2d;
   const data::Dataset train_set(data_root, to.train_list, dopts);
   P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");
   std::optional<data::Dataset> val_set;
-  if (fs::exists(fs::path(data_root) / to.val_list)) val_set.emplace(data_root, to.val_list, dopts);
-  make_directories(out_dir);
+  if (dp.is_root() && fs::exists(fs::path(data_root) / to.val_list)) val_set.emplace(data_root, to.val_list, dopts);
+  if (dp.is_root()) make_directories(out_dir);
   const std::string ckpt = (fs::path(out_dir) / "checkpoint.pt").string();
   const std::string csv = (fs::path(out_dir) / "losses.csv").string();
 
   torch::manual_seed(to.seed);
   nlohmann::json config_json = config.json();
   model2d::Model2d model(model2d::Model2dOptions::from_config(config));
+  const torch::Dtype dtype = to.float64 ? torch::kDouble : torch::kFloat;
+  model->to(dtype);
   torch::optim::Adam optimizer(model->parameters(), torch::optim::AdamOptions(to.learning_rate));
   int64_t start = 0;
   if (resume) {
-    P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
-    torch::serialize::InputArchive archive = model2d::open_model_archive(ckpt);
+    P3D_CHECK_INPUT(!dp.is_root() || fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
+    torch::serialize::InputArchive archive = dp.open_archive_from_root(ckpt);
     // The weights only fit the architecture they were trained with.
     const nlohmann::json stored_model = model2d::read_model_config(archive, ckpt).value("model2d", nlohmann::json());
     if (stored_model != config_json["model2d"]) {
@@ -137,63 +145,85 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     }
     model2d::read_model_state(model, archive, ckpt);
     start = read_training_state(archive, optimizer, ckpt);
-    truncate_csv(csv, start);
+    if (dp.is_root()) truncate_csv(csv, start);
     log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
-  } else {
+  } else if (dp.is_root()) {
     write_csv_header(csv, kLossKeys);
   }
-  write_file_atomic((fs::path(out_dir) / "config.json").string(), config_json.dump(2) + "\n");
+  dp.broadcast_module(*model);  // every rank starts from rank 0's weights
+  if (dp.is_root()) write_file_atomic((fs::path(out_dir) / "config.json").string(), config_json.dump(2) + "\n");
   model->train();
 
-  // The batch of an iteration, from the iteration alone: every random choice of its samples and
-  // augmentation derives from (seed, iteration), so resuming replays it.
+  // This rank's items of the batch of an iteration, each from (seed, iteration, item) alone:
+  // every random choice of its sample and augmentation, so resuming replays it and the batch
+  // does not depend on how many ranks share it.
   auto prepare_batch = [&](int64_t it) {
-    std::mt19937 rng(static_cast<uint32_t>(to.seed * 1000003u + static_cast<uint64_t>(it)));
     std::vector<data::Sample> samples;
+    std::vector<uint64_t> sampling_seeds;
+    std::vector<bool> flip;
     std::uniform_int_distribution<size_t> pick(0, train_set.size() - 1);
-    for (int tries = 0; static_cast<int64_t>(samples.size()) < to.batch_size && tries < 4 * to.batch_size; ++tries)
-      if (auto s = train_set.try_load(pick(rng), &rng)) samples.push_back(std::move(*s));
+    std::bernoulli_distribution coin(to.flip_probability);
+    for (const int64_t slot : slots) {
+      std::mt19937 rng = batch_item_rng(to.seed, it, slot);
+      for (int tries = 0; tries < 4; ++tries) {
+        std::optional<data::Sample> s = train_set.try_load(pick(rng), &rng);
+        if (!s) continue;
+        s->color = color_jitter(s->color, to.brightness, to.contrast, to.saturation, rng);
+        flip.push_back(coin(rng));
+        sampling_seeds.push_back((static_cast<uint64_t>(rng()) << 32) | rng());
+        samples.push_back(std::move(*s));
+        break;
+      }
+    }
     P3D_CHECK_INPUT(!samples.empty(), data_root, ": no training sample could be loaded");
     std::vector<const data::Sample*> ptrs;
-    std::vector<bool> flip;
-    std::bernoulli_distribution coin(to.flip_probability);
-    for (auto& s : samples) {
-      s.color = color_jitter(s.color, to.brightness, to.contrast, to.saturation, rng);
-      ptrs.push_back(&s);
-      flip.push_back(coin(rng));
-    }
-    return make_batch(ptrs, flip);
+    for (auto& s : samples) ptrs.push_back(&s);
+    model2d::Batch2d batch = make_batch(ptrs, flip);
+    for (size_t b = 0; b < samples.size(); ++b) batch.instances[b].sampling_seed = sampling_seeds[b];
+    batch.images = batch.images.to(dtype);
+    batch.depth = batch.depth.to(dtype);
+    return batch;
   };
+  const std::vector<torch::Tensor> parameters = model->parameters();
   auto step = [&](model2d::Batch2d& batch, int64_t it) {
     torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
     const double lr = to.lr_at(it);
     set_learning_rate(optimizer, lr);
     optimizer.zero_grad();
-    auto losses = model->losses(batch);
-    const torch::Tensor total = losses["total"];
-    P3D_CHECK_INPUT(std::isfinite(total.item<double>()), "train-2d: loss is not finite at iteration ", it);
-    total.backward();
+    std::map<std::string, double> values;
+    const torch::Tensor loss = dp.loss_part(model->loss_terms(batch), values);
+    P3D_CHECK_INPUT(std::isfinite(values.at("total")), "train-2d: loss is not finite at iteration ", it);
+    loss.backward();
+    dp.reduce_gradients(parameters);
     optimizer.step();
-    std::map<std::string, double> values{{"lr", lr}};
-    for (const auto& k : kLossKeys) values[k] = losses[k].item<double>();
+    values["lr"] = lr;
     return values;
   };
-  auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, config_json, done, ckpt); };
+  auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, config_json, done, ckpt, dtype); };
   auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
     if (!val_set) return std::nullopt;
-    nlohmann::json m = eval::evaluate_model_2d(*model, *val_set, to.validation_images, /*progress=*/false);
+    model2d::Model2d evaluated = model;
+    if (dtype != torch::kFloat) {  // inference runs in float32
+      evaluated = model2d::Model2d(model->options);
+      copy_module_state(*model, *evaluated);
+    }
+    nlohmann::json m = eval::evaluate_model_2d(*evaluated, *val_set, to.validation_images, /*progress=*/false);
     nlohmann::json summary = m;  // the per-class and per-size tables stay in the file
     summary.erase("per_class");
     summary.erase("by_size");
     log_info("validation @" + std::to_string(done) + ": " + summary.dump());
     return m;
   };
-  const LoopOptions lo = loop_options("train-2d", to, out_dir, start, total_iterations, kLossKeys);
+  LoopOptions lo = loop_options("train-2d", to, out_dir, start, total_iterations, kLossKeys);
+  lo.writes = dp.is_root();
+  lo.agree_stop = [&dp](int signal) { return dp.agree_stop(signal); };
   const LoopResult r = run_training_loop<model2d::Batch2d>(lo, prepare_batch, step, checkpoint, validate);
   Train2dResult result;
   result.iterations_done = r.iterations_done;
   result.logged_totals = r.logged_totals;
   result.stopped_by_signal = r.stopped_by_signal;
+  result.allreduce_bytes = dp.allreduce_bytes();
+  result.allreduce_seconds = dp.allreduce_seconds();
   return result;
 }
 

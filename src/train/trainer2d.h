@@ -10,6 +10,7 @@
 #include "core/config.h"
 #include "data/dataset.h"
 #include "model2d/model2d.h"
+#include "train/distributed.h"
 #include "train/loop.h"
 
 /// Training of the 2D stage (`panoptic3d train --stage 2d`).
@@ -38,6 +39,8 @@ struct Train2dResult {
   int64_t iterations_done = 0;          // iteration reached (including resumed ones)
   std::vector<double> logged_totals;    // the total loss of each log row written in this run
   int stopped_by_signal = 0;            // SIGINT/SIGTERM that ended the run early (checkpoint written), else 0
+  int64_t allreduce_bytes = 0;          // bytes this process sent in gradient all-reduces
+  double allreduce_seconds = 0;         // and the seconds spent in them
 };
 
 /// Trains on `<data_root>/<train_list>` and writes into `out_dir`: checkpoint.pt (model +
@@ -48,7 +51,10 @@ struct Train2dResult {
 /// `iterations` > 0 overrides the config's iteration count. Resuming checks that the checkpoint's
 /// model2d config equals `config`'s. SIGINT/SIGTERM stop the run after the current iteration
 /// with a checkpoint (see Train2dResult::stopped_by_signal).
+/// `distributed` with world_size > 1: one rank of a data-parallel job (train/data_parallel.h):
+/// every rank computes its items of each batch (batch_size is the global batch, the same
+/// batches as one process), rank 0 alone writes `out_dir` and the other ranks need only the data.
 Train2dResult train_2d(const Config& config, const std::string& data_root, const std::string& out_dir, bool resume,
-                       int64_t iterations = 0);
+                       int64_t iterations = 0, const DistributedOptions& distributed = {});
 
 }  // namespace p3d::train

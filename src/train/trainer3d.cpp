@@ -22,6 +22,7 @@
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
 #include "train/checkpoint.h"
+#include "train/data_parallel.h"
 #include "train/loop.h"
 
 namespace p3d::train {
@@ -45,34 +46,40 @@ int64_t Train3dOptions::active_levels(int64_t iteration) const {
 }
 
 Batch3d make_batch_3d(model2d::Model2d& model2d, const model3d::Model3dOptions& o, const Config& config,
-                      const data::Dataset& dataset, int64_t batch_size, uint64_t seed, int64_t iteration) {
-  std::mt19937 rng(static_cast<uint32_t>(seed * 1000003u + static_cast<uint64_t>(iteration)));
+                      const data::Dataset& dataset, const std::vector<int64_t>& slots, uint64_t seed,
+                      int64_t iteration) {
   std::uniform_int_distribution<size_t> pick(0, dataset.size() - 1);
   std::vector<lifting::LiftedVolume> lifted;
   std::vector<std::vector<torch::Tensor>> pyramids;
   Batch3d batch;
-  for (int tries = 0; static_cast<int64_t>(lifted.size()) < batch_size && tries < 4 * batch_size; ++tries) {
-    std::optional<data::Sample> s = dataset.try_load(pick(rng), &rng);
-    if (!s) continue;
-    model2d::Prediction2d p;
-    {
-      torch::NoGradGuard no_grad;
-      p = model2d->predict(s->color.unsqueeze(0)).at(0);
+  for (const int64_t slot : slots) {
+    // Each item from (seed, iteration, item) alone: the batch does not depend on how many ranks
+    // share it, and a resumed run replays it.
+    std::mt19937 rng = batch_item_rng(seed, iteration, slot);
+    for (int tries = 0; tries < 4; ++tries) {
+      std::optional<data::Sample> s = dataset.try_load(pick(rng), &rng);
+      if (!s) continue;
+      model2d::Prediction2d p;
+      {
+        torch::NoGradGuard no_grad;
+        p = model2d->predict(s->color.unsqueeze(0)).at(0);
+      }
+      std::vector<int32_t> gt_ids;
+      for (const auto& inst : s->instances2d) gt_ids.push_back(inst.id);
+      const auto channels = lifting::training_channels(p.masks, s->instance_masks2d, gt_ids, o.instance_match_iou);
+      std::vector<int32_t> lifted_ids;
+      for (int64_t c : channels)
+        if (c > 0) lifted_ids.push_back(static_cast<int32_t>(c));
+      const torch::Tensor frustum = model3d::model_frustum_mask(s->frustum_mask, o);
+      const auto grid = reconstruct::model_grid(config, s->depth_intrinsics);
+      lifting::LiftedVolume v = reconstruct::lift_prediction(p, channels, o, grid, frustum, rng());
+      if (v.coords.size(0) == 0) continue;  // no depth inside the frustum: nothing to learn from
+      lifted.push_back(std::move(v));
+      pyramids.push_back(model3d::frustum_pyramid(frustum, o));
+      batch.targets.push_back(model3d::make_targets(*s, o, lifted_ids));
+      batch.names.push_back(s->name);
+      break;
     }
-    std::vector<int32_t> gt_ids;
-    for (const auto& inst : s->instances2d) gt_ids.push_back(inst.id);
-    const auto channels = lifting::training_channels(p.masks, s->instance_masks2d, gt_ids, o.instance_match_iou);
-    std::vector<int32_t> lifted_ids;
-    for (int64_t c : channels)
-      if (c > 0) lifted_ids.push_back(static_cast<int32_t>(c));
-    const torch::Tensor frustum = model3d::model_frustum_mask(s->frustum_mask, o);
-    const auto grid = reconstruct::model_grid(config, s->depth_intrinsics);
-    lifting::LiftedVolume v = reconstruct::lift_prediction(p, channels, o, grid, frustum, rng());
-    if (v.coords.size(0) == 0) continue;  // no depth inside the frustum: nothing to learn from
-    lifted.push_back(std::move(v));
-    pyramids.push_back(model3d::frustum_pyramid(frustum, o));
-    batch.targets.push_back(model3d::make_targets(*s, o, lifted_ids));
-    batch.names.push_back(s->name);
   }
   P3D_CHECK_INPUT(!lifted.empty(), dataset.root(), ": no training sample could be loaded and lifted");
   batch.input = lifting::to_sparse(lifted);
@@ -107,11 +114,12 @@ nlohmann::json evaluate_model_3d(model2d::Model2d& model2d, model3d::Model3d& mo
 
 namespace {
 
+// Weights in the training dtype: a float64 run resumes exactly.
 void save_checkpoint(reconstruct::PanopticModel model, torch::optim::Adam& optimizer, int64_t iteration,
-                     const std::string& path) {
+                     const std::string& path, torch::Dtype dtype) {
   model.trained_iterations = iteration;
   torch::serialize::OutputArchive archive;
-  reconstruct::write_panoptic_model(model, archive);
+  reconstruct::write_panoptic_model(model, archive, dtype);
   write_training_state(archive, optimizer, iteration);
   write_file_atomic(path, [&](std::ostream& out) { archive.save_to(out); });
 }
@@ -119,15 +127,20 @@ void save_checkpoint(reconstruct::PanopticModel model, torch::optim::Adam& optim
 }  // namespace
 
 Train3dResult train_3d(const Config& run_config, const std::string& model2d_path, const std::string& data_root,
-                       const std::string& out_dir, bool resume, int64_t iterations, const std::string& init_model) {
+                       const std::string& out_dir, bool resume, int64_t iterations, const std::string& init_model,
+                       const DistributedOptions& distributed) {
   const Train3dOptions to = Train3dOptions::from_config(run_config);
   const int64_t total_iterations = iterations > 0 ? iterations : to.iterations;
-  make_directories(out_dir);
+  const std::vector<int64_t> slots = batch_slots(to.batch_size, distributed);  // before waiting for the others
+  DataParallel dp(distributed);
+  dp.check_same_config(run_config.json());
+  if (dp.is_root()) make_directories(out_dir);
   const std::string ckpt = (fs::path(out_dir) / "checkpoint.pt").string();
   const std::string csv = (fs::path(out_dir) / "losses.csv").string();
 
   // The 2D stage comes from its file with the config it was trained with; the run's config takes
-  // that model2d section, so the checkpoint describes both stages exactly.
+  // that model2d section, so the checkpoint describes both stages exactly. Every file is read by
+  // rank 0 and reaches the other ranks as bytes.
   reconstruct::PanopticModel model;
   int64_t start = 0;
   std::optional<torch::serialize::InputArchive> resumed;
@@ -152,13 +165,14 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   };
   P3D_CHECK_INPUT(!(resume && !init_model.empty()), "train-3d: --resume and --init exclude each other");
   if (resume) {
-    P3D_CHECK_INPUT(fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
-    resumed.emplace(open_archive(ckpt));
+    P3D_CHECK_INPUT(!dp.is_root() || fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
+    resumed.emplace(dp.open_archive_from_root(ckpt));
     model = reconstruct::read_panoptic_model(*resumed, ckpt);
     check_same_model3d(ckpt, "resume with the run's " + (fs::path(out_dir) / "config.json").string(), true);
   } else if (!init_model.empty()) {
     // Both stages and the iteration count from a model file; the optimizer starts afresh.
-    model = reconstruct::load_panoptic_model(init_model);
+    torch::serialize::InputArchive archive = dp.open_archive_from_root(init_model);
+    model = reconstruct::read_panoptic_model(archive, init_model);
     check_same_model3d(init_model, "start it with the config it was trained with", false);
     nlohmann::json config2d = model.config["model2d"];
     model.config = run_config.json();
@@ -172,7 +186,8 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
              std::to_string(start) + " with a new optimizer state");
   } else {
     nlohmann::json config2d;
-    model.model2d = model2d::load_model2d(model2d_path, &config2d);
+    torch::serialize::InputArchive archive = dp.open_archive_from_root(model2d_path);
+    model.model2d = model2d::read_model2d(archive, model2d_path, &config2d);
     model.config = run_config.json();
     model.config["model2d"] = config2d["model2d"];
     torch::manual_seed(to.seed);
@@ -187,56 +202,76 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   const data::Dataset train_set(data_root, to.train_list, dopts);
   P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");
   std::optional<data::Dataset> val_set;
-  if (fs::exists(fs::path(data_root) / to.val_list)) {
+  if (dp.is_root() && fs::exists(fs::path(data_root) / to.val_list)) {
     val_set.emplace(data_root, to.val_list, reconstruct::evaluation_dataset_options(dopts));
+  }
+  // float64 (train3d.float64): the 3D stage and its inputs; the frozen 2D stage stays float32.
+  const torch::Dtype dtype = to.float64 ? torch::kDouble : torch::kFloat;
+  model.model3d->to(dtype);
+  if (resumed && dtype != torch::kFloat) {
+    // read_panoptic_model filled float32 modules: the run's float64 weights again, unrounded.
+    torch::serialize::InputArchive stored3d;
+    resumed->read("model3d", stored3d);
+    read_module_state(*model.model3d, stored3d, ckpt);
   }
   const model3d::Model3dOptions& o = model.model3d->options;
   torch::optim::Adam optimizer(model.model3d->parameters(), torch::optim::AdamOptions(to.learning_rate));
   const std::vector<std::string> keys = loss_keys_3d(o, config);
   if (resumed) {
     start = read_training_state(*resumed, optimizer, ckpt);
-    truncate_csv(csv, start);
+    if (dp.is_root()) truncate_csv(csv, start);
     log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
-  } else {
+  } else if (dp.is_root()) {
     write_csv_header(csv, keys);
   }
-  write_file_atomic((fs::path(out_dir) / "config.json").string(), model.config.dump(2) + "\n");
-
+  if (dp.is_root()) write_file_atomic((fs::path(out_dir) / "config.json").string(), model.config.dump(2) + "\n");
+  dp.broadcast_module(*model.model2d);  // every rank starts from rank 0's weights
+  dp.broadcast_module(*model.model3d);
 
   model.model2d->eval();  // frozen: the paper trains the 3D stage on a fixed 2D stage
   for (auto& p : model.model2d->parameters()) p.set_requires_grad(false);
   model.model3d->train();
 
   auto prepare = [&](int64_t it) {
-    return make_batch_3d(model.model2d, o, config, train_set, to.batch_size, to.seed, it);
+    Batch3d batch = make_batch_3d(model.model2d, o, config, train_set, slots, to.seed, it);
+    if (dtype != torch::kFloat) batch.input = batch.input.with_features(batch.input.features().to(dtype));
+    return batch;
   };
+  const std::vector<torch::Tensor> parameters = model.model3d->parameters();
   auto step = [&](Batch3d& batch, int64_t it) {
     torch::manual_seed(to.seed * 7919u + static_cast<uint64_t>(it));
     const double lr = to.lr_at(it);
     set_learning_rate(optimizer, lr);
     optimizer.zero_grad();
     const model3d::Output3d out = model.model3d->forward(batch.input, batch.frustum, to.active_levels(it));
-    auto losses = model.model3d->losses(out, batch.targets);
-    const torch::Tensor total = losses.at("total");
-    P3D_CHECK_INPUT(std::isfinite(total.item<double>()), "train-3d: loss is not finite at iteration ", it, " (",
+    std::map<std::string, double> values;
+    const torch::Tensor loss = dp.loss_part(model.model3d->loss_terms(out, batch.targets), values);
+    P3D_CHECK_INPUT(std::isfinite(values.at("total")), "train-3d: loss is not finite at iteration ", it, " (",
                     batch.names.empty() ? "" : batch.names[0], ")");
-    if (total.requires_grad()) total.backward();
+    if (loss.requires_grad()) loss.backward();
+    dp.reduce_gradients(parameters);
     optimizer.step();
-    std::map<std::string, double> values{{"lr", lr}};
-    for (const auto& [k, v] : losses) values[k] = v.item<double>();
+    values["lr"] = lr;
     return values;
   };
-  auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, done, ckpt); };
+  auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, done, ckpt, dtype); };
   auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
     if (!val_set || val_set->size() == 0 || to.validation_images == 0) return std::nullopt;
-    nlohmann::json m = evaluate_model_3d(model.model2d, model.model3d, config, *val_set, to.validation_images);
+    model3d::Model3d evaluated = model.model3d;
+    if (dtype != torch::kFloat) {  // inference runs in float32
+      evaluated = model3d::Model3d(model.model3d->options);
+      copy_module_state(*model.model3d, *evaluated);
+    }
+    nlohmann::json m = evaluate_model_3d(model.model2d, evaluated, config, *val_set, to.validation_images);
     m["active_levels"] = to.active_levels(done - 1);
     log_info("validation @" + std::to_string(done) + ": " + m.dump());
     return m;
   };
-  const LoopOptions lo = loop_options("train-3d", to, out_dir, start, total_iterations, keys);
+  LoopOptions lo = loop_options("train-3d", to, out_dir, start, total_iterations, keys);
+  lo.writes = dp.is_root();
+  lo.agree_stop = [&dp](int signal) { return dp.agree_stop(signal); };
   const LoopResult r = run_training_loop<Batch3d>(lo, prepare, step, checkpoint, validate);
-  return {r.iterations_done, r.logged_totals, r.stopped_by_signal};
+  return {r.iterations_done, r.logged_totals, r.stopped_by_signal, dp.allreduce_bytes(), dp.allreduce_seconds()};
 }
 
 }  // namespace p3d::train

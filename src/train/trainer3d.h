@@ -12,6 +12,7 @@
 #include "model2d/model2d.h"
 #include "model3d/model3d.h"
 #include "sparse/sparse_tensor.h"
+#include "train/distributed.h"
 #include "train/loop.h"
 
 /// Training of the 3D stage on a frozen 2D stage (`panoptic3d train --stage 3d`).
@@ -35,13 +36,17 @@ struct Batch3d {
   std::vector<std::string> names;
 };
 
-/// The batch of an iteration: samples drawn from (seed, iteration), each loaded with kAll2d |
-/// kGeometry | kSegmentation3d | kWeighting and shuffled target ids; the frozen 2D stage's
-/// prediction on its image; instance channels by matching the predicted masks to the ground truth
-/// (lifting::training_channels); the lifted volume (duplicates chosen from the same seed); the
-/// targets of the lifted objects (model3d::make_targets).
+/// The items `slots` of the batch of an iteration (all of 0 .. batch_size - 1, or a data-parallel
+/// rank's share): each item's sample and random choices from (seed, iteration, slot) alone
+/// (train::batch_item_rng; a sample that cannot be loaded or lifted is replaced by the item's
+/// next draw, 4 tries), loaded with kAll2d | kGeometry | kSegmentation3d | kWeighting and
+/// shuffled target ids; the frozen 2D stage's prediction on its image; instance channels by
+/// matching the predicted masks to the ground truth (lifting::training_channels); the lifted
+/// volume (duplicates chosen from the same stream); the targets of the lifted objects
+/// (model3d::make_targets).
 Batch3d make_batch_3d(model2d::Model2d& model2d, const model3d::Model3dOptions& options, const Config& config,
-                      const data::Dataset& dataset, int64_t batch_size, uint64_t seed, int64_t iteration);
+                      const data::Dataset& dataset, const std::vector<int64_t>& slots, uint64_t seed,
+                      int64_t iteration);
 
 /// Loss columns of losses.csv for a config: total, then per level occupancy_<D>, semantic_<D>,
 /// instance_<D> (with instances), and distance_<D> at the finest level.
@@ -57,6 +62,8 @@ struct Train3dResult {
   int64_t iterations_done = 0;
   std::vector<double> logged_totals;
   int stopped_by_signal = 0;
+  int64_t allreduce_bytes = 0;  ///< bytes this process sent in gradient all-reduces
+  double allreduce_seconds = 0;  ///< and the seconds spent in them
 };
 
 /// Trains the 3D stage of `config` on `<data_root>/<train_list>` from the 2D model file
@@ -69,8 +76,10 @@ struct Train3dResult {
 /// file or checkpoint of the same model3d config; excludes `resume`, replaces `model2d_path`)
 /// starts from its two stages at its trained_iterations with a new optimizer state: the batches
 /// are those of a straight run, the Adam moments start again from zero.
+/// `distributed` with world_size > 1: one rank of a data-parallel job, as train_2d; rank 0 reads
+/// the model files and the checkpoint and sends them to the others.
 Train3dResult train_3d(const Config& config, const std::string& model2d_path, const std::string& data_root,
                        const std::string& out_dir, bool resume, int64_t iterations = 0,
-                       const std::string& init_model = "");
+                       const std::string& init_model = "", const DistributedOptions& distributed = {});
 
 }  // namespace p3d::train
