@@ -3,7 +3,8 @@
 // across ranks is the whole batch's loss and its summed gradients the whole batch's gradients
 // (float64, two ranks as threads); two `panoptic3d train` processes with batch 2 end with the
 // weights of one process with batch 2, for the 2D and the 3D stage; rank 0's checkpoints resume
-// on one rank and on two; a killed rank makes the other exit non-zero.
+// on one rank and on two; a killed rank makes the other exit non-zero; a stop signal to one rank
+// stops both at the same iteration with a checkpoint.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -227,47 +228,97 @@ TEST(DataParallel, TwoProcessesTrainThe3dStageAsOne) {
   expect_ranks_train_alike("3d", args, load, 1e-10);
 }
 
-// A rank killed while training: the other fails within the timeout with a one-line reason that
-// names it and the collective, and exits non-zero; nothing hangs.
-TEST(DataParallel, AKilledRankMakesTheOtherExitNamingIt) {
-  const std::string dir = temp_dir("kill");
-  nlohmann::json c = test::tiny_model2d_config();
-  c["train2d"]["batch_size"] = 2;
-  c["train2d"]["validate_every"] = 100000;
-  const std::string args = "train --stage 2d --config " + write_config(dir, c) + " --data-root " +
-                           std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom --out " + dir + "/run --iterations 100000";
-  const int port = test_port(0);
-  const auto t0 = std::chrono::steady_clock::now();
-  std::vector<pid_t> pids;
-  for (int r = 0; r < 2; ++r) {
-    const pid_t pid = ::fork();
-    if (pid == 0) {
-      const std::string cmd = "P3D_THREADS=1 exec " + std::string(P3D_CLI_PATH) + " " + args + " --world-size 2 --rank " +
-                              std::to_string(r) + " --master 127.0.0.1:" + std::to_string(port) + " --timeout 20 > " +
-                              dir + "/rank_" + std::to_string(r) + ".log 2>&1";
-      ::execl("/bin/sh", "sh", "-c", cmd.c_str(), static_cast<char*>(nullptr));
-      ::_exit(127);
-    }
-    pids.push_back(pid);
+namespace {
+
+// Starts rank r of a 2-rank `panoptic3d <args>` job (one LibTorch thread, output in `log`).
+pid_t start_rank(const std::string& args, int r, int port, const std::string& log) {
+  const pid_t pid = ::fork();
+  if (pid == 0) {
+    const std::string cmd = "P3D_THREADS=1 exec " + std::string(P3D_CLI_PATH) + " " + args + " --world-size 2 --rank " +
+                            std::to_string(r) + " --master 127.0.0.1:" + std::to_string(port) + " --timeout 20 > " +
+                            log + " 2>&1";
+    ::execl("/bin/sh", "sh", "-c", cmd.c_str(), static_cast<char*>(nullptr));
+    ::_exit(127);
   }
-  // Wait until rank 0 has logged a few iterations, then kill rank 1.
-  const std::string csv = dir + "/run/losses.csv";
+  return pid;
+}
+
+// Waits until `csv` has `rows` lines after its header (at most a minute).
+void wait_for_rows(const std::string& csv, int rows) {
   for (int i = 0; i < 600; ++i) {
     std::ifstream in(csv);
-    const auto rows = std::count(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>(), '\n');
-    if (rows >= 4) break;
+    if (std::count(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>(), '\n') > rows) return;
     std::this_thread::sleep_for(std::chrono::milliseconds(100));
   }
-  ::kill(pids[1], SIGKILL);
+}
+
+std::string read_text(const std::string& path) {
+  std::ifstream in(path);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+// The tiny 2D config at batch 2 training "forever" into DIR/run.
+std::string endless_2d_args(const std::string& dir) {
+  nlohmann::json c = test::tiny_model2d_config();
+  c["train2d"]["batch_size"] = 2;
+  c["train2d"]["checkpoint_every"] = 100000;
+  c["train2d"]["validate_every"] = 100000;
+  return "train --stage 2d --config " + write_config(dir, c) + " --data-root " + std::string(P3D_SAMPLES_DIR) +
+         "/front3d-boxroom --out " + dir + "/run --iterations 100000";
+}
+
+}  // namespace
+
+// A rank killed while training: the other fails with a one-line reason that names it and the
+// collective, and exits non-zero; nothing hangs.
+TEST(DataParallel, AKilledRankMakesTheOtherExitNamingIt) {
+  const std::string dir = temp_dir("kill");
+  const std::string args = endless_2d_args(dir);
+  const int port = test_port(0);
+  const auto t0 = std::chrono::steady_clock::now();
+  const pid_t rank0 = start_rank(args, 0, port, dir + "/rank_0.log");
+  const pid_t rank1 = start_rank(args, 1, port, dir + "/rank_1.log");
+  wait_for_rows(dir + "/run/losses.csv", 3);
+  ::kill(rank1, SIGKILL);
   int status = 0;
-  ::waitpid(pids[1], &status, 0);
-  ASSERT_EQ(::waitpid(pids[0], &status, 0), pids[0]);
+  ::waitpid(rank1, &status, 0);
+  ASSERT_EQ(::waitpid(rank0, &status, 0), rank0);
   const double seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   EXPECT_TRUE(WIFEXITED(status));
   EXPECT_NE(WEXITSTATUS(status), 0);
   EXPECT_LT(seconds, 60 + 20);
-  std::ifstream log(dir + "/rank_0.log");
-  const std::string out((std::istreambuf_iterator<char>(log)), std::istreambuf_iterator<char>());
+  const std::string out = read_text(dir + "/rank_0.log");
   EXPECT_NE(out.find("distributed: rank 0 of 2: allreduce failed (did rank 1 stop?)"), std::string::npos) << out;
+  fs::remove_all(dir);
+}
+
+// SIGTERM to one rank: every rank stops after the same iteration, rank 0 writes the checkpoint of
+// that iteration, both exit with 128 + 15.
+TEST(DataParallel, AStopSignalToOneRankStopsEveryRankWithACheckpoint) {
+  const std::string dir = temp_dir("stop");
+  const std::string args = endless_2d_args(dir);
+  const int port = test_port(1);
+  const pid_t rank0 = start_rank(args, 0, port, dir + "/rank_0.log");
+  const pid_t rank1 = start_rank(args, 1, port, dir + "/rank_1.log");
+  wait_for_rows(dir + "/run/losses.csv", 3);
+  ::kill(rank1, SIGTERM);
+  int status0 = 0, status1 = 0;
+  ASSERT_EQ(::waitpid(rank1, &status1, 0), rank1);
+  ASSERT_EQ(::waitpid(rank0, &status0, 0), rank0);
+  ASSERT_TRUE(WIFEXITED(status0) && WIFEXITED(status1));
+  EXPECT_EQ(WEXITSTATUS(status0), 128 + SIGTERM) << read_text(dir + "/rank_0.log");
+  EXPECT_EQ(WEXITSTATUS(status1), 128 + SIGTERM) << read_text(dir + "/rank_1.log");
+  // Both name the same iteration; the checkpoint is of it.
+  auto iterations_of = [](const std::string& out) {
+    const size_t at = out.rfind("train 2d: ");
+    return at == std::string::npos ? -1 : std::stoll(out.substr(at + 10));
+  };
+  const int64_t done0 = iterations_of(read_text(dir + "/rank_0.log"));
+  EXPECT_GT(done0, 2);
+  EXPECT_EQ(iterations_of(read_text(dir + "/rank_1.log")), done0);
+  torch::serialize::InputArchive a = open_archive(dir + "/run/checkpoint.pt");
+  torch::Tensor it;
+  ASSERT_TRUE(a.try_read("iteration", it));
+  EXPECT_EQ(it.item<int64_t>(), done0);
   fs::remove_all(dir);
 }
