@@ -10,6 +10,7 @@
 #include <set>
 
 #include "core/config.h"
+#include "core/module_state.h"
 #include "data/dataset.h"
 #include "eval/prediction.h"
 #include "geometry/panoptic_mesh.h"
@@ -364,4 +365,24 @@ TEST_F(Model3dTest, UntrainedModelGivesAWellFormedPredictionAndMesh) {
   EXPECT_TRUE(empty.panoptic.instance_classes.empty());
   EXPECT_TRUE(empty.mesh.faces.empty());
   EXPECT_FLOAT_EQ(empty.panoptic.volume.distance.min().item<float>(), 3.0f);
+}
+
+// A model built for a file skips its random initialisation (the file's tensors replace it): no
+// number is drawn from the generator while SkipParameterInit lives, and one built without it
+// draws its weights.
+TEST_F(Model3dTest, AModelBuiltForAFileSkipsItsRandomInitialisation) {
+  const model3d::Model3dOptions o = model3d::Model3dOptions::from_config(tiny_config());
+  torch::manual_seed(5);
+  const double first = torch::rand({1}).item<double>();
+  torch::manual_seed(5);
+  {
+    const SkipParameterInit from_file;
+    model3d::Model3d skipped(o);
+    EXPECT_TRUE(SkipParameterInit::active());
+  }
+  EXPECT_FALSE(SkipParameterInit::active());
+  EXPECT_EQ(torch::rand({1}).item<double>(), first);
+  torch::manual_seed(5);
+  model3d::Model3d initialised(o);
+  EXPECT_NE(torch::rand({1}).item<double>(), first);
 }

@@ -22,6 +22,23 @@ void write_module_state(const torch::nn::Module& module, torch::serialize::Outpu
 void read_module_state(torch::nn::Module& module, torch::serialize::InputArchive& archive, const std::string& path,
                        const std::string& prefix = "");
 
+/// While one lives (on this thread), the project's modules skip the random initialisation of their
+/// parameters (normal draws for ~18M weights cost ~0.15 s): for modules whose every tensor is then
+/// read from a file (read_module_state requires each to be there). LibTorch's own layers still
+/// initialise themselves.
+class SkipParameterInit {
+ public:
+  SkipParameterInit();
+  ~SkipParameterInit();
+  SkipParameterInit(const SkipParameterInit&) = delete;
+  SkipParameterInit& operator=(const SkipParameterInit&) = delete;
+  /// Whether a SkipParameterInit lives on this thread.
+  static bool active();
+
+ private:
+  bool previous_;
+};
+
 /// Copies every parameter and buffer of `from` into `to`'s tensor of the same name, converting
 /// the dtype (e.g. a float32 copy of a model trained in float64, for inference).
 void copy_module_state(const torch::nn::Module& from, torch::nn::Module& to);

@@ -4,6 +4,8 @@
 #include <torch/nn/functional/activation.h>
 #include <torch/nn/functional/upsampling.h>
 
+#include "core/module_state.h"
+
 namespace p3d::model2d {
 
 namespace F = torch::nn::functional;
@@ -76,6 +78,7 @@ void ResNet18Impl::reset() {
   layer2 = register_module("layer2", make_layer(w, 2 * w, 2));
   layer3 = register_module("layer3", make_layer(2 * w, 4 * w, 2));
   layer4 = register_module("layer4", make_layer(4 * w, 8 * w, 2));
+  if (SkipParameterInit::active()) return;  // the weights come from a file
   for (auto& m : modules(/*include_self=*/false))
     if (auto* c = m->as<torch::nn::Conv2d>())
       torch::nn::init::kaiming_normal_(c->weight, 0.0, torch::kFanOut, torch::kReLU);

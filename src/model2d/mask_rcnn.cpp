@@ -2,7 +2,6 @@
 #include "model2d/mask_rcnn.h"
 
 #include <ATen/CPUGeneratorImpl.h>
-
 #include <torch/nn/functional/loss.h>
 #include <torch/nn/init.h>
 
@@ -11,6 +10,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "core/module_state.h"
 #include "model2d/backbone2d.h"
 #include "model2d/detection_ops.h"
 
@@ -186,6 +186,7 @@ void MaskRcnnImpl::reset() {
   mask_deconv = register_module(
       "mask_deconv", torch::nn::ConvTranspose2d(torch::nn::ConvTranspose2dOptions(o.head_channels, o.head_channels / 2, 2).stride(2)));
   mask_logits = register_module("mask_logits", make_conv(o.head_channels / 2, o.num_classes, 1, 1, true));
+  if (SkipParameterInit::active()) return;  // the weights come from a file
   torch::NoGradGuard no_grad;
   for (auto* c : {rpn_conv.get(), rpn_objectness.get(), rpn_deltas.get()}) {
     torch::nn::init::normal_(c->weight, 0, 0.01);

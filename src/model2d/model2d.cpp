@@ -268,7 +268,11 @@ Model2d load_model2d(const std::string& path, nlohmann::json* config_out) {
 
 Model2d read_model2d(torch::serialize::InputArchive& archive, const std::string& path, nlohmann::json* config_out) {
   const nlohmann::json json = read_model_config(archive, path);
-  Model2d model(Model2dOptions::from_config(Config::from_json(json, path + ":config_json")));
+  Model2d model = nullptr;
+  {
+    const SkipParameterInit from_file;
+    model = Model2d(Model2dOptions::from_config(Config::from_json(json, path + ":config_json")));
+  }
   read_model_state(model, archive, path);
   if (config_out) *config_out = json;
   return model;

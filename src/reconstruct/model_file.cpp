@@ -31,8 +31,11 @@ PanopticModel read_panoptic_model(torch::serialize::InputArchive& archive, const
   m.config = model2d::read_model_config(archive, path);
   const Config config = Config::from_json(m.config, path + ":config_json");
   P3D_CHECK_INPUT(config.has("model3d"), path, ": its config has no model3d section (a 2D model file, not a panoptic model)");
-  m.model2d = model2d::Model2d(model2d::Model2dOptions::from_config(config));
-  m.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(config));
+  {
+    const SkipParameterInit from_file;  // every tensor is read below
+    m.model2d = model2d::Model2d(model2d::Model2dOptions::from_config(config));
+    m.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(config));
+  }
   torch::serialize::InputArchive a2, a3;
   P3D_CHECK_INPUT(archive.try_read("model2d", a2) && archive.try_read("model3d", a3), path,
                   ": no model2d/model3d weights (not a panoptic model file)");

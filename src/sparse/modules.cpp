@@ -5,6 +5,8 @@
 
 #include <cmath>
 
+#include "core/module_state.h"
+
 namespace p3d::sparse {
 
 namespace detail {
@@ -30,6 +32,7 @@ void SparseConvBase::reset_conv_parameters(bool transposed) {
   const double volume = std::pow(static_cast<double>(o.kernel_size()), 3);
   const double reach = transposed ? volume / std::pow(static_cast<double>(o.stride()), 3) : volume;
   const double fan_in = static_cast<double>(o.in_channels()) * std::max(reach, 1.0);
+  if (SkipParameterInit::active()) return;  // the weights come from a file
   at::NoGradGuard guard;
   weight.normal_(0.0, std::sqrt(2.0 / fan_in));
   if (bias.defined()) bias.zero_();
