@@ -1,6 +1,5 @@
 // SPDX-License-Identifier: MIT
 #include <chrono>
-#include <cstdlib>
 #include <iostream>
 
 #include "cli/commands.h"
@@ -57,18 +56,8 @@ Command add_train(CLI::App& app) {
     train::DistributedOptions dist = train::DistributedOptions::from_environment();
     if (args->world_size > 0) dist.world_size = args->world_size;
     if (args->rank >= 0) dist.rank = args->rank;
-    if (!args->master.empty()) {
-      const size_t colon = args->master.rfind(':');
-      P3D_CHECK_INPUT(colon != std::string::npos && colon > 0, "train: --master '", args->master, "' is not HOST:PORT");
-      dist.master_addr = args->master.substr(0, colon);
-      const std::string port = args->master.substr(colon + 1);
-      char* end = nullptr;
-      const long p = std::strtol(port.c_str(), &end, 10);
-      P3D_CHECK_INPUT(!port.empty() && *end == '\0' && p >= 1 && p <= 65535, "train: --master '", args->master,
-                      "': the port must be an integer in 1..65535");
-      dist.master_port = static_cast<int>(p);
-    }
-    P3D_CHECK_INPUT(dist.rank < dist.world_size, "train: rank ", dist.rank, " is not in 0..", dist.world_size - 1);
+    if (!args->master.empty()) dist.set_master(args->master);
+    dist.check();
     dist.timeout = std::chrono::milliseconds(static_cast<int64_t>(args->timeout_s * 1000));
     const Config config = Config::load(args->config);
     P3D_CHECK_INPUT(args->init.empty() || args->stage == "3d", "train: --init is for --stage 3d");

@@ -43,6 +43,18 @@ class SkipParameterInit {
 /// the dtype (e.g. a float32 copy of a model trained in float64, for inference).
 void copy_module_state(const torch::nn::Module& from, torch::nn::Module& to);
 
+/// `model` when its parameters are float32, else a float32 model built from its options with its
+/// weights (inference of a model trained in float64). Holder: a TORCH_MODULE holder whose Impl is
+/// built from its `options` member.
+template <class Holder>
+Holder float32_copy(const Holder& model) {
+  const auto params = model->parameters();
+  if (params.empty() || params.front().scalar_type() == torch::kFloat) return model;
+  Holder copy(model->options);
+  copy_module_state(*model, *copy);
+  return copy;
+}
+
 /// Opens a LibTorch archive; InputError naming `path` when it is missing or not an archive.
 torch::serialize::InputArchive open_archive(const std::string& path);
 /// The same from a file's bytes already in memory (`name` for the errors).

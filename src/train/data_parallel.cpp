@@ -81,8 +81,9 @@ void DataParallel::broadcast_module(const torch::nn::Module& module) {
 torch::Tensor DataParallel::loss_part(const LossTerms& local, std::map<std::string, double>& logged) {
   logged.clear();
   if (!group_) {
-    for (const auto& [k, v] : local.means()) logged[k] = v.item<double>();
-    return local.total();
+    const std::map<std::string, torch::Tensor> means = local.means();
+    for (const auto& [k, v] : means) logged[k] = v.item<double>();
+    return means.at("total");
   }
   // One message: every term's count, then its mean times its count.
   std::vector<double> sums;

@@ -14,14 +14,19 @@ namespace p3d::train {
 
 namespace {
 
+// `text` as an integer in lo..hi; InputError "<what>='<text>' must be ..." otherwise.
+int parse_int(const std::string& what, const std::string& text, int lo, int hi) {
+  char* end = nullptr;
+  const long x = std::strtol(text.c_str(), &end, 10);
+  P3D_CHECK_INPUT(!text.empty() && *end == '\0' && x >= lo && x <= hi, what, "='", text, "' must be an integer in ", lo,
+                  "..", hi);
+  return static_cast<int>(x);
+}
+
 int env_int(const char* name, int fallback, int lo, int hi) {
   const char* v = std::getenv(name);
   if (v == nullptr || *v == '\0') return fallback;
-  char* end = nullptr;
-  const long x = std::strtol(v, &end, 10);
-  P3D_CHECK_INPUT(*end == '\0' && x >= lo && x <= hi, "environment: ", name, "='", v, "' must be an integer in ", lo,
-                  "..", hi);
-  return static_cast<int>(x);
+  return parse_int(std::string("environment: ") + name, v, lo, hi);
 }
 
 }  // namespace
@@ -35,16 +40,27 @@ DistributedOptions DistributedOptions::from_environment() {
   return o;
 }
 
+void DistributedOptions::set_master(const std::string& host_port) {
+  const size_t colon = host_port.rfind(':');
+  P3D_CHECK_INPUT(colon != std::string::npos && colon > 0, "distributed: master '", host_port, "' is not HOST:PORT");
+  master_port = parse_int("distributed: the port of master '" + host_port + "'", host_port.substr(colon + 1), 1, 65535);
+  master_addr = host_port.substr(0, colon);
+}
+
+void DistributedOptions::check() const {
+  P3D_CHECK_INPUT(world_size >= 1 && rank >= 0 && rank < world_size, "distributed: rank ", rank, " is not in 0..",
+                  world_size - 1);
+  P3D_CHECK_INPUT(master_port >= 1 && master_port <= 65535, "distributed: master port ", master_port,
+                  " is not in 1..65535");
+}
+
 struct ProcessGroup::Impl {
   c10::intrusive_ptr<c10d::TCPStore> store;
   c10::intrusive_ptr<c10d::ProcessGroupGloo> group;
 };
 
 ProcessGroup::ProcessGroup(const DistributedOptions& options) : options_(options) {
-  P3D_CHECK_INPUT(options.world_size >= 1 && options.rank >= 0 && options.rank < options.world_size,
-                  "distributed: rank ", options.rank, " is not in 0..", options.world_size - 1);
-  P3D_CHECK_INPUT(options.master_port >= 1 && options.master_port <= 65535, "distributed: master port ",
-                  options.master_port, " is not in 1..65535");
+  options.check();
   if (options.world_size == 1) return;
   impl_ = std::make_unique<Impl>();
   try {

@@ -26,6 +26,10 @@ struct DistributedOptions {
   /// WORLD_SIZE, RANK, MASTER_ADDR, MASTER_PORT as torchrun sets them (unset: one process).
   /// Throws InputError naming the variable when one is malformed or out of range.
   static DistributedOptions from_environment();
+  /// Sets master_addr and master_port from "HOST:PORT" (InputError when it is not that).
+  void set_master(const std::string& host_port);
+  /// InputError unless 0 <= rank < world_size and the port is in 1..65535.
+  void check() const;
 };
 
 /// One process's membership of the job. Collectives are blocking and must be called by every

@@ -202,12 +202,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, config_json, done, ckpt, dtype); };
   auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
     if (!val_set) return std::nullopt;
-    model2d::Model2d evaluated = model;
-    if (dtype != torch::kFloat) {  // inference runs in float32
-      evaluated = model2d::Model2d(model->options);
-      copy_module_state(*model, *evaluated);
-    }
-    nlohmann::json m = eval::evaluate_model_2d(*evaluated, *val_set, to.validation_images, /*progress=*/false);
+    nlohmann::json m = eval::evaluate_model_2d(*float32_copy(model), *val_set, to.validation_images, /*progress=*/false);
     nlohmann::json summary = m;  // the per-class and per-size tables stay in the file
     summary.erase("per_class");
     summary.erase("by_size");

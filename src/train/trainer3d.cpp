@@ -257,11 +257,7 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
   auto checkpoint = [&](int64_t done) { save_checkpoint(model, optimizer, done, ckpt, dtype); };
   auto validate = [&](int64_t done) -> std::optional<nlohmann::json> {
     if (!val_set || val_set->size() == 0 || to.validation_images == 0) return std::nullopt;
-    model3d::Model3d evaluated = model.model3d;
-    if (dtype != torch::kFloat) {  // inference runs in float32
-      evaluated = model3d::Model3d(model.model3d->options);
-      copy_module_state(*model.model3d, *evaluated);
-    }
+    model3d::Model3d evaluated = float32_copy(model.model3d);  // inference runs in float32
     nlohmann::json m = evaluate_model_3d(model.model2d, evaluated, config, *val_set, to.validation_images);
     m["active_levels"] = to.active_levels(done - 1);
     log_info("validation @" + std::to_string(done) + ": " + m.dump());
