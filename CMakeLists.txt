@@ -121,10 +121,13 @@ find_library(P3D_GLOO_LIBRARY gloo REQUIRED)
 find_path(P3D_GLOO_INCLUDE gloo/algorithm.h REQUIRED)
 set_source_files_properties(${CMAKE_SOURCE_DIR}/src/train/distributed.cpp PROPERTIES COMPILE_DEFINITIONS USE_C10D_GLOO)
 
+# Intel Embree 3: the ray casts of the synthetic generator's path tracer (src/synth/path_tracer.cpp).
+find_package(embree 3 REQUIRED)
+
 add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS} ${P3D_REPORT_ASSETS} $<TARGET_OBJECTS:p3d_conv_kernels>)
 p3d_base_link(panoptic3d_lib)
 target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS}
-                      PRIVATE ${P3D_GLOO_LIBRARY})
+                      PRIVATE ${P3D_GLOO_LIBRARY} embree)
 # Link-only: libhwy for whoever links the library, none of its compile flags on the sources.
 target_link_libraries(panoptic3d_lib INTERFACE $<LINK_ONLY:hwy::hwy>)
 target_compile_options(panoptic3d_lib PRIVATE -Wall -Wextra)

@@ -84,17 +84,20 @@ sample: setup configure
 	rm -rf $(SAMPLE_ROOT)
 	$(BUILD)/panoptic3d make-sample --out $(SAMPLE_ROOT) --seed 1 --views 1
 
-# Regenerates the shipped furniture sample (panoptic3d synth; deterministic for the seed).
+# Regenerates the shipped furniture sample (panoptic3d synth; deterministic for the seed). The
+# shipped data/samples/front3d-furniture was made by the generator of commit 5e00e75 (split by
+# model, one point light), the data the shipped models were trained and scored on; this target
+# now makes the path-traced kind (other furniture, other pixels) and would change their scores.
 sample-furniture: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	rm -rf data/samples/front3d-furniture
 	$(BUILD)/panoptic3d synth --out data/samples/front3d-furniture --rooms 1 --seed 4 --views-per-room 2 --threads 2
 
-# The synthetic training/evaluation dataset (resumable; rerun after an interruption). The shipped
-# 3D model was trained on its first 60 rooms: make dataset DATASET_ROOMS=60 (the same rooms, the
-# lists of those only; ~27 min on 2 cores).
-DATASET_ROOT ?= runs/synth
-DATASET_ROOMS ?= 300
+# The synthetic training/evaluation dataset (resumable; rerun after an interruption): 1000 rooms
+# of the paper's split, path-traced. The shipped models were trained on the first 60 rooms of
+# seed 1 of the generator of commit 5e00e75 (runs/synth), which this generator no longer makes.
+DATASET_ROOT ?= runs/dataset
+DATASET_ROOMS ?= 1000
 dataset: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	$(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms $(DATASET_ROOMS) --seed 1 --threads $(JOBS)

@@ -11,6 +11,7 @@
 #include "bench_main.h"
 #include "synth/box_scene.h"
 #include "synth/furniture_room.h"
+#include "synth/path_tracer.h"
 
 namespace {
 
@@ -18,7 +19,7 @@ using namespace p3d;
 using namespace p3d::synth;
 
 const FurnitureLibrary& library() {
-  static const FurnitureLibrary lib(SynthOptions().furniture_dir, SynthOptions().class_table);
+  static const FurnitureLibrary lib(SynthOptions().catalogs, SynthOptions().class_table);
   return lib;
 }
 
@@ -35,7 +36,7 @@ struct Fixture {
   geometry::Mat4 c2w{};
   explicit Fixture(int threads) {
     opt.threads = threads;
-    room = generate_room(library(), opt, 1, 0, ModelSplit::kTrain);
+    room = generate_room(library(), opt, 1, 0, ModelSplit::kShared);
     bvh.emplace(room.scene);
     const auto& c = room.cells[0];
     c2w = look_transform({c[0] + 0.3, opt.camera_height, c[1] + 0.3}, 0.8, 0.1);
@@ -59,6 +60,21 @@ void BM_RenderView(benchmark::State& state) {
   state.counters["triangles"] = static_cast<double>(f.room.scene.num_triangles());
 }
 BENCHMARK(BM_RenderView)->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)->UseRealTime();
+
+// The path tracer (RGB of a kept view) with the own BVH vs Embree as its ray caster; arg 0:
+// threads, arg 1: 0 own, 1 Embree. Rays counts camera, shadow and bounce rays.
+void BM_PathTraceView(benchmark::State& state) {
+  Fixture f(static_cast<int>(state.range(0)));
+  const std::unique_ptr<RayCaster> caster =
+      state.range(1) ? RayCaster::embree(f.room.scene) : RayCaster::own(f.room.scene);
+  PathTraceOptions po = f.opt.render;
+  po.threads = f.opt.threads;
+  for (auto _ : state)
+    benchmark::DoNotOptimize(path_trace_view(f.room.scene, f.room.lights, *caster, f.opt.intrinsics, f.c2w, po, 1).data.data());
+  state.counters["triangles"] = static_cast<double>(f.room.scene.num_triangles());
+  state.counters["lights"] = static_cast<double>(f.room.lights.size());
+}
+BENCHMARK(BM_PathTraceView)->Args({1, 0})->Args({1, 1})->Args({2, 0})->Args({2, 1})->Unit(benchmark::kMillisecond)->UseRealTime();
 
 void BM_TriangleVolumes(benchmark::State& state) {
   Fixture f(static_cast<int>(state.range(0)));

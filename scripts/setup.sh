@@ -19,8 +19,12 @@ packages=(
   # Google Highway: the portable SIMD kernels of the sparse convolution (one source, dispatched
   # at run time to AVX2, AVX-512, NEON/SVE or scalar code)
   libhwy-dev
-  # Furniture models (OBJ + MTL + textures in .sh3f zips) for `panoptic3d synth`
-  sweethome3d-furniture
+  # Furniture models (OBJ + MTL + textures in .sh3f zips) for `panoptic3d synth`, and Sweet Home
+  # 3D itself, whose jar holds its default catalog of ~100 more models (a Java runtime comes with
+  # it; the generator only reads the jar as a zip)
+  sweethome3d-furniture sweethome3d
+  # Intel Embree: ray casting of the generator's path tracer
+  libembree-dev
   # libFuzzer targets (make fuzz)
   clang libclang-rt-14-dev
   # the viewer's browser test (headless, driven by playwright-core)

@@ -27,6 +27,7 @@ using namespace p3d::synth;
 namespace {
 
 const std::string kFurnitureDir = "/usr/share/sweethome3d/furniture";
+const std::string kDefaultCatalog = "/usr/share/sweethome3d/sweethome3d.jar";
 
 class SynthTest : public ::testing::Test {
  protected:
@@ -42,7 +43,7 @@ class SynthTest : public ::testing::Test {
 };
 
 const FurnitureLibrary& library() {
-  static const FurnitureLibrary lib(kFurnitureDir, SynthOptions().class_table);
+  static const FurnitureLibrary lib(SynthOptions().catalogs, SynthOptions().class_table);
   return lib;
 }
 
@@ -89,38 +90,70 @@ TEST_F(SynthTest, ClassRulesFirstMatchWinsAndDoorsAreLeftOut) {
 
 TEST_F(SynthTest, LibraryMapsEveryClassWithDisjointModelSplits) {
   ASSERT_TRUE(fs::is_directory(kFurnitureDir)) << "scripts/setup.sh installs sweethome3d-furniture";
+  ASSERT_TRUE(fs::is_regular_file(kDefaultCatalog)) << "scripts/setup.sh installs sweethome3d";
   const FurnitureLibrary& lib = library();
-  EXPECT_GT(lib.entries().size(), 800u);
+  EXPECT_GT(lib.entries().size(), 900u);
   const auto counts = lib.counts();
   std::set<size_t> seen;
   for (int32_t c = 1; c <= 9; ++c) {
-    const int total = counts[c][0] + counts[c][1] + counts[c][2];
+    const int total = counts[c][0] + counts[c][1];
     EXPECT_GE(counts[c][0], 1) << class_name(c);
-    if (total >= 3) {
-      EXPECT_GE(counts[c][1], 1) << class_name(c);
-      EXPECT_GE(counts[c][2], 1) << class_name(c);
+    // ~10 % held out: every 10th of the sorted models, at least one of a class of 2 or more.
+    if (total >= 2) {
+      EXPECT_EQ(counts[c][1], std::max(1, (total + 2) / 10)) << class_name(c);
     }
-    for (int s = 0; s < 3; ++s)
+    for (int s = 0; s < 2; ++s)
       for (size_t i : lib.models(c, static_cast<ModelSplit>(s))) {
         EXPECT_TRUE(seen.insert(i).second) << "model in two splits: " << lib.entries()[i].id;
         EXPECT_EQ(lib.semantic(i), c);
         EXPECT_FALSE(lib.entries()[i].door_or_window);
       }
   }
-  // Spot checks of the table: doors, cars and people are out; beds and chairs are in.
+  // Spot checks of the table: doors, cars and people are out; beds and chairs are in; the
+  // default catalog of the jar is read, with its licence decoded from ISO-8859-1.
+  size_t from_jar = 0;
   for (size_t i = 0; i < lib.entries().size(); ++i) {
     const auto& e = lib.entries()[i];
     if (e.category == "Vehicles" || e.category == "Characters" || e.door_or_window) EXPECT_EQ(lib.semantic(i), 0) << e.name;
     if (e.name == "Bed") EXPECT_EQ(lib.semantic(i), kBed);
     if (e.name == "Chair" && e.category == "Living room") EXPECT_EQ(lib.semantic(i), kChair);
+    if (e.archive == kDefaultCatalog) {
+      ++from_jar;
+      EXPECT_EQ(e.license, "GNU GPL / CC-BY 3.0  \u00a9 Emmanuel Puybaret / eTeks") << e.name;
+    }
+    EXPECT_FALSE(e.license.empty()) << e.archive << " " << e.name;
   }
+  EXPECT_GE(from_jar, 90u);
+}
+
+TEST_F(SynthTest, RoomsSplitAsThePaperWithExtraUnseenModelRooms) {
+  SynthOptions opt;
+  std::array<int, 4> n{};
+  for (int64_t r = 0; r < 4000; ++r) n[static_cast<size_t>(room_split(7, r, opt))]++;
+  // 10 % unseen-model rooms; of the others 80 / 10 / 10 (binomial sd ~0.5 %).
+  EXPECT_NEAR(n[3] / 4000.0, 0.10, 0.015);
+  const double shared = n[0] + n[1] + n[2];
+  EXPECT_NEAR(n[0] / shared, 0.80, 0.02);
+  EXPECT_NEAR(n[1] / shared, 0.10, 0.015);
+  EXPECT_NEAR(n[2] / shared, 0.10, 0.015);
+  EXPECT_EQ(room_models(RoomSplit::kTest), ModelSplit::kShared);
+  EXPECT_EQ(room_models(RoomSplit::kUnseenModels), ModelSplit::kHeldOut);
+  EXPECT_STREQ(room_split_name(RoomSplit::kUnseenModels), "test_unseen_models");
+  // Rooms draw only from their model set.
+  const FurnitureLibrary& lib = library();
+  for (ModelSplit models : {ModelSplit::kShared, ModelSplit::kHeldOut})
+    for (int64_t r = 0; r < 20; ++r)
+      for (const PlacedObject& o : generate_room(lib, opt, 7, r, models, false).objects) {
+        const auto& allowed = lib.models(o.semantic, models);
+        EXPECT_NE(std::find(allowed.begin(), allowed.end(), o.entry), allowed.end()) << lib.entries()[o.entry].id;
+      }
 }
 
 TEST_F(SynthTest, MeshIsScaledToTheCatalogBox) {
   const FurnitureLibrary& lib = library();
   int checked = 0;
   for (int32_t c : {kBed, kChair, kLamp}) {
-    const size_t i = lib.models(c, ModelSplit::kTrain).front();
+    const size_t i = lib.models(c, ModelSplit::kShared).front();
     const CatalogEntry& e = lib.entries()[i];
     const auto mesh = lib.mesh(i);
     ASSERT_GT(mesh->num_triangles(), 10u);
@@ -141,17 +174,24 @@ TEST_F(SynthTest, MeshIsScaledToTheCatalogBox) {
   EXPECT_EQ(checked, 3);
 }
 
-// Every model of the Debian 12 catalogs loads (OBJ + MTL through tinyobjloader, textures):
+// Every model of the Debian 12 catalogs (and of Sweet Home 3D's default catalog) loads (OBJ + MTL through tinyobjloader, textures):
 // triangles with finite vertices in the catalog box, materials in range, and the Reallusion
 // figures' "Material#25"-style names resolve to their textured materials.
 TEST_F(SynthTest, EveryCatalogModelLoads) {
   std::vector<std::string> archives;
   for (const auto& de : fs::directory_iterator(kFurnitureDir))
     if (de.path().extension() == ".sh3f") archives.push_back(de.path().string());
-  size_t entries = 0, textured_reallusion = 0;
+  archives.push_back(kDefaultCatalog);
+  size_t entries = 0, textured_reallusion = 0, light_sources = 0;
   for (const std::string& archive : archives)
     for (const CatalogEntry& e : read_catalog(archive)) {
       ++entries;
+      // Sweet Home 3D's light sources are line drawings of a sphere (`l` statements only).
+      if (e.model == "com/eteks/sweethome3d/io/resources/lightSource.obj") {
+        EXPECT_NE(test::input_error_of([&] { load_furniture_mesh(e); }).find("model has no faces"), std::string::npos);
+        ++light_sources;
+        continue;
+      }
       const FurnitureMesh m = load_furniture_mesh(e);
       ASSERT_GT(m.num_triangles(), 0u) << archive << " #" << e.index;
       ASSERT_EQ(m.vertices.size(), 3 * m.num_triangles());
@@ -161,8 +201,9 @@ TEST_F(SynthTest, EveryCatalogModelLoads) {
       if (e.model == "reallusion/holdingFemale03/holdingFemale03.obj")
         for (const auto& mat : m.materials) textured_reallusion += mat.texture != nullptr;
     }
-  EXPECT_EQ(entries, 820u) << "sweethome3d-furniture of Debian 12 has 820 models";
+  EXPECT_EQ(entries, 820u + 100u) << "sweethome3d-furniture of Debian 12 has 820 models, sweethome3d's jar 100";
   EXPECT_EQ(textured_reallusion, 3u);
+  EXPECT_EQ(light_sources, 8u);
 }
 
 TEST_F(SynthTest, PointTriangleDistanceMatchesDenseSampling) {
@@ -319,7 +360,7 @@ TEST_F(SynthTest, RoomsAreFurnishedWithoutOverlapAndEveryClassAppears) {
   SynthOptions opt;
   std::array<int, 10> seen{};
   for (int64_t r = 0; r < 60; ++r) {
-    const FurnitureRoom room = generate_room(lib, opt, 5, r, ModelSplit::kTrain, false);
+    const FurnitureRoom room = generate_room(lib, opt, 5, r, ModelSplit::kShared, false);
     ASSERT_GE(room.objects.size(), 1u);
     EXPECT_LE(static_cast<int>(room.objects.size()), opt.max_objects);
     EXPECT_GE(room.height, opt.min_room_height);
@@ -383,6 +424,17 @@ TEST_F(SynthTest, DatasetIsReadableConsistentAndReproducible) {
   int64_t counted = 0;
   for (const auto& [why, n] : st.dropped) counted += n;
   EXPECT_EQ(counted, rejected);
+  // room.json: the room's split and model set, each object's licence, the path tracer's lights.
+  for (int64_t r = 0; r < 2; ++r) {
+    const auto bytes = read_file_bytes(a + "/" + room_folder(3, r) + "/room.json");
+    const auto j = nlohmann::json::parse(std::string(bytes.begin(), bytes.end()));
+    const RoomSplit split = room_split(3, r, opt);
+    EXPECT_EQ(j["split"], room_split_name(split));
+    EXPECT_EQ(j["models"], split == RoomSplit::kUnseenModels ? "held_out" : "shared");
+    ASSERT_TRUE(j.contains("lights"));
+    EXPECT_GE(j["lights"].size(), 1u);
+    for (const auto& o : j["objects"]) EXPECT_FALSE(o["license"].get<std::string>().empty());
+  }
   // Same seed, two threads, two shards in roots of their own joined by merge_shards: same bytes.
   opt.threads = 2;
   const std::string shard0 = root_ + "/shard0", shard1 = root_ + "/shard1";
@@ -421,7 +473,7 @@ TEST_F(SynthTest, DatasetIsReadableConsistentAndReproducible) {
   EXPECT_EQ(again.voxels, st.voxels);
 
   std::vector<std::string> names;
-  for (const char* list : {"train", "val", "test"})
+  for (const char* list : {"train", "val", "test", "test_unseen_models"})
     for (const auto& n : data::read_file_list(a + "/" + list + "_list_3d.txt")) names.push_back(n);
   ASSERT_EQ(static_cast<int64_t>(names.size()), st.views_kept);
   data::DatasetOptions dopt;

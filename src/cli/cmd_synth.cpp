@@ -25,13 +25,13 @@ Command add_synth(CLI::App& app) {
     int attempts = synth::SynthOptions().view_attempts;
     int threads = 1;
     std::string shard;
-    std::string furniture_dir;
+    std::vector<std::string> catalogs;
     std::string class_table;
     int sheet_views = 8;
   };
   auto args = std::make_shared<Args>();
   synth::SynthOptions defaults;
-  args->furniture_dir = defaults.furniture_dir;
+  args->catalogs = defaults.catalogs;
   args->class_table = defaults.class_table;
   cmd->add_option("--out", args->out, "Dataset root to write (resumes what is there)")->required();
   cmd->add_option("--rooms", args->rooms, "Number of rooms of the whole dataset")->capture_default_str();
@@ -41,7 +41,9 @@ Command add_synth(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--threads", args->threads, "Worker threads (output does not depend on it)")->capture_default_str();
   cmd->add_option("--shard", args->shard, "I/N: generate the I-th of N room ranges (0-based)");
-  cmd->add_option("--furniture-dir", args->furniture_dir, "Folder of .sh3f archives")->capture_default_str();
+  cmd->add_option("--catalog", args->catalogs,
+                  "Furniture catalogs, in this order: folders of .sh3f archives, .sh3f files, sweethome3d.jar")
+      ->capture_default_str();
   cmd->add_option("--class-table", args->class_table, "Catalog-to-class mapping table")->capture_default_str();
   cmd->add_option("--contact-sheet-views", args->sheet_views, "Views on root/contact_sheet.png (0 = none)")
       ->capture_default_str();
@@ -66,18 +68,18 @@ Command add_synth(CLI::App& app) {
                       args->shard, "'");
     }
     synth::SynthOptions opt;
-    opt.furniture_dir = args->furniture_dir;
+    opt.catalogs = args->catalogs;
     opt.class_table = args->class_table;
     opt.views_per_room = args->views;
     opt.view_attempts = args->attempts;
     opt.threads = args->threads;
-    const synth::FurnitureLibrary library(opt.furniture_dir, opt.class_table);
+    const synth::FurnitureLibrary library(opt.catalogs, opt.class_table);
     const auto counts = library.counts();
     std::ostringstream cs;
     for (int32_t c = 1; c <= 9; ++c)
-      cs << " " << class_name(c) << "=" << counts[c][0] << "/" << counts[c][1] << "/" << counts[c][2];
+      cs << " " << class_name(c) << "=" << counts[c][0] << "/" << counts[c][1];
     log_info(str_cat("synth: ", library.entries().size(), " catalog entries, ", counts[0][0],
-                     " left out; models per class (train/val/test):", cs.str()));
+                     " left out; models per class (shared/held out):", cs.str()));
     const int64_t begin = args->rooms * shard / shards, end = args->rooms * (shard + 1) / shards;
     const synth::SynthStats st = synth::generate_rooms(args->out, library, opt, args->seed, begin, end);
     const int64_t complete = synth::write_file_lists(args->out, opt, args->seed, args->rooms);
@@ -103,7 +105,7 @@ Command add_synth(CLI::App& app) {
     std::cout << "\n";
     if (args->sheet_views > 0) {
       std::vector<std::string> names;
-      for (const char* list : {"train", "val", "test"}) {
+      for (const char* list : {"train", "val", "test", "test_unseen_models"}) {
         std::ifstream in(args->out + "/" + list + "_list_3d.txt");
         for (std::string line; std::getline(in, line);)
           if (!line.empty()) names.push_back(line);

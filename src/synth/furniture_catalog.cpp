@@ -153,6 +153,9 @@ std::map<std::string, std::string> parse_properties(const std::string& text, con
         } else {
           dst += e == 't' ? '\t' : e == 'n' ? '\n' : e == 'r' ? '\r' : e == 'f' ? '\f' : e;
         }
+      } else if (static_cast<unsigned char>(c) >= 0x80) {
+        // Java reads .properties as ISO-8859-1 (the catalogs' licences have a raw 0xA9 for ©).
+        append_utf8(dst, static_cast<unsigned char>(c));
       } else {
         dst += c;
       }
@@ -164,8 +167,22 @@ std::map<std::string, std::string> parse_properties(const std::string& text, con
 
 std::vector<CatalogEntry> read_catalog(const std::string& archive_path) {
   const io::ZipReader zip(archive_path);
-  const std::string where = archive_path + ":PluginFurnitureCatalog.properties";
-  const auto props = parse_properties(read_member_text(zip, "PluginFurnitureCatalog.properties"), where);
+  // A furniture library (.sh3f) holds PluginFurnitureCatalog.properties; Sweet Home 3D's own jar
+  // holds its default catalog, in the same key format, under the class path of its reader.
+  const char* kMembers[] = {"PluginFurnitureCatalog.properties", "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties"};
+  const char* member = nullptr;
+  for (const char* m : kMembers)
+    if (!member && zip.contains(m)) member = m;
+  P3D_CHECK_INPUT(member != nullptr, archive_path,
+                  ": no furniture catalog in it (neither PluginFurnitureCatalog.properties nor Sweet Home 3D's "
+                  "DefaultFurnitureCatalog.properties)");
+  const std::string where = archive_path + ":" + member;
+  const auto props = parse_properties(read_member_text(zip, member), where);
+  const auto value_or = [&](const std::string& key, const std::string& fallback) {
+    auto it = props.find(key);
+    return it == props.end() ? fallback : it->second;
+  };
+  const std::string catalog_license = value_or("license", ""), catalog_creator = value_or("provider", "");
   std::vector<CatalogEntry> out;
   for (int i = 1;; ++i) {
     const std::string suffix = "#" + std::to_string(i);
@@ -183,6 +200,8 @@ std::vector<CatalogEntry> read_catalog(const std::string& archive_path) {
     e.id = get("id") ? *get("id") : *name;
     e.name = *name;
     e.category = get("category") ? *get("category") : "";
+    e.license = value_or("license" + suffix, catalog_license);
+    e.creator = value_or("creator" + suffix, catalog_creator);
     e.model = normalize_member(*model);
     e.width = parse_double(*get("width"), where + ": width" + suffix) / 100.0;
     e.depth = parse_double(*get("depth"), where + ": depth" + suffix) / 100.0;
@@ -321,15 +340,27 @@ FurnitureMesh load_furniture_mesh(const CatalogEntry& entry) {
   return mesh;
 }
 
-FurnitureLibrary::FurnitureLibrary(const std::string& furniture_dir, const std::string& rules_path) {
+FurnitureLibrary::FurnitureLibrary(const std::vector<std::string>& catalogs, const std::string& rules_path) {
   namespace fs = std::filesystem;
+  P3D_CHECK_INPUT(!catalogs.empty(), "furniture: no catalog given");
   std::vector<std::string> archives;
-  std::error_code ec;
-  for (const auto& de : fs::directory_iterator(furniture_dir, ec))
-    if (de.path().extension() == ".sh3f") archives.push_back(de.path().string());
-  P3D_CHECK_INPUT(!ec, furniture_dir, ": cannot list the furniture folder: ", ec.message());
-  std::sort(archives.begin(), archives.end());
-  P3D_CHECK_INPUT(!archives.empty(), furniture_dir, ": no .sh3f furniture archives (install sweethome3d-furniture)");
+  for (const std::string& path : catalogs) {
+    std::error_code ec;
+    if (fs::is_directory(path, ec)) {
+      std::vector<std::string> in_folder;
+      for (const auto& de : fs::directory_iterator(path, ec))
+        if (de.path().extension() == ".sh3f") in_folder.push_back(de.path().string());
+      P3D_CHECK_INPUT(!ec, path, ": cannot list the furniture folder: ", ec.message());
+      P3D_CHECK_INPUT(!in_folder.empty(), path, ": no .sh3f furniture archives in it (install sweethome3d-furniture)");
+      std::sort(in_folder.begin(), in_folder.end());
+      archives.insert(archives.end(), in_folder.begin(), in_folder.end());
+    } else {
+      P3D_CHECK_INPUT(fs::is_regular_file(path, ec), path,
+                      ": no such furniture catalog (a folder of .sh3f archives, an .sh3f, or sweethome3d.jar of the "
+                      "sweethome3d package)");
+      archives.push_back(path);
+    }
+  }
   const std::vector<ClassRule> rules = read_class_rules(rules_path);
   for (const auto& a : archives) {
     for (auto& e : read_catalog(a)) {
@@ -344,19 +375,15 @@ FurnitureLibrary::FurnitureLibrary(const std::string& furniture_dir, const std::
     std::sort(members.begin(), members.end(), [&](size_t a, size_t b) {
       return std::tie(entries_[a].id, entries_[a].archive) < std::tie(entries_[b].id, entries_[b].archive);
     });
-    for (size_t k = 0; k < members.size(); ++k) {
-      // Blocks of 10: positions 3 -> val, 7 -> test (spread over the sorted ids).
-      const size_t pos = k % 10;
-      int split = pos == 3 ? 1 : pos == 7 ? 2 : 0;
-      by_class_[c][static_cast<size_t>(split)].push_back(members[k]);
+    auto& shared = by_class_[c][static_cast<size_t>(ModelSplit::kShared)];
+    auto& held_out = by_class_[c][static_cast<size_t>(ModelSplit::kHeldOut)];
+    // Every 10th model (position 7 of each block of 10 of the sorted ids) is held out.
+    for (size_t k = 0; k < members.size(); ++k) (k % 10 == 7 ? held_out : shared).push_back(members[k]);
+    // A class of 2..7 models still holds one out, so every class is in the unseen-model rooms.
+    if (members.size() >= 2 && held_out.empty()) {
+      held_out.push_back(shared.back());
+      shared.pop_back();
     }
-    // Small classes: make sure val and test get a model of their own.
-    auto& tr = by_class_[c][0];
-    for (int s = 1; s <= 2; ++s)
-      if (members.size() >= 3 && by_class_[c][static_cast<size_t>(s)].empty() && tr.size() > 1) {
-        by_class_[c][static_cast<size_t>(s)].push_back(tr.back());
-        tr.pop_back();
-      }
   }
   for (size_t i = 0; i < entries_.size(); ++i)
     if (semantic_[i] == 0) by_class_[0][0].push_back(i);
@@ -367,10 +394,10 @@ const std::vector<size_t>& FurnitureLibrary::models(int32_t semantic, ModelSplit
   return by_class_[static_cast<size_t>(semantic)][static_cast<size_t>(split)];
 }
 
-std::array<std::array<int, 3>, 10> FurnitureLibrary::counts() const {
-  std::array<std::array<int, 3>, 10> out{};
+std::array<std::array<int, 2>, 10> FurnitureLibrary::counts() const {
+  std::array<std::array<int, 2>, 10> out{};
   for (size_t c = 0; c < 10; ++c)
-    for (size_t s = 0; s < 3; ++s) out[c][s] = static_cast<int>(by_class_[c][s].size());
+    for (size_t s = 0; s < 2; ++s) out[c][s] = static_cast<int>(by_class_[c][s].size());
   return out;
 }
 

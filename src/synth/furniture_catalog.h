@@ -23,6 +23,8 @@ struct CatalogEntry {
   std::string archive;   ///< path of the .sh3f archive
   int index = 0;         ///< the `#i` of the keys
   std::string id, name, category;
+  std::string license;   ///< license#i, else the catalog's license (UTF-8)
+  std::string creator;   ///< creator#i, else the catalog's provider
   std::string model;     ///< OBJ member inside the archive, without the leading '/'
   double width = 0, depth = 0, height = 0;  ///< metres (catalog cm / 100); x, z, y extents
   bool door_or_window = false;
@@ -30,7 +32,9 @@ struct CatalogEntry {
   std::array<double, 9> model_rotation{1, 0, 0, 0, 1, 0, 0, 0, 1};
 };
 
-/// Entries of one catalog archive (entries without name, model or sizes are skipped).
+/// Entries of one catalog archive: a furniture library (.sh3f, PluginFurnitureCatalog.properties)
+/// or Sweet Home 3D's jar (its default catalog, DefaultFurnitureCatalog.properties); entries
+/// without name, model or sizes are skipped.
 /// Throws InputError naming the archive and key on unreadable archives or malformed numbers.
 std::vector<CatalogEntry> read_catalog(const std::string& archive_path);
 
@@ -50,8 +54,9 @@ std::vector<ClassRule> read_class_rules(const std::string& path);
 /// or a door/window.
 int32_t classify_entry(const std::vector<ClassRule>& rules, const CatalogEntry& entry);
 
-/// Model split of a class member: 0 train, 1 val, 2 test.
-enum class ModelSplit : int { kTrain = 0, kVal = 1, kTest = 2 };
+/// Model split of a class member. As in 3D-Front, the train, val and test rooms draw from one
+/// shared model library; the held-out models furnish only the extra unseen-model test rooms.
+enum class ModelSplit : int { kShared = 0, kHeldOut = 1 };
 
 /// A loaded furniture model in its local frame: metres, y up, scaled to the catalog's
 /// width (x) x height (y) x depth (z), centred on x and z, standing on y = 0; front faces +z.
@@ -73,30 +78,29 @@ struct FurnitureMesh {
 /// Throws InputError naming archive and member on a missing or malformed OBJ.
 FurnitureMesh load_furniture_mesh(const CatalogEntry& entry);
 
-/// The classified catalog with a per-class train/val/test model split and a thread-safe cache
+/// The classified catalogs with a per-class shared / held-out model split and a thread-safe cache
 /// of loaded meshes.
 class FurnitureLibrary {
  public:
-  /// Reads every `*.sh3f` in `furniture_dir` (sorted by file name) and classifies its entries
-  /// with the rules at `rules_path`. Within each class, models sorted by id are assigned to
-  /// splits round-robin in blocks of 10 (8 train, 1 val, 1 test), with at least one val and one
-  /// test model per class when the class has 3 or more. Throws InputError when the folder holds
-  /// no archive.
-  FurnitureLibrary(const std::string& furniture_dir, const std::string& rules_path);
-
+  /// Reads the catalogs in the given order: a folder stands for its `*.sh3f` (sorted by file
+  /// name), a file is one archive (.sh3f or sweethome3d.jar); classifies the entries with the
+  /// rules at `rules_path`. Within each class, of the models sorted by id every 10th (position 7
+  /// of each block of 10) is held out, and one (the last) when a class of 2..7 models would
+  /// otherwise hold none. Throws InputError on a missing catalog or a folder without archives.
+  FurnitureLibrary(const std::vector<std::string>& catalogs, const std::string& rules_path);
   const std::vector<CatalogEntry>& entries() const { return entries_; }
   int32_t semantic(size_t i) const { return semantic_[i]; }
   /// Indices of entries of class `semantic` (1..9) in `split`.
   const std::vector<size_t>& models(int32_t semantic, ModelSplit split) const;
-  /// Number of models per class (index 0 = excluded entries), per split.
-  std::array<std::array<int, 3>, 10> counts() const;
+  /// Number of models per class (index 0 = excluded entries, all in [0]), shared / held out.
+  std::array<std::array<int, 2>, 10> counts() const;
   /// Loaded mesh of entry i (loaded once; safe from several threads).
   std::shared_ptr<const FurnitureMesh> mesh(size_t i) const;
 
  private:
   std::vector<CatalogEntry> entries_;
   std::vector<int32_t> semantic_;
-  std::array<std::array<std::vector<size_t>, 3>, 10> by_class_;
+  std::array<std::array<std::vector<size_t>, 2>, 10> by_class_;
   mutable std::mutex mutex_;
   mutable std::map<size_t, std::shared_ptr<const FurnitureMesh>> cache_;
 };

@@ -427,12 +427,30 @@ const char* view_verdict_name(ViewVerdict v) {
   return "?";
 }
 
-ModelSplit room_split(uint32_t seed, int64_t room, const SynthOptions& options) {
+const char* room_split_name(RoomSplit split) {
+  switch (split) {
+    case RoomSplit::kTrain: return "train";
+    case RoomSplit::kVal: return "val";
+    case RoomSplit::kTest: return "test";
+    case RoomSplit::kUnseenModels: return "test_unseen_models";
+  }
+  return "?";
+}
+
+ModelSplit room_models(RoomSplit split) {
+  return split == RoomSplit::kUnseenModels ? ModelSplit::kHeldOut : ModelSplit::kShared;
+}
+
+RoomSplit room_split(uint32_t seed, int64_t room, const SynthOptions& options) {
   Rng rng(seed, room, 7);
   const double u = rng.uniform();
-  if (u < options.test_fraction) return ModelSplit::kTest;
-  if (u < options.test_fraction + options.val_fraction) return ModelSplit::kVal;
-  return ModelSplit::kTrain;
+  const double unseen = options.unseen_models_fraction;
+  if (u < unseen) return RoomSplit::kUnseenModels;
+  // The rest of [0, 1) rescaled, so test/val fractions are of the shared-model rooms.
+  const double v = (u - unseen) / (1.0 - unseen);
+  if (v < options.test_fraction) return RoomSplit::kTest;
+  if (v < options.test_fraction + options.val_fraction) return RoomSplit::kVal;
+  return RoomSplit::kTrain;
 }
 
 std::string room_folder(uint32_t seed, int64_t room) {
@@ -441,8 +459,56 @@ std::string room_folder(uint32_t seed, int64_t room) {
   return buf;
 }
 
+// Ceiling panels (2..4, more in larger rooms) and a bulb in most floor/table lamps; sometimes
+// (an evening look) the lamps alone. Colour temperature per light; the panels' power does not
+// depend on their size. Lamp bulbs sit at 80 % of the lamp's height, inside its shade.
+void add_lights(FurnitureRoom& room, const AppearanceOptions& ap, Rng& look) {
+  double area = 0;
+  for (const auto& c : room.cells) area += (c[2] - c[0]) * (c[3] - c[1]);
+  auto warm = [&](double power, double lo, double hi) {
+    const double w = look.uniform(lo, hi);
+    return std::array<float, 3>{static_cast<float>(power * (1.0 + w)), static_cast<float>(power),
+                                static_cast<float>(power * (1.0 - w))};
+  };
+  std::vector<AreaLight> bulbs;
+  for (const PlacedObject& o : room.objects) {
+    if (o.semantic != kLamp || !look.chance(ap.lamp_on_probability)) continue;
+    AreaLight l;
+    l.shape = AreaLight::Shape::kSphere;
+    l.radius = static_cast<float>(std::min(0.06, 0.2 * std::min(o.width, o.depth)));
+    l.position = {static_cast<float>(o.x), static_cast<float>(o.elevation + 0.8 * o.height), static_cast<float>(o.z)};
+    const double power = look.uniform(0.3, 1.0) * ap.panel_power;
+    l.radiance = warm(power / (4.0 * kPi * l.radius * l.radius), 0.1, 0.25);
+    bulbs.push_back(l);
+  }
+  const bool lamps_only = !bulbs.empty() && look.chance(ap.lamps_only_probability);
+  if (!lamps_only) {
+    const int panels = 2 + static_cast<int>(look.index(area > 14.0 ? 3 : 2));
+    for (int i = 0; i < panels; ++i) {
+      const auto& c = room.cells[static_cast<size_t>(look.index(static_cast<int64_t>(room.cells.size())))];
+      const bool strip = look.chance(0.3);
+      const double su = strip ? look.uniform(0.8, 1.4) : look.uniform(0.3, 0.7);
+      const double sv = strip ? look.uniform(0.15, 0.3) : su * look.uniform(0.8, 1.25);
+      const bool along_x = look.chance(0.5);
+      const double sx = along_x ? su : sv, sz = along_x ? sv : su;
+      const double x0 = look.uniform(c[0] + 0.2 * (c[2] - c[0]), c[2] - 0.2 * (c[2] - c[0])) - sx / 2;
+      const double z0 = look.uniform(c[1] + 0.2 * (c[3] - c[1]), c[3] - 0.2 * (c[3] - c[1])) - sz / 2;
+      AreaLight l;
+      l.position = {static_cast<float>(x0), static_cast<float>(room.height - 0.005), static_cast<float>(z0)};
+      // cross(edge_u, edge_v) = (0, -sx sz, 0): the panel shines down.
+      l.edge_u = {static_cast<float>(sx), 0, 0};
+      l.edge_v = {0, 0, static_cast<float>(sz)};
+      const double power = look.uniform(0.6, 1.4) * ap.panel_power;
+      l.radiance = warm(power / (sx * sz), -0.08, 0.15);
+      room.lights.push_back(l);
+    }
+  }
+  room.lights.insert(room.lights.end(), bulbs.begin(), bulbs.end());
+  room.exposure_key = static_cast<float>(look.uniform(ap.min_key, ap.max_key));
+}
+
 FurnitureRoom generate_room(const FurnitureLibrary& library, const SynthOptions& options, uint32_t seed,
-                            int64_t room_index, ModelSplit split, bool with_meshes) {
+                            int64_t room_index, ModelSplit models, bool with_meshes) {
   Rng rng(seed, room_index, 1);
   FurnitureRoom room;
   const double w = rng.uniform(options.min_room_size, options.max_room_size);
@@ -459,16 +525,29 @@ FurnitureRoom generate_room(const FurnitureLibrary& library, const SynthOptions&
   // The polygon above is counter-clockwise in (x, z) seen from +y looking down with z "up" on
   // paper; its left normal (-dz, dx) points into the room.
   TriangleScene& s = room.scene;
+  // Appearance (materials, lights, exposure) from a stream of its own, so the layout of a room
+  // does not depend on how it looks.
+  Rng look(seed, room_index, 3);
+  // Structural elements as plain as 3D-Front's renders (untextured, light, barely tinted) in most
+  // rooms; coloured plaster, planks and tiles in a minority for variety.
   SceneMaterial wall;
-  wall.albedo = hsv(rng.uniform(), rng.uniform(0.03, 0.3), rng.uniform(0.65, 0.95));
-  wall.procedural = 3;
+  if (look.chance(options.appearance.plain_wall_probability)) {
+    wall.albedo = hsv(look.uniform(), look.uniform(0.0, 0.08), look.uniform(0.7, 0.92));
+  } else {
+    wall.albedo = hsv(look.uniform(), look.uniform(0.03, 0.3), look.uniform(0.65, 0.95));
+    wall.procedural = 3;
+  }
   SceneMaterial floor;
-  floor.procedural = rng.chance(0.6) ? 1 : 2;
-  floor.pattern_scale = floor.procedural == 1 ? static_cast<float>(rng.uniform(1.0, 1.6)) : static_cast<float>(rng.uniform(0.3, 0.7));
-  floor.albedo = floor.procedural == 1 ? hsv(rng.uniform(0.05, 0.1), rng.uniform(0.4, 0.7), rng.uniform(0.35, 0.8))
-                                       : hsv(rng.uniform(), rng.uniform(0.0, 0.2), rng.uniform(0.5, 0.9));
+  if (look.chance(options.appearance.plain_floor_probability)) {
+    floor.albedo = hsv(look.uniform(), look.uniform(0.0, 0.12), look.uniform(0.4, 0.85));
+  } else {
+    floor.procedural = look.chance(0.6) ? 1 : 2;
+    floor.pattern_scale = floor.procedural == 1 ? static_cast<float>(look.uniform(1.0, 1.6)) : static_cast<float>(look.uniform(0.3, 0.7));
+    floor.albedo = floor.procedural == 1 ? hsv(look.uniform(0.05, 0.1), look.uniform(0.4, 0.7), look.uniform(0.35, 0.8))
+                                         : hsv(look.uniform(), look.uniform(0.0, 0.2), look.uniform(0.5, 0.9));
+  }
   SceneMaterial ceiling;
-  ceiling.albedo = hsv(0.1, 0.03, rng.uniform(0.85, 0.97));
+  ceiling.albedo = hsv(0.1, 0.03, look.uniform(0.85, 0.97));
   const int32_t wall_m = s.add_material(wall), floor_m = s.add_material(floor), ceil_m = s.add_material(ceiling);
   const double cell = 1.0;
   for (const auto& c : room.cells) {
@@ -480,28 +559,31 @@ FurnitureRoom generate_room(const FurnitureLibrary& library, const SynthOptions&
     const auto& p1 = room.polygon[(i + 1) % room.polygon.size()];
     add_quad(s, {p0[0], 0, p0[1]}, {p1[0] - p0[0], 0, p1[1] - p0[1]}, {0, room.height, 0}, wall_m, kWall, cell);
   }
-  const auto light_point = [&] {
+  // The direct-light shading of render_triangle_view (what judges views; its RGB is replaced by
+  // the path tracer's for kept views): a point light below the first cell's ceiling.
+  {
     const auto& c = room.cells[0];
-    return std::array<float, 3>{static_cast<float>(rng.uniform(c[0] + 0.3 * (c[2] - c[0]), c[2] - 0.3 * (c[2] - c[0]))),
-                                static_cast<float>(room.height - 0.15),
-                                static_cast<float>(rng.uniform(c[1] + 0.3 * (c[3] - c[1]), c[3] - 0.3 * (c[3] - c[1])))};
-  }();
-  s.light_position = light_point;
-  s.light_intensity = static_cast<float>(rng.uniform(0.9, 1.6));
-  s.ambient = static_cast<float>(rng.uniform(0.2, 0.4));
-  const double warmth = rng.uniform(-0.1, 0.15);
-  s.light_tint = {static_cast<float>(1.0 + warmth), 1.0f, static_cast<float>(1.0 - warmth)};
+    s.light_position = {static_cast<float>(0.5 * (c[0] + c[2])), static_cast<float>(room.height - 0.15),
+                        static_cast<float>(0.5 * (c[1] + c[3]))};
+  }
 
-  furnish(room, library, options, rng, split);
+  furnish(room, library, options, rng, models);
   if (!with_meshes) return room;
 
+  const AppearanceOptions& ap = options.appearance;
   for (const PlacedObject& o : room.objects) {
     const auto mesh = library.mesh(o.entry);
     const int32_t base = static_cast<int32_t>(s.materials.size());
+    // One tint per object: a pale colour times a brightness for untextured materials (the same
+    // model in another room looks different), brightness only for textured ones.
+    const std::array<float, 3> tint = hsv(look.uniform(), look.uniform(0.0, ap.max_tint_saturation), 1.0);
+    const double brightness = look.uniform(ap.min_tint_brightness, ap.max_tint_brightness);
     for (const auto& m : mesh->materials) {
       SceneMaterial sm;
       sm.albedo = m.albedo;
       sm.texture = m.texture;
+      for (int ch = 0; ch < 3; ++ch)
+        sm.albedo[ch] = static_cast<float>(std::min(0.95, sm.albedo[ch] * brightness * (m.texture ? 1.0f : tint[ch])));
       s.add_material(sm);
     }
     const double c = std::cos(o.yaw), sn = std::sin(o.yaw);
@@ -514,6 +596,7 @@ FurnitureRoom generate_room(const FurnitureLibrary& library, const SynthOptions&
                      base + mesh->material[t], o.semantic, o.instance, mesh->uvs[t * 3], mesh->uvs[t * 3 + 1],
                      mesh->uvs[t * 3 + 2]);
   }
+  add_lights(room, options.appearance, look);
   return room;
 }
 
@@ -564,22 +647,32 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
     const std::string folder = room_folder(seed, r);
     const std::string dir = root + "/" + folder + "/";
     make_directories(dir);
-    const ModelSplit split = room_split(seed, r, options);
+    const RoomSplit split = room_split(seed, r, options);
     std::optional<FurnitureRoom> room;
     std::optional<TriangleBvh> bvh;
+    std::unique_ptr<RayCaster> caster;  // the path tracer's
     auto ensure_room = [&] {
       if (room) return;
-      room.emplace(generate_room(library, options, seed, r, split));
+      room.emplace(generate_room(library, options, seed, r, room_models(split)));
       bvh.emplace(room->scene);
+      caster = RayCaster::embree(room->scene);
       nlohmann::json j;
-      j["split"] = static_cast<int>(split);
+      j["split"] = room_split_name(split);
+      j["models"] = room_models(split) == ModelSplit::kShared ? "shared" : "held_out";
       j["height"] = room->height;
       j["polygon"] = room->polygon;
       for (const auto& o : room->objects)
         j["objects"].push_back({{"id", library.entries()[o.entry].id}, {"name", library.entries()[o.entry].name},
+                                {"catalog", std::filesystem::path(library.entries()[o.entry].archive).filename().string()},
+                                {"license", library.entries()[o.entry].license},
                                 {"class", class_name(o.semantic)}, {"instance", o.instance}, {"x", o.x}, {"z", o.z},
                                 {"yaw", o.yaw}, {"elevation", o.elevation}});
       j["triangles"] = room->scene.num_triangles();
+      for (const AreaLight& l : room->lights)
+        j["lights"].push_back({{"shape", l.shape == AreaLight::Shape::kSphere ? "sphere" : "rectangle"},
+                               {"position", l.position}, {"edge_u", l.edge_u}, {"edge_v", l.edge_v},
+                               {"radius", l.radius}, {"radiance", l.radiance}});
+      j["exposure_key"] = room->exposure_key;
       write_file_atomic(dir + "room.json", j.dump(1) + "\n");
     };
     if (!file_exists(dir + "room.json")) ensure_room();
@@ -641,6 +734,12 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
         std::array<int64_t, 13> pixels{}, voxels{};
         if (view) {
           {
+            PathTraceOptions po = options.render;
+            po.threads = options.threads;
+            po.key = room->exposure_key;
+            view->rgb = path_trace_view(room->scene, room->lights, *caster, k, c2w, po,
+                                        (static_cast<uint64_t>(seed) << 40) ^ (static_cast<uint64_t>(r) << 14) ^
+                                            static_cast<uint64_t>(a));
             for (size_t p = 0; p < view->segmap.size(); p += 2)
               if (view->segmap[p] < 13) pixels[view->segmap[p]]++;
             VolumeOptions vo = options.volumes;
@@ -711,7 +810,7 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
 }
 
 int64_t write_file_lists(const std::string& root, const SynthOptions& options, uint32_t seed, int64_t rooms) {
-  std::array<std::string, 3> lists;
+  std::array<std::string, 4> lists;
   int64_t complete = 0;
   for (int64_t r = 0; r < rooms; ++r) {
     const std::string folder = room_folder(seed, r);
@@ -729,8 +828,8 @@ int64_t write_file_lists(const std::string& root, const SynthOptions& options, u
     }
     complete += all;
   }
-  const char* names[] = {"train", "val", "test"};
-  for (int s = 0; s < 3; ++s) write_file_atomic(root + "/" + names[s] + "_list_3d.txt", lists[static_cast<size_t>(s)]);
+  for (int s = 0; s < 4; ++s)
+    write_file_atomic(root + "/" + room_split_name(static_cast<RoomSplit>(s)) + "_list_3d.txt", lists[static_cast<size_t>(s)]);
   return complete;
 }
 

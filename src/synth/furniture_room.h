@@ -11,13 +11,28 @@
 #include "geometry/frustum_grid.h"
 #include "synth/furniture_catalog.h"
 #include "synth/mesh_scene.h"
+#include "synth/path_tracer.h"
 
 namespace p3d::synth {
+
+/// How rooms look: materials of walls and floors, object tints, lights, exposure.
+struct AppearanceOptions {
+  double plain_wall_probability = 0.75;   ///< else coloured plaster
+  double plain_floor_probability = 0.5;   ///< else planks or tiles
+  double max_tint_saturation = 0.25;      ///< object tint: a pale colour...
+  double min_tint_brightness = 0.75, max_tint_brightness = 1.15;  ///< ...times a brightness
+  double lamp_on_probability = 0.7;       ///< a lamp's bulb is on
+  double lamps_only_probability = 0.1;    ///< with a lamp on: no ceiling panel
+  double panel_power = 3.0;               ///< radiance x area of a ceiling panel (x 0.6..1.4)
+  double min_key = 0.34, max_key = 0.5;   ///< exposure: mean luminance before the tone curve
+};
 
 /// Parameters of the furniture-room generator (`panoptic3d synth`). Sizes in metres, angles in
 /// radians.
 struct SynthOptions {
-  std::string furniture_dir = "/usr/share/sweethome3d/furniture";
+  /// Furniture catalogs (see FurnitureLibrary): the sweethome3d-furniture libraries and the
+  /// default catalog inside the sweethome3d package's jar.
+  std::vector<std::string> catalogs = {"/usr/share/sweethome3d/furniture", "/usr/share/sweethome3d/sweethome3d.jar"};
   std::string class_table = std::string(P3D_SOURCE_DIR) + "/configs/furniture_classes.txt";
   int views_per_room = 10;        ///< view slots per room (paper: 10 camera positions)
   /// Camera poses drawn per view slot until one passes the view rules (1 = the paper's rule: a
@@ -33,10 +48,15 @@ struct SynthOptions {
   double min_object_depth = 1.0, max_object_depth = 7.0;
   int min_object_pixels = 200;
   double max_near_fraction = 0.02;
-  double val_fraction = 0.1, test_fraction = 0.1;  ///< rooms per split
+  double val_fraction = 0.1, test_fraction = 0.1;  ///< of the rooms that use the shared models
+  /// Extra rooms furnished only with held-out models (test_unseen_models_list_3d.txt), as a
+  /// fraction of all rooms; the other rooms split train/val/test by the fractions above.
+  double unseen_models_fraction = 0.1;
   geometry::Intrinsics intrinsics = geometry::Intrinsics::front3d();
   geometry::FrustumGridOptions grid;  ///< its intrinsics are set from `intrinsics` at 160x120
   VolumeOptions volumes;
+  AppearanceOptions appearance;
+  PathTraceOptions render;  ///< RGB of kept views (its threads come from `threads`)
   int threads = 1;
   /// zlib level of the three 256^3 volume files (geometry, segmentation, weighting): writing
   /// them at the default level 6 costs ~3 CPU-s per view, at level 1 ~1.3 s (files 4.8 -> 5.9 MB).
@@ -61,14 +81,16 @@ struct FurnitureRoom {
   double height = 2.8;
   std::vector<PlacedObject> objects;
   TriangleScene scene;
+  std::vector<AreaLight> lights;  ///< of the path tracer (not geometry)
+  float exposure_key = 0.34f;     ///< PathTraceOptions::key of this room's views
   bool contains(double x, double z) const;
 };
 
 /// Generates room `room` of the dataset with seed `seed`: all random choices come from
-/// (seed, room), models from `split`'s model sets of `library`. With `with_meshes` false only
+/// (seed, room), models from `models`' set of `library`. With `with_meshes` false only
 /// the layout is made (room.scene then holds walls, floor and ceiling only).
 FurnitureRoom generate_room(const FurnitureLibrary& library, const SynthOptions& options, uint32_t seed,
-                            int64_t room, ModelSplit split, bool with_meshes = true);
+                            int64_t room, ModelSplit models, bool with_meshes = true);
 
 /// Why a view was dropped (or kept).
 enum class ViewVerdict { kKept, kCameraInObject, kNoCentralObject, kNoObjectInRange, kSmallObject, kTooClose };
@@ -81,8 +103,16 @@ const char* view_verdict_name(ViewVerdict v);
 /// (a camera facing a cabinet from 15 cm; their depth cannot be lifted into the grid).
 ViewVerdict judge_view(const BoxView& view, const SynthOptions& options);
 
-/// Room split of room `room`: 0 train, 1 val, 2 test (a function of seed and room only).
-ModelSplit room_split(uint32_t seed, int64_t room, const SynthOptions& options);
+/// Split of a room. Train, val and test rooms are furnished from the shared models (the paper's
+/// split: unseen rooms, seen furniture); unseen-model rooms only from the held-out ones.
+enum class RoomSplit : int { kTrain = 0, kVal = 1, kTest = 2, kUnseenModels = 3 };
+/// "train", "val", "test", "test_unseen_models": the file list `<name>_list_3d.txt`.
+const char* room_split_name(RoomSplit split);
+/// The models a room of `split` is furnished from.
+ModelSplit room_models(RoomSplit split);
+/// Split of room `room` (a function of seed and room only): unseen-model room with probability
+/// unseen_models_fraction, else test / val / train by test_fraction / val_fraction.
+RoomSplit room_split(uint32_t seed, int64_t room, const SynthOptions& options);
 
 /// Per-run statistics.
 struct SynthStats {
@@ -104,7 +134,8 @@ std::string room_folder(uint32_t seed, int64_t room);
 SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& library, const SynthOptions& options,
                           uint32_t seed, int64_t room_begin, int64_t room_end);
 
-/// Writes train/val/test_list_3d.txt from the view_XXXX.json files of rooms [0, rooms); returns
+/// Writes train/val/test/test_unseen_models_list_3d.txt from the view_XXXX.json files of rooms
+/// [0, rooms); returns
 /// the number of rooms that are complete (all views judged).
 int64_t write_file_lists(const std::string& root, const SynthOptions& options, uint32_t seed, int64_t rooms);
 

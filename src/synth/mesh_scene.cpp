@@ -236,6 +236,27 @@ bool TriangleBvh::occluded(const F3& origin, const F3& dir, float t_min, float t
   return traverse<true>(origin, dir, t_min, t_max).triangle >= 0;
 }
 
+std::array<float, 3> surface_albedo(const TriangleScene& scene, const TriangleHit& h, const std::array<float, 3>& x,
+                                    const std::array<float, 3>& n) {
+  const size_t tri = static_cast<size_t>(h.triangle);
+  const SceneMaterial& mat = scene.materials[static_cast<size_t>(scene.material[tri])];
+  std::array<float, 3> albedo = mat.albedo;
+  if (mat.texture && !mat.texture->empty()) {
+    const auto* uv = &scene.uvs[tri * 3];
+    const float b0 = 1.0f - h.b1 - h.b2;
+    const float tu = b0 * uv[0][0] + h.b1 * uv[1][0] + h.b2 * uv[2][0];
+    const float tvv = b0 * uv[0][1] + h.b1 * uv[1][1] + h.b2 * uv[2][1];
+    const io::Image8& img = *mat.texture;
+    const float fu = tu - std::floor(tu), fv = 1.0f - (tvv - std::floor(tvv));
+    const int px = std::min(img.width - 1, static_cast<int>(fu * img.width));
+    const int py = std::min(img.height - 1, std::max(0, static_cast<int>(fv * img.height)));
+    for (int c = 0; c < 3; ++c) albedo[c] *= srgb_to_linear(img.at(py, px, c));
+  }
+  const float pat = pattern(mat.procedural, mat.pattern_scale, x, n);
+  for (int c = 0; c < 3; ++c) albedo[c] *= pat;
+  return albedo;
+}
+
 BoxView render_triangle_view(const TriangleScene& scene, const TriangleBvh& bvh, const geometry::Intrinsics& k,
                              const geometry::Mat4& m, int threads) {
   BoxView view;
@@ -263,20 +284,7 @@ BoxView render_triangle_view(const TriangleScene& scene, const TriangleBvh& bvh,
         n = nl > 0 ? F3{n[0] / nl, n[1] / nl, n[2] / nl} : F3{0, 1, 0};
         if (dot(n, dir) > 0) n = {-n[0], -n[1], -n[2]};
         const F3 x{origin[0] + h.t * dir[0], origin[1] + h.t * dir[1], origin[2] + h.t * dir[2]};
-        const SceneMaterial& mat = scene.materials[static_cast<size_t>(scene.material[tri])];
-        std::array<float, 3> albedo = mat.albedo;
-        if (mat.texture && !mat.texture->empty()) {
-          const auto* uv = &scene.uvs[tri * 3];
-          const float b0 = 1.0f - h.b1 - h.b2;
-          const float tu = b0 * uv[0][0] + h.b1 * uv[1][0] + h.b2 * uv[2][0];
-          const float tvv = b0 * uv[0][1] + h.b1 * uv[1][1] + h.b2 * uv[2][1];
-          const io::Image8& img = *mat.texture;
-          const float fu = tu - std::floor(tu), fv = 1.0f - (tvv - std::floor(tvv));
-          const int px = std::min(img.width - 1, static_cast<int>(fu * img.width));
-          const int py = std::min(img.height - 1, std::max(0, static_cast<int>(fv * img.height)));
-          for (int c = 0; c < 3; ++c) albedo[c] *= srgb_to_linear(img.at(py, px, c));
-        }
-        const float pat = pattern(mat.procedural, mat.pattern_scale, x, n);
+        const std::array<float, 3> albedo = surface_albedo(scene, h, x, n);
         const F3 to_light = sub(scene.light_position, x);
         const float dist = std::sqrt(dot(to_light, to_light));
         const float ndotl = std::max(0.0f, dot(n, to_light) / dist);
@@ -289,7 +297,7 @@ BoxView render_triangle_view(const TriangleScene& scene, const TriangleBvh& bvh,
         // Hemisphere ambient: surfaces facing up get more bounce light from the ceiling/walls.
         const float ambient = scene.ambient * (0.75f + 0.25f * n[1]);
         for (int c = 0; c < 3; ++c) {
-          const float lin = std::clamp(albedo[c] * pat * (ambient + direct * scene.light_tint[c]), 0.0f, 1.0f);
+          const float lin = std::clamp(albedo[c] * (ambient + direct * scene.light_tint[c]), 0.0f, 1.0f);
           view.rgb.at(static_cast<int>(v), u, c) = static_cast<uint8_t>(std::lround(255.0 * std::pow(lin, 1.0 / 2.2)));
         }
       }

@@ -79,6 +79,12 @@ class TriangleBvh {
   std::vector<int32_t> order_;
 };
 
+/// Albedo (linear RGB) of the hit triangle at the hit: the material's albedo x its texture at the
+/// interpolated UVs (wrapping, nearest texel) x its procedural pattern at world point x with
+/// normal n.
+std::array<float, 3> surface_albedo(const TriangleScene& scene, const TriangleHit& hit, const std::array<float, 3>& x,
+                                    const std::array<float, 3>& n);
+
 /// Runs fn(begin, end) on `threads` contiguous chunks of [0, n) (inline when threads <= 1).
 void parallel_for(int64_t n, int threads, const std::function<void(int64_t, int64_t)>& fn);
 
