@@ -772,6 +772,61 @@ TEST_F(Model2dTest, FlipKeepsImageDepthAndInstancesConsistent) {
   EXPECT_TRUE(torch::allclose(train::color_jitter(s.color, 0, 0, 0, rng), s.color, 1e-5, 1e-5));
 }
 
+TEST_F(Model2dTest, BlurAndNoiseChangeOnlyTheColoursAsSpecified) {
+  const torch::Tensor mean = torch::tensor({0.485f, 0.456f, 0.406f}).view({3, 1, 1});
+  const torch::Tensor stdv = torch::tensor({0.229f, 0.224f, 0.225f}).view({3, 1, 1});
+  // A grey image with one bright pixel: blurred, it becomes the sampled Gaussian (sum kept,
+  // the profile exp(-d^2 / 2 s^2) normalised), computed here by hand.
+  torch::Tensor x = torch::full({3, 21, 21}, 0.2f);
+  x.index_put_({torch::indexing::Slice(), 10, 10}, 0.9f);
+  const torch::Tensor normalised = (x - mean) / stdv;
+  std::mt19937 rng(3);
+  // Probability 1, max sigma 2: the drawn sigma is 2 U(0, 1) for this rng's second draw.
+  std::mt19937 probe(3);
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  unit(probe);
+  const double sigma = 2.0 * unit(probe);
+  ASSERT_GT(sigma, 0.3);
+  const torch::Tensor out = train::blur_and_noise(normalised, 1.0, 2.0, 0.0, rng) * stdv + mean;
+  double total = 0;
+  for (int i = -10; i <= 10; ++i) total += std::exp(-0.5 * i * i / (sigma * sigma));
+  for (int dy : {0, 1, 3})
+    for (int dx : {0, 2}) {
+      const double g = std::exp(-0.5 * (dx * dx + dy * dy) / (sigma * sigma)) / (total * total);
+      EXPECT_NEAR(out[0][10 + dy][10 + dx].item<float>(), 0.2 + 0.7 * g, 2e-5) << dx << "," << dy;
+    }
+  EXPECT_NEAR(out.sum().item<double>(), x.sum().item<double>(), 1e-3);
+  // Noise: zero mean, the drawn standard deviation, clamped to [0, 1]; same rng, same image.
+  torch::Tensor flat = (torch::full({3, 120, 160}, 0.5f) - mean) / stdv;
+  std::mt19937 r1(5), r2(5), p2(5);
+  unit(p2);
+  unit(p2);
+  const double s = 0.1 * unit(p2);
+  const torch::Tensor n1 = train::blur_and_noise(flat, 0.0, 2.0, 0.1, r1) * stdv + mean;
+  const torch::Tensor n2 = train::blur_and_noise(flat, 0.0, 2.0, 0.1, r2) * stdv + mean;
+  EXPECT_TRUE(torch::equal(n1, n2));
+  EXPECT_NEAR((n1 - 0.5).mean().item<double>(), 0.0, 0.003);
+  EXPECT_NEAR((n1 - 0.5).std().item<double>(), s, 0.05 * s);
+  // Nothing to do: the image comes back unchanged.
+  std::mt19937 r3(1);
+  EXPECT_TRUE(torch::equal(train::blur_and_noise(flat, 0.0, 2.0, 0.0, r3), flat));
+  // The config's optional keys: absent = off; out of range refused with the key named.
+  auto c = tiny_config();
+  EXPECT_EQ(train::Train2dOptions::from_config(Config::from_json(c, "tiny")).max_noise_sigma, 0.0);
+  EXPECT_EQ(train::Train2dOptions::from_config(Config::from_json(c, "tiny")).weight_decay, 0.0);
+  c["train2d"]["augment"]["blur_probability"] = 1.5;
+  EXPECT_NE(test::input_error_of([&] { train::Train2dOptions::from_config(Config::from_json(c, "tiny")); })
+                .find("blur_probability must be in [0, 1]"),
+            std::string::npos);
+  c["train2d"]["augment"]["blur_probability"] = 0.5;
+  c["train2d"]["weight_decay"] = -1e-4;
+  EXPECT_NE(test::input_error_of([&] { train::Train2dOptions::from_config(Config::from_json(c, "tiny")); })
+                .find("train2d.weight_decay must be >= 0"),
+            std::string::npos);
+  c["train2d"]["weight_decay"] = 1e-4;
+  EXPECT_EQ(train::Train2dOptions::from_config(Config::from_json(c, "tiny")).weight_decay, 1e-4);
+}
+
 TEST_F(Model2dTest, TrainerWritesCheckpointsAndResumes) {
   const std::string dir = temp_dir("train");
   const Config config = Config::from_json(tiny_config(), "tiny");

@@ -2,6 +2,7 @@
 #include "train/loop.h"
 
 #include <atomic>
+#include <cmath>
 #include <csignal>
 #include <fstream>
 #include <sstream>
@@ -33,6 +34,9 @@ void TrainSchedule::read(const Config& c, const std::string& section) {
   val_list = c.get_string(p + "val_list");
   seed = static_cast<uint64_t>(c.get_int(p + "seed"));
   float64 = c.has(p + "float64") && c.get_bool(p + "float64");
+  weight_decay = c.has(p + "weight_decay") ? c.get_double(p + "weight_decay") : 0.0;
+  P3D_CHECK_INPUT(weight_decay >= 0 && std::isfinite(weight_decay), c.source(), ": ", section,
+                  ".weight_decay must be >= 0, got ", weight_decay);
   P3D_CHECK_INPUT(batch_size > 0 && iterations > 0 && checkpoint_every > 0 && log_every > 0 && validate_every > 0 &&
                       learning_rate > 0,
                   c.source(), ": ", section,

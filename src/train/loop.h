@@ -36,6 +36,8 @@ struct TrainSchedule {
   /// (data-parallel equality) where float32 rounding would be amplified by Adam in parameters
   /// whose true gradient is zero.
   bool float64 = false;
+  /// L2 weight decay of Adam (optional key, default 0): weight_decay x w added to each gradient.
+  double weight_decay = 0;
 
   /// Reads `<section>.*` and checks that the counts are positive.
   void read(const Config& config, const std::string& section);

@@ -4,6 +4,7 @@
 #include <torch/optim/adam.h>
 #include <torch/serialize/archive.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <optional>
@@ -29,6 +30,17 @@ Train2dOptions Train2dOptions::from_config(const Config& c) {
   o.contrast = c.get_double("train2d.augment.contrast");
   o.saturation = c.get_double("train2d.augment.saturation");
   o.flip_probability = c.get_double("train2d.augment.flip_probability");
+  // Optional (older run folders lack them): blur and sensor noise.
+  auto optional = [&](const std::string& key, double fallback) {
+    return c.has("train2d.augment." + key) ? c.get_double("train2d.augment." + key) : fallback;
+  };
+  o.blur_probability = optional("blur_probability", 0.0);
+  o.max_blur_sigma = optional("max_blur_sigma", 0.0);
+  o.max_noise_sigma = optional("max_noise_sigma", 0.0);
+  P3D_CHECK_INPUT(o.blur_probability >= 0 && o.blur_probability <= 1 && o.max_blur_sigma >= 0 && o.max_blur_sigma <= 10 &&
+                      o.max_noise_sigma >= 0 && o.max_noise_sigma <= 1,
+                  c.source(), ": train2d.augment: blur_probability must be in [0, 1], max_blur_sigma in [0, 10], "
+                  "max_noise_sigma in [0, 1]");
   return o;
 }
 
@@ -55,6 +67,41 @@ torch::Tensor color_jitter(const torch::Tensor& color, double brightness, double
   const torch::Tensor grey = (x * w).sum(0, /*keepdim=*/true);
   x = ((x - grey) * fs + grey).clamp(0, 1);
   return (x - imagenet_mean()) / imagenet_std();
+}
+
+torch::Tensor blur_and_noise(const torch::Tensor& color, double blur_probability, double max_blur_sigma,
+                             double max_noise_sigma, std::mt19937& rng) {
+  std::uniform_real_distribution<double> unit(0.0, 1.0);
+  // Draw every number whether or not it is used, so the stream does not depend on the outcome.
+  const bool blur = unit(rng) < blur_probability;
+  const double sigma = max_blur_sigma * unit(rng);
+  const double noise = max_noise_sigma * unit(rng);
+  const uint64_t noise_seed = (static_cast<uint64_t>(rng()) << 32) | rng();
+  if ((!blur || sigma < 0.05) && noise <= 0) return color;
+  torch::Tensor x = color * imagenet_std() + imagenet_mean();
+  if (blur && sigma >= 0.05) {
+    // Separable Gaussian, radius ceil(3 sigma), borders replicated (no darkening at the edges).
+    const int64_t r = static_cast<int64_t>(std::ceil(3.0 * sigma));
+    std::vector<float> taps;
+    double sum = 0;
+    for (int64_t i = -r; i <= r; ++i) sum += std::exp(-0.5 * i * i / (sigma * sigma));
+    for (int64_t i = -r; i <= r; ++i) taps.push_back(static_cast<float>(std::exp(-0.5 * i * i / (sigma * sigma)) / sum));
+    const torch::Tensor k = torch::tensor(taps).to(x.dtype());
+    torch::Tensor y = torch::replication_pad2d(x.unsqueeze(1), {r, r, r, r});  // [3, 1, H+2r, W+2r]
+    y = torch::conv2d(y, k.view({1, 1, 1, -1}));
+    y = torch::conv2d(y, k.view({1, 1, -1, 1}));
+    x = y.squeeze(1);
+  }
+  if (noise > 0) {
+    // Gaussian sensor noise per pixel and channel, from its own stream.
+    std::mt19937 noise_rng(static_cast<uint32_t>(noise_seed ^ (noise_seed >> 32)));
+    std::normal_distribution<float> n(0.0f, static_cast<float>(noise));
+    torch::Tensor eps = torch::empty(x.sizes(), torch::kFloat);
+    float* e = eps.data_ptr<float>();
+    for (int64_t i = 0; i < eps.numel(); ++i) e[i] = n(noise_rng);
+    x = x + eps.to(x.dtype());
+  }
+  return (x.clamp(0, 1) - imagenet_mean()) / imagenet_std();
 }
 
 model2d::Batch2d make_batch(const std::vector<const data::Sample*>& samples, const std::vector<bool>& flip) {
@@ -129,7 +176,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   model2d::Model2d model(model2d::Model2dOptions::from_config(config));
   const torch::Dtype dtype = to.float64 ? torch::kDouble : torch::kFloat;
   model->to(dtype);
-  torch::optim::Adam optimizer(model->parameters(), torch::optim::AdamOptions(to.learning_rate));
+  torch::optim::Adam optimizer(model->parameters(), torch::optim::AdamOptions(to.learning_rate).weight_decay(to.weight_decay));
   int64_t start = 0;
   if (resume) {
     P3D_CHECK_INPUT(!dp.is_root() || fs::exists(ckpt), ckpt, ": --resume given but there is no checkpoint");
@@ -169,6 +216,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
         std::optional<data::Sample> s = train_set.try_load(pick(rng), &rng);
         if (!s) continue;
         s->color = color_jitter(s->color, to.brightness, to.contrast, to.saturation, rng);
+        s->color = blur_and_noise(s->color, to.blur_probability, to.max_blur_sigma, to.max_noise_sigma, rng);
         flip.push_back(coin(rng));
         sampling_seeds.push_back((static_cast<uint64_t>(rng()) << 32) | rng());
         samples.push_back(std::move(*s));

@@ -18,6 +18,9 @@ namespace p3d::train {
 
 struct Train2dOptions : TrainSchedule {
   double brightness = 0.2, contrast = 0.2, saturation = 0.2, flip_probability = 0.5;
+  /// Optional keys: a Gaussian blur with sigma ~ U(0, max_blur_sigma) pixels in a share
+  /// blur_probability of the images, Gaussian noise of std ~ U(0, max_noise_sigma) (intensity 0..1).
+  double blur_probability = 0, max_blur_sigma = 0, max_noise_sigma = 0;
 
   /// Reads the `train2d` section of a config (every key required).
   static Train2dOptions from_config(const Config& config);
@@ -29,6 +32,13 @@ struct Train2dOptions : TrainSchedule {
 torch::Tensor color_jitter(const torch::Tensor& color, double brightness, double contrast, double saturation,
                            std::mt19937& rng);
 
+/// Blur and sensor noise on a [3, H, W] ImageNet-normalised image (a copy): with probability
+/// blur_probability a separable Gaussian of sigma ~ U(0, max_blur_sigma) pixels (borders
+/// replicated; none below 0.05), then noise N(0, s^2), s ~ U(0, max_noise_sigma), on the 0..1
+/// intensities, clamped to [0, 1]. Only colours change: depth stays metric and masks aligned.
+/// Draws the same count of numbers from `rng` whatever the outcome.
+torch::Tensor blur_and_noise(const torch::Tensor& color, double blur_probability, double max_blur_sigma,
+                             double max_noise_sigma, std::mt19937& rng);
 /// A training batch from samples (fields kAll2d): boxes become continuous pixel boxes
 /// (x_min, y_min, x_max + 1, y_max + 1), labels the instances' semantic classes. With `flip`
 /// [B] (may be empty: no flip) image b is mirrored horizontally together with its depth,

@@ -215,7 +215,8 @@ Train3dResult train_3d(const Config& run_config, const std::string& model2d_path
     read_module_state(*model.model3d, stored3d, ckpt);
   }
   const model3d::Model3dOptions& o = model.model3d->options;
-  torch::optim::Adam optimizer(model.model3d->parameters(), torch::optim::AdamOptions(to.learning_rate));
+  torch::optim::Adam optimizer(model.model3d->parameters(),
+                               torch::optim::AdamOptions(to.learning_rate).weight_decay(to.weight_decay));
   const std::vector<std::string> keys = loss_keys_3d(o, config);
   if (resumed) {
     start = read_training_state(*resumed, optimizer, ckpt);
