@@ -183,6 +183,12 @@ float hit_light(const AreaLight& l, const F3& o, const F3& d) {
   return t > 0 ? t : kInf;
 }
 
+float light_power(const AreaLight& l) {
+  const F3 cr = cross(l.edge_u, l.edge_v);
+  const float area = l.shape == AreaLight::Shape::kRectangle ? std::sqrt(dot(cr, cr)) : 4.0f * kPi * l.radius * l.radius;
+  return luminance(l.radiance) * area;
+}
+
 // Light arriving at x (normal n) from light l along one sampled direction, divided by the
 // sampling density, times cos at x: the estimator of the light's irradiance at x.
 F3 sample_light_irradiance(const AreaLight& l, const RayCaster& caster, const F3& x, const F3& n, Pcg32& rng) {
@@ -245,6 +251,10 @@ RadianceImage path_trace_radiance(const TriangleScene& scene, const std::vector<
   const int W = k.width, H = k.height;
   const size_t np = static_cast<size_t>(W) * H;
   const F3 origin{static_cast<float>(m[3]), static_cast<float>(m[7]), static_cast<float>(m[11])};
+  // Light choice at bounce vertices: by power (a CDF over the lights).
+  std::vector<float> cdf;
+  float total_power = 0;
+  for (const AreaLight& l : lights) cdf.push_back(total_power += light_power(l));
 
   std::vector<F3> irradiance(np, F3{0, 0, 0}), albedo(np, F3{0, 0, 0}), emitted(np, F3{0, 0, 0});
   std::vector<float> variance(np, 0.0f);
@@ -296,13 +306,19 @@ RadianceImage path_trace_radiance(const TriangleScene& scene, const std::vector<
           F3 e{0, 0, 0}, throughput{1, 1, 1};
           F3 xn = n;
           for (int bounce = 0; bounce < opt.max_bounces; ++bounce) {
-            // Every light once per vertex (rooms have a handful): far less noise than picking one.
-            for (const AreaLight& l : lights) {
-              F3 d = sample_light_irradiance(l, caster, x, xn, rng);
-              for (int c = 0; c < 3; ++c) d[c] *= throughput[c];
-              // Fireflies: contributions of bounce vertices clamped.
-              const float lum = luminance(d);
-              if (bounce > 0 && lum > opt.max_sample_radiance) d = mul(d, opt.max_sample_radiance / lum);
+            // Direct light at the camera hit from every light (rooms have a handful: far less
+            // visible noise than picking one); at bounce vertices from one light drawn by power
+            // (their noise is filtered away), which halves the shadow rays of a path.
+            if (bounce == 0) {
+              for (const AreaLight& l : lights) e = add(e, sample_light_irradiance(l, caster, x, xn, rng));
+            } else if (total_power > 0) {
+              const float pick = rng.uniform() * total_power;
+              const size_t li = std::min(lights.size() - 1, static_cast<size_t>(std::upper_bound(cdf.begin(), cdf.end(), pick) - cdf.begin()));
+              const float prob = (cdf[li] - (li ? cdf[li - 1] : 0.0f)) / total_power;
+              F3 d = sample_light_irradiance(lights[li], caster, x, xn, rng);
+              for (int c = 0; c < 3; ++c) d[c] *= throughput[c] / prob;
+              const float lum = luminance(d);  // fireflies: bounce contributions clamped
+              if (lum > opt.max_sample_radiance) d = mul(d, opt.max_sample_radiance / lum);
               e = add(e, d);
             }
             if (bounce + 1 == opt.max_bounces) break;

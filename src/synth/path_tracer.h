@@ -71,7 +71,8 @@ RadianceImage path_trace_radiance(const TriangleScene& scene, const std::vector<
                                   const geometry::Mat4& camera_to_world, const PathTraceOptions& options, uint64_t seed);
 
 /// Renders RGB (sRGB-encoded) of the view of `render_triangle_view` with diffuse global
-/// illumination: next-event estimation to every light at every path vertex, cosine-weighted
+/// illumination: next-event estimation to every light at the camera hit and to one light drawn by
+/// power at each bounce vertex, cosine-weighted
 /// bounces, Russian roulette after the second. Each pixel draws from its own random stream of
 /// (seed, pixel), so the image is the same for every thread count. Exposure scales the surfaces'
 /// mean luminance to `key`; tone curve x (1 + x / 16) / (1 + x), gamma 2.2.
