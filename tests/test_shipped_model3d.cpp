@@ -7,11 +7,14 @@
 #include <gtest/gtest.h>
 #include <torch/types.h>
 
+#include <iostream>
 #include <string>
 
 #include "core/config.h"
+#include "core/error.h"
 #include "data/dataset.h"
 #include "eval/panoptic_quality.h"
+#include "eval/resolution.h"
 #include "reconstruct/evaluate_dataset.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
@@ -51,4 +54,48 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   EXPECT_TRUE(torch::equal(a.panoptic.volume.distance, b.panoptic.volume.distance));
   EXPECT_TRUE(torch::equal(a.panoptic.volume.instance, b.panoptic.volume.instance));
   EXPECT_EQ(a.panoptic.instance_classes, b.panoptic.instance_classes);
+}
+
+// The oracle inputs of `paper-tables --oracle-instances`: ground-truth depth and 2D instance
+// masks lifted in place of the 2D stage's. Back-projected without the 3D stage, every ground-truth
+// object comes out as the instance of its channel (given order), with its class, on voxels of
+// that object (at least half of them; objects touch at 6 cm): thing PRQ far above the detections' 0 on this view.
+TEST(ShippedModel3d, GroundTruthInstancesTakeTheirChannelsAndLandOnTheirObjects) {
+  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
+  const Config config = Config::from_json(m.config, kModel);
+  reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+  const data::Dataset ds(kSample, "train_list_3d.txt",
+                         reconstruct::evaluation_dataset_options(
+                             data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+  const data::Sample s = ds.load(0);
+  const auto K = static_cast<int64_t>(s.instances2d.size());
+  ASSERT_GE(K, 3);
+  reconstruct::GivenInstances given;
+  given.boxes = torch::zeros({K, 4});
+  given.labels = torch::zeros({K}, torch::kLong);
+  for (int64_t k = 0; k < K; ++k) given.labels[k] = s.instances2d[static_cast<size_t>(k)].semantic;
+  given.masks = s.instance_masks2d;
+  const auto r = rec.run(s.color, s.intrinsics, false, 0, s.depth, reconstruct::Method::kBackprojection, given);
+  ASSERT_EQ(static_cast<int64_t>(r.channels.size()), K);
+  for (int64_t k = 0; k < K; ++k) EXPECT_EQ(r.channels[static_cast<size_t>(k)], k + 1);
+  // Each channel's voxels: the object's class, mostly on its ground-truth voxels (model grid).
+  const int factor = static_cast<int>(config.get_int("model3d.grid_factor"));
+  const eval::PanopticVolume gt = eval::downsample_volume({s.distance, s.semantic3d, s.instance3d}, factor);
+  for (int64_t k = 0; k < K; ++k) {
+    const torch::Tensor mine = r.panoptic.volume.instance == k + 1;
+    const int64_t n = mine.sum().item<int64_t>();
+    ASSERT_GT(n, 10) << "instance " << k + 1;
+    EXPECT_EQ(r.panoptic.instance_classes.at(static_cast<int32_t>(k + 1)), s.instances2d[static_cast<size_t>(k)].semantic);
+    // (Evaluation keeps every instance of the room: the volume holds the stored ids.)
+    const int32_t stored = s.instances2d[static_cast<size_t>(k)].stored_id;
+    const int64_t on_object = (mine & (gt.instance == stored)).sum().item<int64_t>();
+    EXPECT_GE(static_cast<double>(on_object) / static_cast<double>(n), 0.5) << "instance " << k + 1 << ", stored id " << stored;
+  }
+  reconstruct::EvaluationMethod oracle{reconstruct::Method::kBackprojection, true, true};
+  const nlohmann::json q = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0}, oracle));
+  EXPECT_GT(q["prq_things"].get<double>(), 20.0) << q.dump();
+  std::cout << "oracle back-projection: " << q.dump() << "\n";
+  // Shapes that do not fit the image are refused with one line.
+  given.masks = torch::zeros({K, 10, 10}, torch::kBool);
+  EXPECT_THROW(rec.run(s.color, s.intrinsics, false, 0, s.depth, reconstruct::Method::kBackprojection, given), InputError);
 }

@@ -45,6 +45,7 @@ Command add_paper_tables(CLI::App& app) {
     std::string model_ic, out;
     int64_t max_images = 0;
     int threads = 0;
+    bool oracle_instances = false;
   };
   auto args = std::make_shared<Args>();
   cmd->add_option("--data-root", args->data_root, "Dataset root")->required();
@@ -55,6 +56,8 @@ Command add_paper_tables(CLI::App& app) {
   cmd->add_option("--out", args->out, "Folder for paper_tables.md and paper_tables.json")->required();
   cmd->add_option("--max-images", args->max_images, "Evaluate this many views spread evenly over the list (0: all)");
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
+  cmd->add_flag("--oracle-instances", args->oracle_instances,
+                "Add a row that lifts ground-truth depth and the ground-truth 2D instance masks (an upper bound)");
   return {cmd, [args]() {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
@@ -64,6 +67,9 @@ Command add_paper_tables(CLI::App& app) {
         {"full", "full", args->model, {}, false},
         {"full_gt_depth", "full, ground-truth depth", args->model, {reconstruct::Method::kModel3d, true}, false},
     };
+    if (args->oracle_instances)
+      rows.push_back({"full_gt_depth_instances", "full, ground-truth depth and 2D instances", args->model,
+                      {reconstruct::Method::kModel3d, true, true}, false});
     nlohmann::json all;
     all["data_root"] = args->data_root;
     all["list"] = args->list;

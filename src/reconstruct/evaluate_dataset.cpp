@@ -28,7 +28,20 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Da
     const std::optional<data::Sample> s = dataset.try_load(i);
     if (!s) continue;
     const torch::Tensor depth = method.ground_truth_depth ? s->depth : torch::Tensor();
-    const Reconstruction r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i, depth, method.method);
+    GivenInstances given;
+    if (method.ground_truth_instances) {
+      const auto K = static_cast<int64_t>(s->instances2d.size());
+      given.boxes = torch::zeros({K, 4});
+      given.labels = torch::zeros({K}, torch::kLong);
+      for (int64_t k = 0; k < K; ++k) {
+        const auto& b = s->instances2d[static_cast<size_t>(k)].box;
+        given.boxes[k] = torch::tensor({static_cast<float>(b[0]), static_cast<float>(b[1]), b[2] + 1.0f, b[3] + 1.0f});
+        given.labels[k] = s->instances2d[static_cast<size_t>(k)].semantic;
+      }
+      given.masks = K > 0 ? s->instance_masks2d : torch::zeros({0, s->color.size(1), s->color.size(2)}, torch::kBool);
+    }
+    const Reconstruction r =
+        rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i, depth, method.method, given);
     const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);
     acc.add(eval::evaluate_image(gt, &r.panoptic.volume, eval::downsample_mask(s->frustum_mask, factor), acc.options(),
                                  s->name));

@@ -18,6 +18,7 @@ namespace p3d::reconstruct {
 struct EvaluationMethod {
   Method method = Method::kModel3d;
   bool ground_truth_depth = false;  ///< lift the sample's depth instead of the predicted one
+  bool ground_truth_instances = false;  ///< lift the sample's 2D instance masks instead of the detections
 };
 
 /// The dataset options evaluation needs (image, depth, intrinsics, 3D ground truth, every object

@@ -140,7 +140,8 @@ PanopticPrediction backprojection_prediction(const model2d::Prediction2d& p, con
 }
 
 Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::Intrinsics& intrinsics, bool with_mesh,
-                                  uint64_t seed, const torch::Tensor& depth, Method method) {
+                                  uint64_t seed, const torch::Tensor& depth, Method method,
+                                  const GivenInstances& instances) {
   torch::NoGradGuard no_grad;
   using clock = std::chrono::steady_clock;
   auto t0 = clock::now();
@@ -157,6 +158,20 @@ Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::In
     P3D_CHECK_INPUT(depth.sizes() == r.prediction2d.depth.sizes(), "reconstruct: the given depth is ", depth.sizes(),
                     ", the 2D stage's depth ", r.prediction2d.depth.sizes());
     r.prediction2d.depth = depth.to(torch::kFloat).contiguous();
+  }
+  if (instances.defined()) {
+    const int64_t K = instances.masks.size(0);
+    P3D_CHECK_INPUT(instances.masks.dim() == 3 && instances.masks.size(1) == image.size(1) &&
+                        instances.masks.size(2) == image.size(2) && instances.labels.numel() == K &&
+                        instances.boxes.sizes() == torch::IntArrayRef({K, 4}),
+                    "reconstruct: given instances need boxes [K, 4], labels [K] and masks [K, H, W] at the image's ",
+                    image.size(1), "x", image.size(2), ", got masks ", instances.masks.sizes());
+    model2d::Detections d;
+    d.boxes = instances.boxes.to(torch::kFloat);
+    d.labels = instances.labels.to(torch::kLong);
+    d.scores = torch::ones({K});
+    r.prediction2d.detections = d;
+    r.prediction2d.masks = instances.masks.to(torch::kFloat).contiguous();
   }
   r.seconds.insert(lap("2d"));
 

@@ -63,6 +63,15 @@ PanopticPrediction backprojection_prediction(const model2d::Prediction2d& predic
                                              const model3d::Model3dOptions& options, const geometry::FrustumGrid& grid,
                                              const torch::Tensor& frustum);
 
+/// 2D instances given in place of the 2D stage's detections (the oracle experiment: ground-truth
+/// masks lifted, an upper bound of what better detections can give): classes [K] int64 and masks
+/// [K, H, W] (bool or probability) at the image's resolution, boxes [K, 4] in image pixels;
+/// scores are 1, so the first max_instances get channels 1..K in order.
+struct GivenInstances {
+  torch::Tensor boxes, labels, masks;
+  bool defined() const { return masks.defined(); }
+};
+
 /// One image's reconstruction.
 struct Reconstruction {
   model2d::Prediction2d prediction2d;
@@ -81,9 +90,11 @@ class Reconstructor {
   /// `with_mesh` = false skips marching cubes (evaluation needs only the volume). `depth`, when
   /// defined ([h, w] metres at the 2D stage's depth size, 0 = none), replaces the predicted depth
   /// for the lifting (the paper's ground-truth-depth experiment); `method` kBackprojection
-  /// replaces the 3D stage by backprojection_prediction (the paper's "w/o 3D").
+  /// replaces the 3D stage by backprojection_prediction (the paper's "w/o 3D"); `instances`,
+  /// when defined, replace the detections and their masks.
   Reconstruction run(const torch::Tensor& image, const geometry::Intrinsics& intrinsics, bool with_mesh = true,
-                     uint64_t seed = 0, const torch::Tensor& depth = {}, Method method = Method::kModel3d);
+                     uint64_t seed = 0, const torch::Tensor& depth = {}, Method method = Method::kModel3d,
+                     const GivenInstances& instances = {});
   /// The model grid and its frustum mask ([X, Y, Z] bool, any voxel of each block of the data
   /// grid's mask) for a camera given at the lifting resolution.
   const torch::Tensor& frustum_mask(const geometry::Intrinsics& depth_intrinsics);
