@@ -118,3 +118,36 @@ TEST_F(PanopticFusion, ClusteringSplitsBySeparationAndLabel) {
   EXPECT_EQ(big.clusters[0].confidence, 1.0);
   EXPECT_EQ(big.instance.gt(0).sum().item<int64_t>(), 27);
 }
+
+// Given classes (the lifted detections' classes): they replace the majority vote, keep an
+// instance that has no thing label at all, and leave stuff precedence and other instances alone.
+TEST_F(PanopticFusion, GivenClassesReplaceTheMajority) {
+  torch::Tensor dist = torch::full({D, D, D}, 3.0f);
+  torch::Tensor sem = torch::zeros({D, D, D}, torch::kInt32);
+  torch::Tensor ins = torch::zeros({D, D, D}, torch::kInt32);
+  // Instance 1: voted "cabinet" by the semantic head, detected as a sofa; one wall voxel.
+  dist.index_put_({Slice(2, 5), Slice(2, 5), Slice(2, 5)}, 0.5f);
+  sem.index_put_({Slice(2, 5), Slice(2, 5), Slice(2, 5)}, kCabinet);
+  ins.index_put_({Slice(2, 5), Slice(2, 5), Slice(2, 5)}, 1);
+  sem[4][4][4] = kWall;
+  // Instance 2: free-space labels only (no thing vote), detected as a lamp.
+  dist.index_put_({Slice(8, 10), Slice(8, 10), Slice(8, 10)}, 0.5f);
+  ins.index_put_({Slice(8, 10), Slice(8, 10), Slice(8, 10)}, 2);
+  // Instance 3: voted "chair", no class given: the majority as before.
+  dist.index_put_({Slice(12, 14), Slice(2, 4), Slice(2, 4)}, 0.5f);
+  sem.index_put_({Slice(12, 14), Slice(2, 4), Slice(2, 4)}, kChair);
+  ins.index_put_({Slice(12, 14), Slice(2, 4), Slice(2, 4)}, 3);
+  const FusionResult without = panoptic_fusion(dist, sem, ins, {0, 1, 2, 3});
+  EXPECT_EQ(without.instance_classes, (std::map<int32_t, int32_t>{{1, kCabinet}, {3, kChair}}));
+  const FusionResult r = panoptic_fusion(dist, sem, ins, {0, 1, 2, 3}, {}, FusionOptions(), {{1, kSofa}, {2, kLamp}});
+  EXPECT_EQ(r.instance_classes, (std::map<int32_t, int32_t>{{1, kSofa}, {2, kLamp}, {3, kChair}}));
+  EXPECT_EQ((r.instance == 1).sum().item<int64_t>(), 26);  // 27 voxels, the wall one is stuff
+  EXPECT_EQ(r.semantic[4][4][4].item<int32_t>(), kWall);
+  EXPECT_EQ(r.semantic[3][3][3].item<int32_t>(), kSofa);
+  EXPECT_EQ((r.instance == 2).sum().item<int64_t>(), 8);
+  EXPECT_EQ(r.semantic[9][9][9].item<int32_t>(), kLamp);
+  EXPECT_EQ((r.semantic == kChair).sum().item<int64_t>(), 8);
+  // A given class of an instance that is not kept changes nothing.
+  const FusionResult dropped = panoptic_fusion(dist, sem, ins, {0, 3}, {}, FusionOptions(), {{1, kSofa}});
+  EXPECT_EQ(dropped.instance_classes, (std::map<int32_t, int32_t>{{3, kChair}}));
+}

@@ -31,6 +31,12 @@ Model3dOptions Model3dOptions::from_config(const Config& c) {
   o.use_features = c.get_bool(p + "use_features");
   o.use_instances = c.get_bool(p + "use_instances");
   o.hierarchy = c.get_bool(p + "hierarchy");
+  if (c.has(p + "instance_class")) {
+    const std::string v = c.get_string(p + "instance_class");
+    P3D_CHECK_INPUT(v == "majority" || v == "detection", c.source(),
+                    ": model3d.instance_class must be \"majority\" or \"detection\", got \"", v, "\"");
+    o.instance_class_from_detection = v == "detection";
+  }
   o.finest_occupancy_block = c.get_bool(p + "finest_occupancy_block");
   o.growth_kernel = c.get_int(p + "growth_kernel");
   P3D_CHECK_INPUT(o.growth_kernel == 2 || o.growth_kernel == 4, c.source(), ": model3d.growth_kernel must be 2 or 4, got ",

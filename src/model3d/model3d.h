@@ -69,6 +69,12 @@ struct Model3dOptions {
   int64_t max_instances = 15;  ///< N (data.max_instances); N + 1 instance channels
   int64_t theta_channels = 80;
   bool use_features = true, use_instances = true, hierarchy = true;
+  /// An instance's class in the fusion: false = the majority thing label of the semantic head on
+  /// its voxels (the reference code), true = the class of the 2D detection lifted to its channel
+  /// (the paper's text: "the semantic label and instance id of the predicted instance mask").
+  /// Optional key model3d.instance_class: "detection" (default: the method as the paper states
+  /// it) or "majority".
+  bool instance_class_from_detection = true;
   /// The finest level's occupancy head: a BasicBlock + 3^3 conv (the reference), or a 1x1 conv
   /// as at the coarser levels (it runs on every generated voxel, ~6x the kept ones).
   bool finest_occupancy_block = true;

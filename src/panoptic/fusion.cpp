@@ -12,7 +12,8 @@ namespace p3d::panoptic {
 
 FusionResult panoptic_fusion(const torch::Tensor& distance, const torch::Tensor& semantic,
                              const torch::Tensor& instance, const std::vector<int32_t>& kept_instances,
-                             const torch::Tensor& frustum_mask, const FusionOptions& options) {
+                             const torch::Tensor& frustum_mask, const FusionOptions& options,
+                             const std::map<int32_t, int32_t>& given_classes) {
   TORCH_CHECK(distance.dim() == 3 && distance.scalar_type() == torch::kFloat32,
               "panoptic_fusion: distance must be a 3D float32 volume, got ", distance.sizes(), " ",
               distance.scalar_type());
@@ -33,10 +34,11 @@ FusionResult panoptic_fusion(const torch::Tensor& distance, const torch::Tensor&
   const float tau = static_cast<float>(options.surface_threshold());
   auto surface = [&](int64_t i) { return std::abs(d[i]) < tau && (!fm || fm[i]); };
 
-  // Majority thing label per instance id.
+  // Majority thing label per instance id (a given class: any non-stuff surface voxel counts).
   std::map<int32_t, std::array<int64_t, kNumClasses>> counts;
   for (int64_t i = 0; i < n; ++i) {
-    if (!surface(i) || in[i] == 0 || !is_thing_class(s[i])) continue;
+    if (!surface(i) || in[i] == 0) continue;
+    if (!is_thing_class(s[i]) && !(given_classes.count(in[i]) && !is_stuff_class(s[i]))) continue;
     counts[in[i]][static_cast<size_t>(s[i])]++;
   }
   FusionResult r;
@@ -50,6 +52,7 @@ FusionResult panoptic_fusion(const torch::Tensor& distance, const torch::Tensor&
         best = c[k];
         label = k;
       }
+    if (const auto g = given_classes.find(id); g != given_classes.end()) label = g->second;
     r.instance_classes[id] = label;
   }
 

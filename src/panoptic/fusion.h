@@ -36,8 +36,12 @@ struct FusionResult {
 /// surface voxels and instances without a thing label are dropped. Surface voxels left without a
 /// label (a thing label without instance, free space without instance) take the labels of the
 /// nearest labelled voxel (Euclidean, within fill_radius). Other voxels are 0.
+/// `given_classes` (id -> thing class): instances whose class is known (the class of the lifted
+/// 2D detection, the paper's "semantic label ... of the predicted instance mask") take it instead
+/// of the majority, and are kept on every surface voxel of theirs without a stuff label.
 FusionResult panoptic_fusion(const torch::Tensor& distance, const torch::Tensor& semantic,
                              const torch::Tensor& instance, const std::vector<int32_t>& kept_instances = {},
-                             const torch::Tensor& frustum_mask = {}, const FusionOptions& options = {});
+                             const torch::Tensor& frustum_mask = {}, const FusionOptions& options = {},
+                             const std::map<int32_t, int32_t>& given_classes = {});
 
 }  // namespace p3d::panoptic

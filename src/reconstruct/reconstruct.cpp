@@ -50,7 +50,8 @@ lifting::LiftedVolume lift_prediction(const model2d::Prediction2d& p, const std:
 }
 
 PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const model3d::Model3dOptions& options,
-                                        const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels) {
+                                        const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels,
+                                        const torch::Tensor& detection_labels) {
   TORCH_CHECK(frustum.dim() == 3 && frustum.scalar_type() == torch::kBool, "reconstruct: frustum must be [X, Y, Z] bool");
   const auto dims = frustum.sizes();
   torch::Tensor distance = torch::full(dims, static_cast<float>(options.truncation), torch::kFloat);
@@ -73,7 +74,16 @@ PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const m
   } else {
     instance = panoptic::cluster_instances(distance, semantic).instance;
   }
-  const panoptic::FusionResult fused = panoptic::panoptic_fusion(distance, semantic, instance, kept, frustum);
+  std::map<int32_t, int32_t> given;
+  if (options.use_instances && options.instance_class_from_detection && detection_labels.defined()) {
+    TORCH_CHECK(detection_labels.numel() == static_cast<int64_t>(lifted_channels.size()),
+                "reconstruct: one label per detection needed");
+    const torch::Tensor labels = detection_labels.to(torch::kLong).contiguous();
+    for (size_t d = 0; d < lifted_channels.size(); ++d)
+      if (lifted_channels[d] > 0) given[static_cast<int32_t>(lifted_channels[d])] = static_cast<int32_t>(labels[static_cast<int64_t>(d)].item<int64_t>());
+  }
+  const panoptic::FusionResult fused =
+      panoptic::panoptic_fusion(distance, semantic, instance, kept, frustum, panoptic::FusionOptions(), given);
   PanopticPrediction p;
   p.volume = {distance, fused.semantic, fused.instance};
   p.instance_classes = fused.instance_classes;
@@ -193,7 +203,7 @@ Reconstruction Reconstructor::run(const torch::Tensor& image, const geometry::In
     if (r.lifted_voxels > 0)
       out = model3d_->forward(lifting::to_sparse({lifted}), model3d::frustum_pyramid(frustum, o));
     r.seconds.insert(lap("3d"));
-    r.panoptic = panoptic_from_output(out, o, frustum, r.channels);
+    r.panoptic = panoptic_from_output(out, o, frustum, r.channels, p2.detections.labels);
     r.seconds.insert(lap("fusion"));
   }
   if (with_mesh) {

@@ -51,8 +51,11 @@ struct PanopticPrediction {
 /// Without instance propagation (use_instances = false) instances come from
 /// panoptic/clustering of the thing labels. An output that never reached the finest level gives
 /// an empty prediction (free space everywhere). `frustum`: [X, Y, Z] bool of the model grid.
+/// With options.instance_class_from_detection, `detection_labels` ([D] int64, the detections
+/// whose channels `lifted_channels` holds) give each lifted instance its class.
 PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const model3d::Model3dOptions& options,
-                                        const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels);
+                                        const torch::Tensor& frustum, const std::vector<int64_t>& lifted_channels,
+                                        const torch::Tensor& detection_labels = {});
 
 /// The paper's "w/o 3D" baseline: the 2D stage's depth back-projected into the model grid
 /// (lifting's voxels at band 0, voxels outside `frustum` dropped) as a surface (distance 0; every
