@@ -80,11 +80,7 @@ TEST(ShippedModel3d, GroundTruthInstancesTakeTheirChannelsAndLandOnTheirObjects)
   const data::Sample s = ds.load(0);
   const auto K = static_cast<int64_t>(s.instances2d.size());
   ASSERT_GE(K, 3);
-  reconstruct::GivenInstances given;
-  given.boxes = torch::zeros({K, 4});
-  given.labels = torch::zeros({K}, torch::kLong);
-  for (int64_t k = 0; k < K; ++k) given.labels[k] = s.instances2d[static_cast<size_t>(k)].semantic;
-  given.masks = s.instance_masks2d;
+  reconstruct::GivenInstances given = reconstruct::ground_truth_instances(s);
   const auto r = rec.run(s.color, s.intrinsics, false, 0, s.depth, reconstruct::Method::kBackprojection, given);
   ASSERT_EQ(static_cast<int64_t>(r.channels.size()), K);
   for (int64_t k = 0; k < K; ++k) EXPECT_EQ(r.channels[static_cast<size_t>(k)], k + 1);

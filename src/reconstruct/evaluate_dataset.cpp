@@ -16,6 +16,20 @@ data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base) {
   return base;
 }
 
+GivenInstances ground_truth_instances(const data::Sample& s) {
+  const auto K = static_cast<int64_t>(s.instances2d.size());
+  GivenInstances given;
+  given.boxes = torch::zeros({K, 4});
+  given.labels = torch::zeros({K}, torch::kLong);
+  for (int64_t k = 0; k < K; ++k) {
+    const auto& b = s.instances2d[static_cast<size_t>(k)].box;
+    given.boxes[k] = torch::tensor({b[0], b[1], b[2] + 1.0f, b[3] + 1.0f});
+    given.labels[k] = s.instances2d[static_cast<size_t>(k)].semantic;
+  }
+  given.masks = K > 0 ? s.instance_masks2d : torch::zeros({0, s.color.size(1), s.color.size(2)}, torch::kBool);
+  return given;
+}
+
 eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Dataset& dataset,
                                               const std::vector<size_t>& picks, const EvaluationMethod& method,
                                               const std::string& progress) {
@@ -28,18 +42,7 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Da
     const std::optional<data::Sample> s = dataset.try_load(i);
     if (!s) continue;
     const torch::Tensor depth = method.ground_truth_depth ? s->depth : torch::Tensor();
-    GivenInstances given;
-    if (method.ground_truth_instances) {
-      const auto K = static_cast<int64_t>(s->instances2d.size());
-      given.boxes = torch::zeros({K, 4});
-      given.labels = torch::zeros({K}, torch::kLong);
-      for (int64_t k = 0; k < K; ++k) {
-        const auto& b = s->instances2d[static_cast<size_t>(k)].box;
-        given.boxes[k] = torch::tensor({static_cast<float>(b[0]), static_cast<float>(b[1]), b[2] + 1.0f, b[3] + 1.0f});
-        given.labels[k] = s->instances2d[static_cast<size_t>(k)].semantic;
-      }
-      given.masks = K > 0 ? s->instance_masks2d : torch::zeros({0, s->color.size(1), s->color.size(2)}, torch::kBool);
-    }
+    const GivenInstances given = method.ground_truth_instances ? ground_truth_instances(*s) : GivenInstances();
     const Reconstruction r =
         rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i, depth, method.method, given);
     const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);

@@ -25,6 +25,10 @@ struct EvaluationMethod {
 /// kept) on top of `base` (grid and dataset kind).
 data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base);
 
+/// The sample's 2D instances (fields kAll2d) as GivenInstances: boxes (x_min, y_min, x_max + 1,
+/// y_max + 1), classes, masks, in the sample's instance order.
+GivenInstances ground_truth_instances(const data::Sample& sample);
+
 /// Reconstructs the samples `picks` of `dataset` (loaded with evaluation_dataset_options; a
 /// sample that fails to load is skipped and named in the log) and accumulates PRQ at the model
 /// grid. Sample i is lifted with seed i. `progress`: a progress bar's label ("" = none).

@@ -9,6 +9,7 @@
 
 #include "core/error.h"
 #include "core/labels.h"
+#include "synth/vec3f.h"
 #include <map>
 #include <mutex>
 #include <string>
@@ -16,14 +17,8 @@
 namespace p3d::synth {
 namespace {
 
-using F3 = std::array<float, 3>;
+using namespace vec3f;
 using geometry::Vec3;
-
-inline F3 sub(const F3& a, const F3& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
-inline F3 cross(const F3& a, const F3& b) {
-  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
-}
-inline float dot(const F3& a, const F3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
 
 inline Vec3 dsub(const Vec3& a, const Vec3& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
 inline double ddot(const Vec3& a, const Vec3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }

@@ -9,24 +9,14 @@
 #include <stdexcept>
 
 #include "core/error.h"
+#include "synth/vec3f.h"
 
 namespace p3d::synth {
 namespace {
 
-using F3 = std::array<float, 3>;
+using namespace vec3f;
 constexpr float kPi = 3.14159265358979f;
 
-inline F3 add(const F3& a, const F3& b) { return {a[0] + b[0], a[1] + b[1], a[2] + b[2]}; }
-inline F3 sub(const F3& a, const F3& b) { return {a[0] - b[0], a[1] - b[1], a[2] - b[2]}; }
-inline F3 mul(const F3& a, float s) { return {a[0] * s, a[1] * s, a[2] * s}; }
-inline F3 cross(const F3& a, const F3& b) {
-  return {a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]};
-}
-inline float dot(const F3& a, const F3& b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
-inline F3 normalized(const F3& a) {
-  const float l = std::sqrt(dot(a, a));
-  return l > 0 ? mul(a, 1.0f / l) : F3{0, 1, 0};
-}
 inline float luminance(const F3& c) { return 0.2126f * c[0] + 0.7152f * c[1] + 0.0722f * c[2]; }
 
 // An orthonormal frame around n (Duff et al. 2017, "Building an orthonormal basis, revisited").
