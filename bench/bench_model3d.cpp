@@ -104,6 +104,14 @@ double peak_rss_gib() {
   return static_cast<double>(u.ru_maxrss) / (1024.0 * 1024.0);
 }
 
+// Page faults of the process so far: first touches of memory the kernel zeroes (its cost on this
+// VM: ~12-20 us per 4 KiB page, see core/runtime.cpp).
+double minor_faults() {
+  rusage u{};
+  getrusage(RUSAGE_SELF, &u);
+  return static_cast<double>(u.ru_minflt);
+}
+
 void BM_Lifting(benchmark::State& state) {
   set_threads(state);
   Setup& s = setup("cpu");
@@ -120,10 +128,12 @@ void bench_forward(benchmark::State& state, const char* config) {
   const auto input = lifting::to_sparse({s.lifted});
   const int64_t levels = state.range(1);
   model3d::Output3d out = m(input, s.pyramid, levels, s.keep);  // warm-up
+  const double faults = minor_faults();
   for (auto _ : state) {
     out = m(lifting::to_sparse({s.lifted}), s.pyramid, levels, s.keep);
     benchmark::DoNotOptimize(out.levels.back().occupancy.features());
   }
+  state.counters["page_faults"] = benchmark::Counter(minor_faults() - faults, benchmark::Counter::kAvgIterations);
   add_level_counters(state, out);
   state.counters["peak_rss_GiB"] = peak_rss_gib();
 }
@@ -179,8 +189,10 @@ void bench_inference(benchmark::State& state, const char* config) {
         .faces.size();
   };
   run();
+  const double faults = minor_faults();
   size_t faces = 0;
   for (auto _ : state) benchmark::DoNotOptimize(faces = run());
+  state.counters["page_faults"] = benchmark::Counter(minor_faults() - faults, benchmark::Counter::kAvgIterations);
   state.counters["triangles"] = static_cast<double>(faces);
   state.counters["peak_rss_GiB"] = peak_rss_gib();
 }

@@ -6,6 +6,7 @@
 #include <torch/csrc/autograd/autograd.h>
 
 #include <algorithm>
+#include <array>
 #include <cctype>
 #include <cstdlib>
 #include <functional>
@@ -273,12 +274,14 @@ TEST_P(SparseConv, MatchesDenseConv3d) {
             tolerance(p.dtype));
   // output set: the dense reference's active sites (stride 1: the input sites themselves)
   EXPECT_TRUE(output_sites(y, origin, p.stride).equal(dense_active_sites(x, B, D, origin, p.stride)));
-  // and the floored input coordinates
+  // and the floored input coordinates, unique, in increasing (batch, x, y, z) order
   if (p.stride > 1) {
     at::Tensor floored = at::div(x.coordinates().slice(1, 1), p.stride, "floor") * p.stride;
     SparseTensor rebuilt = quantize(at::cat({x.coordinates().slice(1, 0, 1), floored}, 1),
                                     at::zeros({x.size(), 1}), Quantization::kFirst, p.stride);
-    EXPECT_TRUE(rebuilt.coordinates().equal(y.coordinates()));
+    const at::Tensor c = rebuilt.coordinates().to(at::kLong);
+    const at::Tensor key = ((c.select(1, 0) * 1024 + c.select(1, 1) + 512) * 1024 + c.select(1, 2) + 512) * 1024 + c.select(1, 3) + 512;
+    EXPECT_TRUE(rebuilt.coordinates().index_select(0, std::get<1>(key.sort())).equal(y.coordinates()));
   }
 }
 
@@ -330,6 +333,70 @@ class SparseOps : public ::testing::Test {
  protected:
   void SetUp() override { at::manual_seed(0); }
 };
+
+// The strided and generated sets against a brute-force std::set of every candidate: unique and
+// in increasing (batch, x, y, z) order, on a compact set (the bitmap path) and on voxels too far
+// apart for a bitmap (the hashing path), negative coordinates included.
+TEST_F(SparseOps, DownsampledAndExpandedSetsAreTheSortedUniqueCandidates) {
+  auto rows = [](const at::Tensor& c) {
+    std::vector<std::array<int32_t, 4>> out(static_cast<size_t>(c.size(0)));
+    const int32_t* p = c.data_ptr<int32_t>();
+    for (size_t i = 0; i < out.size(); ++i) out[i] = {p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]};
+    return out;
+  };
+  auto floor_to = [](int32_t v, int32_t s) { return (v >= 0 ? v / s : -((-v + s - 1) / s)) * s; };
+  SparseTensor compact = random_sparse(3, 9, 0.2, 1, at::kFloat, -8, 2);
+  at::Tensor far_coords = at::tensor(std::vector<int32_t>{0, -30000, 4, 6, 0, 30000, -2, 8, 2, 0, 0, 0, 2, 2, 0, 0}, at::kInt).view({4, 4});
+  SparseTensor far = SparseTensor::from_coordinates(far_coords, at::zeros({4, 1}), 2);
+  for (const SparseTensor* x : {&compact, &far}) {
+    const auto in = rows(x->coordinates().contiguous());
+    std::set<std::array<int32_t, 4>> down, grown;
+    for (const auto& c : in) {
+      down.insert({c[0], floor_to(c[1], 4), floor_to(c[2], 4), floor_to(c[3], 4)});
+      for (int dx = -1; dx <= 2; ++dx)
+        for (int dy = -1; dy <= 2; ++dy)
+          for (int dz = -1; dz <= 2; ++dz) grown.insert({c[0], c[1] + dx, c[2] + dy, c[3] + dz});
+    }
+    const auto d = rows(downsample_coordinates(*x->coordinate_set(), 2)->coords);
+    const auto g = rows(expand_coordinates(*x->coordinate_set(), 4, 2)->coords);
+    using Rows = std::vector<std::array<int32_t, 4>>;
+    EXPECT_EQ(d, Rows(down.begin(), down.end()));
+    EXPECT_EQ(g, Rows(grown.begin(), grown.end()));
+  }
+}
+
+// Growing inside a region equals growing everywhere and pruning to the region: the same sites
+// in the same order, the same values and the same gradients (bitmap and hashing paths).
+TEST_F(SparseOps, GenerativeInRegionEqualsGenerativeThenPruned) {
+  SparseTensor compact = random_sparse(2, 6, 0.25, 3, at::kDouble, 0, 2);
+  at::Tensor far_coords = at::tensor(std::vector<int32_t>{0, -30000, 4, 6, 1, 30000, -2, 8, 1, 0, 0, 0}, at::kInt).view({3, 4});
+  SparseTensor far = SparseTensor::from_coordinates(far_coords, at::randn({3, 3}, at::kDouble), 2);
+  for (const SparseTensor* x : {&compact, &far}) {
+    // Region cells at stride 1: a random half of a 14^3 box per batch item (the far voxels'
+    // children mostly outside it).
+    const at::Tensor region = at::rand({2, 14, 14, 14}) < 0.5;
+    const at::Tensor w = at::randn({64, 3, 2}, at::kDouble);
+    const at::Tensor w1 = w.clone().requires_grad_(true), w2 = w.clone().requires_grad_(true);
+    const at::Tensor f1 = x->features().clone().requires_grad_(true), f2 = x->features().clone().requires_grad_(true);
+    SparseTensor all = generative_conv_transpose3d(x->with_features(f1), w1, {}, ConvOptions(4).stride(2));
+    const at::Tensor c = all.coordinates().to(at::kLong);
+    const at::Tensor in_box = (c.slice(1, 1) >= 0).all(1) & (c.slice(1, 1) < 14).all(1);
+    const at::Tensor cell = ((c.select(1, 0) * 14 + c.select(1, 1).clamp(0, 13)) * 14 + c.select(1, 2).clamp(0, 13)) * 14 +
+                            c.select(1, 3).clamp(0, 13);
+    SparseTensor pruned = prune(all, in_box & region.reshape({-1}).index_select(0, cell));
+    SparseTensor inside = generative_conv_transpose3d(x->with_features(f2), w2, {}, ConvOptions(4).stride(2), region);
+    ASSERT_TRUE(inside.coordinates().equal(pruned.coordinates()));
+    EXPECT_TRUE(inside.features().allclose(pruned.features()));
+    const at::Tensor probe = at::randn_like(pruned.features());
+    (pruned.features() * probe).sum().backward();
+    (inside.features() * probe).sum().backward();
+    EXPECT_TRUE(w2.grad().allclose(w1.grad()));
+    EXPECT_TRUE(f2.grad().allclose(f1.grad()));
+  }
+  EXPECT_THROW(generative_conv_transpose3d(compact, at::randn({64, 3, 2}, at::kDouble), {}, ConvOptions(4).stride(2),
+                                           at::ones({2, 4, 4}, at::kBool)),
+               c10::Error);  // not a [B, X, Y, Z] volume
+}
 
 TEST_F(SparseOps, GeneratedChildrenWithoutParent) {
   at::Tensor c = at::tensor({0, 2, 4, -2, 1, 0, 0, 0}, at::kInt).view({2, 4});

@@ -340,8 +340,8 @@ Output3d Model3dImpl::forward(const SparseTensor& input, const std::vector<torch
       feats = h;
       if (heads) lo.occupancy = m.occupancy(h);
     } else {
-      SparseTensor g = m.grow(carry);
-      g = sparse::prune(g, inside(g, frustum[l]));
+      // Children only inside the frustum (the same as growing everywhere and pruning).
+      SparseTensor g = m.grow(carry, frustum[l]);
       if (g.size() == 0) break;
       g = sparse::relu(m.grow_norm(g));
       if (!finest) {

@@ -149,6 +149,90 @@ Deduplicated dedup_checked(const at::Tensor& c, int64_t stride) {
   return {new_set(uc, stride), inverse};
 }
 
+// Unique points of a lattice, sorted, by a bitmap over their bounding box: the output sets of
+// strided and transposed convolutions. Hashing the candidates (one slot of 16 bytes per two of
+// them, plus their rows and inverse) needed ~0.9 GB of fresh memory to grow the 133k voxels of
+// the paper config's middle level into the finest (8.5M candidates, 775k unique); the bitmap of
+// a 256^3 grid is 2 MiB, and reading it in order gives the coordinates already sorted.
+//   point(i, k, u): the k-th candidate of input row i, in lattice units (voxels / stride),
+//   candidates: K per input row; `lo`/`hi`: bounds of every candidate (batch, x, y, z);
+//   stride: lattice units -> voxels (the set's stride); keep(u): whether a candidate counts.
+//   Returns nullptr when the bitmap would need more memory than hashing (a few far-apart voxels).
+template <class Point, class Keep>
+std::shared_ptr<CoordinateSet> lattice_union(int64_t n, int64_t K, const std::array<int64_t, 4>& lo,
+                                             const std::array<int64_t, 4>& hi, int64_t stride,
+                                             const Point& point, const Keep& keep) {
+  std::array<int64_t, 4> extent{};
+  double bits = 1;
+  for (int a = 0; a < 4; ++a) {
+    extent[a] = hi[a] - lo[a] + 1;
+    bits *= static_cast<double>(extent[a]);
+  }
+  if (bits > 256.0 * static_cast<double>(n * K) + double(1 << 20) || bits > double(int64_t{1} << 34)) return nullptr;
+  const int64_t words = (static_cast<int64_t>(bits) + 63) / 64;
+  std::vector<std::atomic<uint64_t>> bitmap(static_cast<size_t>(words));
+  at::parallel_for(0, words, 1 << 16, [&](int64_t b, int64_t e) {
+    for (int64_t w = b; w < e; ++w) bitmap[w].store(0, std::memory_order_relaxed);
+  });
+  auto linear = [&](const int64_t (&u)[4]) {
+    return ((u[0] - lo[0]) * extent[1] + (u[1] - lo[1])) * extent[2] * extent[3] +
+           (u[2] - lo[2]) * extent[3] + (u[3] - lo[3]);
+  };
+  at::parallel_for(0, n, 2048, [&](int64_t b, int64_t e) {
+    int64_t u[4];
+    for (int64_t i = b; i < e; ++i)
+      for (int64_t k = 0; k < K; ++k) {
+        point(i, k, u);
+        if (!keep(u)) continue;
+        const int64_t bit = linear(u);
+        bitmap[bit >> 6].fetch_or(uint64_t{1} << (bit & 63), std::memory_order_relaxed);
+      }
+  });
+  // Set bits per chunk of words, then each chunk writes its coordinates at its offset.
+  constexpr int64_t kChunk = 1 << 14;
+  const int64_t chunks = (words + kChunk - 1) / kChunk;
+  std::vector<int64_t> start(static_cast<size_t>(chunks + 1), 0);
+  at::parallel_for(0, chunks, 1, [&](int64_t b, int64_t e) {
+    for (int64_t c = b; c < e; ++c) {
+      int64_t count = 0;
+      for (int64_t w = c * kChunk; w < std::min(words, (c + 1) * kChunk); ++w)
+        count += __builtin_popcountll(bitmap[w].load(std::memory_order_relaxed));
+      start[c + 1] = count;
+    }
+  });
+  for (int64_t c = 0; c < chunks; ++c) start[c + 1] += start[c];
+  at::Tensor coords = at::empty({start[chunks], 4}, at::kInt);
+  int32_t* q = coords.data_ptr<int32_t>();
+  const int64_t yz = extent[2] * extent[3], xyz = extent[1] * yz;
+  at::parallel_for(0, chunks, 1, [&](int64_t b, int64_t e) {
+    for (int64_t c = b; c < e; ++c) {
+      int32_t* r = q + 4 * start[c];
+      for (int64_t w = c * kChunk; w < std::min(words, (c + 1) * kChunk); ++w)
+        for (uint64_t m = bitmap[w].load(std::memory_order_relaxed); m != 0; m &= m - 1) {
+          const int64_t bit = w * 64 + __builtin_ctzll(m);
+          const int64_t rest = bit % xyz;
+          r[0] = static_cast<int32_t>(lo[0] + bit / xyz);
+          r[1] = static_cast<int32_t>((lo[1] + rest / yz) * stride);
+          r[2] = static_cast<int32_t>((lo[2] + rest % yz / extent[3]) * stride);
+          r[3] = static_cast<int32_t>((lo[3] + rest % extent[3]) * stride);
+          r += 4;
+        }
+    }
+  });
+  return new_set(coords, stride);
+}
+
+// The set of `dedup_checked(c).set` in sorted order (what lattice_union returns).
+std::shared_ptr<const CoordinateSet> sorted_unique(const at::Tensor& c, int64_t stride) {
+  CoordinateSetPtr set = dedup_checked(c, stride).set;
+  const std::vector<int32_t>& row = set->sorted.row;
+  bool in_order = true;
+  for (size_t i = 0; i < row.size() && in_order; ++i) in_order = row[i] == static_cast<int32_t>(i);
+  if (in_order) return set;
+  const at::Tensor order = at::from_blob(const_cast<int32_t*>(row.data()), {static_cast<int64_t>(row.size())}, at::kInt);
+  return new_set(set->coords.index_select(0, order.to(at::kLong)).contiguous(), stride);
+}
+
 }  // namespace
 
 int64_t CoordHash::build(const int32_t* coords, int64_t n) {
@@ -310,11 +394,25 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
 
 CoordinateSetPtr downsample_coordinates(const CoordinateSet& in, int64_t factor) {
   TORCH_CHECK(factor >= 1, "sparse: stride must be >= 1, got ", factor);
-  if (factor == 1) return dedup_checked(in.coords, in.stride).set;
+  if (factor == 1) return sorted_unique(in.coords, in.stride);
   const int64_t s = in.stride * factor;
   const int64_t n = in.size();
-  at::Tensor c = at::empty({n, 4}, at::kInt);
   const int32_t* p = in.coords.data_ptr<int32_t>();
+  if (n > 0) {
+    std::array<int64_t, 4> lo{kMaxBatch, kMaxCoord, kMaxCoord, kMaxCoord}, hi{0, kMinCoord, kMinCoord, kMinCoord};
+    for (int64_t i = 0; i < n; ++i)
+      for (int a = 0; a < 4; ++a) {
+        const int64_t u = a == 0 ? p[4 * i] : floor_div(p[4 * i + a], s);
+        lo[a] = std::min(lo[a], u);
+        hi[a] = std::max(hi[a], u);
+      }
+    auto point = [&](int64_t i, int64_t, int64_t (&u)[4]) {
+      u[0] = p[4 * i];
+      for (int a = 1; a < 4; ++a) u[a] = floor_div(p[4 * i + a], s);
+    };
+    if (auto set = lattice_union(n, 1, lo, hi, s, point, [](const int64_t (&)[4]) { return true; })) return set;
+  }
+  at::Tensor c = at::empty({n, 4}, at::kInt);
   int32_t* q = c.data_ptr<int32_t>();
   at::parallel_for(0, n, 8192, [&](int64_t b, int64_t e) {
     for (int64_t i = b; i < e; ++i) {
@@ -322,36 +420,68 @@ CoordinateSetPtr downsample_coordinates(const CoordinateSet& in, int64_t factor)
       for (int a = 1; a < 4; ++a) q[4 * i + a] = static_cast<int32_t>(floor_div(p[4 * i + a], s) * s);
     }
   });
-  return dedup_checked(c, s).set;
+  return sorted_unique(c, s);
 }
 
-CoordinateSetPtr expand_coordinates(const CoordinateSet& in, int64_t kernel_size, int64_t factor) {
+CoordinateSetPtr expand_coordinates(const CoordinateSet& in, int64_t kernel_size, int64_t factor,
+                                    const at::Tensor& region) {
   TORCH_CHECK(factor >= 1 && in.stride % factor == 0, "sparse: transposed stride ", factor,
               " does not divide the tensor stride ", in.stride);
+  const bool restricted = region.defined();
+  if (restricted)
+    TORCH_CHECK(region.dim() == 4 && region.scalar_type() == at::kBool && region.is_contiguous(),
+                "sparse: expansion region must be a contiguous bool [B, X, Y, Z] volume, got ",
+                region.scalar_type(), " ", region.sizes());
+  const bool* cell = restricted ? region.data_ptr<bool>() : nullptr;
+  const int64_t RB = restricted ? region.size(0) : 0, RX = restricted ? region.size(1) : 0,
+                RY = restricted ? region.size(2) : 0, RZ = restricted ? region.size(3) : 0;
+  // Whether the lattice point u (batch, coordinate / s) lies in a true cell of the region.
+  auto keep = [&](const int64_t (&u)[4]) {
+    if (!restricted) return true;
+    if (u[0] >= RB || u[1] < 0 || u[1] >= RX || u[2] < 0 || u[2] >= RY || u[3] < 0 || u[3] >= RZ) return false;
+    return cell[((u[0] * RX + u[1]) * RY + u[2]) * RZ + u[3]];
+  };
   const int64_t s = in.stride / factor;
   const auto offsets = kernel_offsets(kernel_size);
   const int64_t K = static_cast<int64_t>(offsets.size());
   const int64_t n = in.size();
-  at::Tensor c = at::empty({n * K, 4}, at::kInt);
   const int32_t* p = in.coords.data_ptr<int32_t>();
-  int32_t* q = c.data_ptr<int32_t>();
-  bool in_range = true;
+  const int64_t off_lo = offsets.front()[0], off_hi = offsets.back()[0];
+  std::array<int64_t, 4> lo{kMaxBatch, kMaxCoord, kMaxCoord, kMaxCoord}, hi{0, kMinCoord, kMinCoord, kMinCoord};
   for (int64_t i = 0; i < n; ++i)
-    for (int a = 1; a < 4; ++a) {
-      const int64_t lo = p[4 * i + a] + offsets.front()[0] * s;
-      const int64_t hi = p[4 * i + a] + offsets.back()[0] * s;
-      in_range = in_range && lo >= kMinCoord && hi <= kMaxCoord;
+    for (int a = 0; a < 4; ++a) {
+      lo[a] = std::min<int64_t>(lo[a], p[4 * i + a]);
+      hi[a] = std::max<int64_t>(hi[a], p[4 * i + a]);
     }
-  TORCH_CHECK(in_range, "sparse: expanded coordinates leave [", kMinCoord, ", ", kMaxCoord, "]");
-  at::parallel_for(0, n, 2048, [&](int64_t b, int64_t e) {
-    for (int64_t i = b; i < e; ++i)
-      for (int64_t k = 0; k < K; ++k) {
-        int32_t* r = q + 4 * (i * K + k);
-        r[0] = p[4 * i];
-        for (int a = 0; a < 3; ++a) r[a + 1] = static_cast<int32_t>(p[4 * i + a + 1] + offsets[k][a] * s);
-      }
-  });
-  return dedup_checked(c, s).set;
+  for (int a = 1; a < 4 && n > 0; ++a)
+    TORCH_CHECK(lo[a] + off_lo * s >= kMinCoord && hi[a] + off_hi * s <= kMaxCoord, "sparse: expanded coordinates leave [",
+                kMinCoord, ", ", kMaxCoord, "]");
+  if (n > 0) {
+    // Lattice units of the output stride s: every input coordinate is a multiple of s.
+    std::array<int64_t, 4> ulo = lo, uhi = hi;
+    for (int a = 1; a < 4; ++a) {
+      ulo[a] = lo[a] / s + off_lo;
+      uhi[a] = hi[a] / s + off_hi;
+    }
+    auto point = [&](int64_t i, int64_t k, int64_t (&u)[4]) {
+      u[0] = p[4 * i];
+      for (int a = 0; a < 3; ++a) u[a + 1] = p[4 * i + a + 1] / s + offsets[k][a];
+    };
+    if (auto set = lattice_union(n, K, ulo, uhi, s, point, keep)) return set;
+  }
+  // Far-apart voxels: the candidates in the region, deduplicated by hashing.
+  std::vector<int32_t> candidates;
+  candidates.reserve(static_cast<size_t>(4 * n * K));
+  for (int64_t i = 0; i < n; ++i)
+    for (int64_t k = 0; k < K; ++k) {
+      int64_t u[4] = {p[4 * i], 0, 0, 0};
+      for (int a = 0; a < 3; ++a) u[a + 1] = p[4 * i + a + 1] / s + offsets[k][a];
+      if (!keep(u)) continue;
+      for (int a = 0; a < 4; ++a) candidates.push_back(static_cast<int32_t>(a == 0 ? u[0] : u[a] * s));
+    }
+  // A copy: the set may keep the tensor as its coordinates.
+  const at::Tensor c = at::from_blob(candidates.data(), {static_cast<int64_t>(candidates.size() / 4), 4}, at::kInt).clone();
+  return sorted_unique(c, s);
 }
 
 UnionResult union_coordinates(const CoordinateSet& a, const CoordinateSet& b) {

@@ -169,14 +169,17 @@ using KernelMapPtr = std::shared_ptr<const KernelMap>;
 KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
                               int64_t kernel_size, int64_t step, int sign);
 
-/// Coordinates of `in` floored to multiples of in->stride * factor, unique, in order of first
-/// occurrence (the output set of a strided convolution or pooling).
+/// Coordinates of `in` floored to multiples of in->stride * factor, unique, in increasing
+/// (batch, x, y, z) order (the output set of a strided convolution or pooling).
 CoordinateSetPtr downsample_coordinates(const CoordinateSet& in, int64_t factor);
 
 /// All coordinates in + (d - (k-1)/2) * (in->stride / factor) for d in [0, k)^3 (the support of a
-/// transposed convolution with kernel k and stride `factor`), unique, in order of first occurrence
-/// (grouped by input row, offsets in kernel order).
-CoordinateSetPtr expand_coordinates(const CoordinateSet& in, int64_t kernel_size, int64_t factor);
+/// transposed convolution with kernel k and stride `factor`), unique, in increasing
+/// (batch, x, y, z) order. `region` (optional, bool [B, X, Y, Z] contiguous at the output stride
+/// s: voxel c lies in cell c / s) keeps only the coordinates in true cells of the volume, exactly
+/// the expanded set pruned to it, without generating what lies outside.
+CoordinateSetPtr expand_coordinates(const CoordinateSet& in, int64_t kernel_size, int64_t factor,
+                                    const at::Tensor& region = {});
 
 /// Union of two sets of the same stride: the rows of a, then the rows of b missing in a.
 /// `rows_a` / `rows_b` ([Na] / [Nb] int64) give each row's position in the union.

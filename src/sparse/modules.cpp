@@ -85,9 +85,9 @@ SparseGenerativeConvTranspose3dImpl::SparseGenerativeConvTranspose3dImpl(
 }
 void SparseGenerativeConvTranspose3dImpl::reset() { register_conv_parameters(*this, /*transposed=*/true); }
 void SparseGenerativeConvTranspose3dImpl::reset_parameters() { reset_conv_parameters(/*transposed=*/true); }
-SparseTensor SparseGenerativeConvTranspose3dImpl::forward(const SparseTensor& x) {
+SparseTensor SparseGenerativeConvTranspose3dImpl::forward(const SparseTensor& x, const at::Tensor& region) {
   check_input(x, "SparseGenerativeConvTranspose3d");
-  return generative_conv_transpose3d(x, weight, bias, options.conv_options());
+  return generative_conv_transpose3d(x, weight, bias, options.conv_options(), region);
 }
 void SparseGenerativeConvTranspose3dImpl::pretty_print(std::ostream& stream) const {
   print_conv(stream, "SparseGenerativeConvTranspose3d");

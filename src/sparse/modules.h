@@ -95,7 +95,8 @@ class SparseGenerativeConvTranspose3dImpl
   explicit SparseGenerativeConvTranspose3dImpl(SparseGenerativeConvTranspose3dOptions options);
   void reset() override;
   void reset_parameters();
-  SparseTensor forward(const SparseTensor& x);
+  /// `region`: see generative_conv_transpose3d.
+  SparseTensor forward(const SparseTensor& x, const at::Tensor& region = {});
   void pretty_print(std::ostream& stream) const override;
 };
 TORCH_MODULE(SparseGenerativeConvTranspose3d);

@@ -511,12 +511,13 @@ SparseTensor conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
 }
 
 SparseTensor generative_conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
-                                         const at::Tensor& bias, const ConvOptions& options) {
+                                         const at::Tensor& bias, const ConvOptions& options,
+                                         const at::Tensor& region) {
   check_conv_inputs(x, weight, bias, options.kernel_size());
   const int64_t S = options.stride();
   TORCH_CHECK(S >= 1 && x.stride() % S == 0, "sparse: transposed stride ", S,
               " must divide the tensor stride ", x.stride());
-  CoordinateSetPtr out = x.manager()->expand(x.coordinate_set(), options.kernel_size(), S);
+  CoordinateSetPtr out = x.manager()->expand(x.coordinate_set(), options.kernel_size(), S, region);
   return finish_conv(x, weight, bias, out, /*transposed=*/true, options);
 }
 

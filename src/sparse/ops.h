@@ -89,9 +89,12 @@ SparseTensor conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
                               const at::Tensor& bias, const ConvOptions& options,
                               const CoordinateSetPtr& target = nullptr);
 
-/// Generative transposed convolution: output = every coordinate the kernel reaches.
+/// Generative transposed convolution: output = every coordinate the kernel reaches; with
+/// `region` (bool [B, X, Y, Z] at the output stride, see expand_coordinates) only those inside
+/// it: the same as pruning the full output to the region, without computing what is dropped.
 SparseTensor generative_conv_transpose3d(const SparseTensor& x, const at::Tensor& weight,
-                                         const at::Tensor& bias, const ConvOptions& options);
+                                         const at::Tensor& bias, const ConvOptions& options,
+                                         const at::Tensor& region = {});
 
 /// Features of a convolution given a kernel map (what the three ops above call):
 /// features [n_in, C_in], weight [K, C_in, C_out] -> [n_out, C_out]. Differentiable in both.

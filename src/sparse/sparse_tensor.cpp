@@ -23,8 +23,9 @@ CoordinateSetPtr CoordinateManager::downsample(const CoordinateSetPtr& in, int64
 }
 
 CoordinateSetPtr CoordinateManager::expand(const CoordinateSetPtr& in, int64_t kernel_size,
-                                           int64_t factor) {
+                                           int64_t factor, const at::Tensor& region) {
   TORCH_CHECK(in != nullptr, "sparse: expand of an undefined coordinate set");
+  if (region.defined()) return expand_coordinates(*in, kernel_size, factor, region.contiguous());
   const auto key = std::make_tuple(in->id, kernel_size, factor);
   {
     std::lock_guard<std::mutex> lock(mutex_);

@@ -32,8 +32,10 @@ class CoordinateManager {
   /// floor(c / (s * factor)) * (s * factor) of `in` (cached). Remembers `in` as the parent of
   /// the result, for transposed convolutions back to stride s.
   CoordinateSetPtr downsample(const CoordinateSetPtr& in, int64_t factor);
-  /// The support of a transposed convolution (see expand_coordinates), cached.
-  CoordinateSetPtr expand(const CoordinateSetPtr& in, int64_t kernel_size, int64_t factor);
+  /// The support of a transposed convolution (see expand_coordinates), cached; restricted to a
+  /// region (not cached) when `region` is given.
+  CoordinateSetPtr expand(const CoordinateSetPtr& in, int64_t kernel_size, int64_t factor,
+                          const at::Tensor& region = {});
   /// The finer set that `coarse` was downsampled from with `factor`, or nullptr.
   CoordinateSetPtr parent(const CoordinateSetPtr& coarse, int64_t factor) const;
   /// Kernel map of a convolution (transposed = false: input = output + offset * in->stride) or
