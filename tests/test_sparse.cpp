@@ -285,6 +285,31 @@ TEST_P(SparseConv, MatchesDenseConv3d) {
   }
 }
 
+// One output channel (the occupancy and distance heads run a kernel of their own): against dense
+// conv3d for input widths below, at and above one vector (channel tails of every target), with
+// the gradients of both inputs against the dense ones.
+TEST_P(SparseConv, OneOutputChannelMatchesDenseConv3d) {
+  const ConvCase p = GetParam();
+  const int64_t G = 8, D = G + 4, origin = -4, B = 2;
+  for (int64_t c_in : {3, 16, 21}) {
+    SparseTensor x = random_sparse(B, G, 0.4, c_in, p.dtype, origin);
+    const at::Tensor f = x.features().clone().requires_grad_(true);
+    const at::Tensor w = at::randn({1, c_in, p.kernel, p.kernel, p.kernel}, opts(p.dtype)).requires_grad_(true);
+    SparseTensor y = conv3d(x.with_features(f), weight_from_dense(w), {},
+                            ConvOptions(p.kernel).stride(p.stride).algorithm(p.algorithm).backend(p.backend.backend));
+    ASSERT_EQ(y.channels(), 1);
+    const at::Tensor fd = x.features().clone().requires_grad_(true);
+    const at::Tensor dense = at::conv3d(to_dense(x.with_features(fd), B, {D, D, D}, {origin, origin, origin}), w.detach(),
+                                        {}, p.stride, (p.kernel - 1) / 2);
+    const at::Tensor ref = dense_at_sites(dense, y, origin, p.stride);
+    EXPECT_LT(rel_error(y.features(), ref), tolerance(p.dtype)) << "c_in " << c_in;
+    const at::Tensor probe = at::randn_like(ref);
+    (y.features() * probe).sum().backward();
+    (ref * probe).sum().backward();
+    EXPECT_LT(rel_error(f.grad(), fd.grad()), tolerance(p.dtype)) << "c_in " << c_in;
+  }
+}
+
 INSTANTIATE_TEST_SUITE_P(KernelsStrides, SparseConv,
                          ::testing::ValuesIn(conv_cases({1, 2, 3, 5}, {1, 2})), case_name);
 

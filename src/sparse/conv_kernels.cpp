@@ -320,6 +320,46 @@ void rows_gemm_impl(const hn::TFromD<D>* src, int64_t c_in, const int32_t* const
   }
 }
 
+// rows_dot: R rows at a time, one accumulator vector per row over the input channels, reduced
+// once at the end; the channel tail through masked loads.
+template <class D>
+void rows_dot_impl(const hn::TFromD<D>* src, int64_t c_in, const int32_t* const* table, int64_t K,
+                   const hn::TFromD<D>* w, int64_t j0, int64_t j1, const hn::TFromD<D>* zero,
+                   hn::TFromD<D>* out) {
+  using T = hn::TFromD<D>;
+  const D d;
+  constexpr int64_t kLanes = static_cast<int64_t>(hn::MaxLanes(D()));
+  constexpr int R = 8;
+  const int64_t whole = c_in / kLanes * kLanes, tail = c_in - whole;
+  for (int64_t j = j0; j < j1; j += R) {
+    const int64_t rows = min64(R, j1 - j);
+    hn::Vec<D> acc[R];
+    P3D_UNROLL
+    for (int r = 0; r < R; ++r) acc[r] = hn::Zero(d);
+    for (int64_t k = 0; k < K; ++k) {
+      const int32_t* t = table[k] + j;
+      const T* p[R];
+      P3D_UNROLL
+      for (int r = 0; r < R; ++r) {
+        const int32_t i = r < rows ? t[r] : -1;
+        p[r] = i >= 0 ? src + static_cast<int64_t>(i) * c_in : zero;
+      }
+      const T* wk = w + k * c_in;
+      for (int64_t c = 0; c < whole; c += kLanes) {
+        const hn::Vec<D> b = hn::LoadU(d, wk + c);
+        P3D_UNROLL
+        for (int r = 0; r < R; ++r) acc[r] = hn::MulAdd(hn::LoadU(d, p[r] + c), b, acc[r]);
+      }
+      if (tail > 0) {
+        const hn::Vec<D> b = load_part(d, wk + whole, tail);
+        P3D_UNROLL
+        for (int r = 0; r < R; ++r) acc[r] = hn::MulAdd(load_part(d, p[r] + whole, tail), b, acc[r]);
+      }
+    }
+    for (int64_t r = 0; r < rows; ++r) out[j + r] = hn::GetLane(hn::SumOfLanes(d, acc[r]));
+  }
+}
+
 // Rows of the block [a, b) that have a neighbour through offset k, and those neighbours.
 HWY_INLINE int64_t compact(const int32_t* table_k, int64_t a, int64_t b, int32_t* src_rows,
                            int32_t* dst_rows) {
@@ -388,6 +428,14 @@ void rows_gemm_f64(const double* src, int64_t c_in, const int32_t* const* table,
                    const double* zero, double* out) {
   rows_gemm_impl<F64>(src, c_in, table, K, w, ldw, c_out, j0, j1, zero, out);
 }
+void rows_dot_f32(const float* src, int64_t c_in, const int32_t* const* table, int64_t K,
+                  const float* w, int64_t j0, int64_t j1, const float* zero, float* out) {
+  rows_dot_impl<F32>(src, c_in, table, K, w, j0, j1, zero, out);
+}
+void rows_dot_f64(const double* src, int64_t c_in, const int32_t* const* table, int64_t K,
+                  const double* w, int64_t j0, int64_t j1, const double* zero, double* out) {
+  rows_dot_impl<F64>(src, c_in, table, K, w, j0, j1, zero, out);
+}
 void blocked_gemm_f32(const float* src, int64_t c_in, const int32_t* const* table, int64_t K,
                       const float* w, int64_t ldw, int64_t c_out, int64_t j0, int64_t j1,
                       const float* zero, float* out) {
@@ -422,6 +470,8 @@ namespace p3d::sparse::detail {
 
 HWY_EXPORT(rows_gemm_f32);
 HWY_EXPORT(rows_gemm_f64);
+HWY_EXPORT(rows_dot_f32);
+HWY_EXPORT(rows_dot_f64);
 HWY_EXPORT(blocked_gemm_f32);
 HWY_EXPORT(blocked_gemm_f64);
 HWY_EXPORT(blocked_weight_grad_f32);
@@ -437,6 +487,14 @@ void rows_gemm(const double* src, int64_t c_in, const int32_t* const* table, int
                const double* w, int64_t ldw, int64_t c_out, int64_t j0, int64_t j1,
                const double* zero, double* out) {
   HWY_DYNAMIC_DISPATCH(rows_gemm_f64)(src, c_in, table, K, w, ldw, c_out, j0, j1, zero, out);
+}
+void rows_dot(const float* src, int64_t c_in, const int32_t* const* table, int64_t K,
+              const float* w, int64_t j0, int64_t j1, const float* zero, float* out) {
+  HWY_DYNAMIC_DISPATCH(rows_dot_f32)(src, c_in, table, K, w, j0, j1, zero, out);
+}
+void rows_dot(const double* src, int64_t c_in, const int32_t* const* table, int64_t K,
+              const double* w, int64_t j0, int64_t j1, const double* zero, double* out) {
+  HWY_DYNAMIC_DISPATCH(rows_dot_f64)(src, c_in, table, K, w, j0, j1, zero, out);
 }
 void blocked_gemm(const float* src, int64_t c_in, const int32_t* const* table, int64_t K,
                   const float* w, int64_t ldw, int64_t c_out, int64_t j0, int64_t j1,

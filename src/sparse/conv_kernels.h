@@ -44,6 +44,16 @@ void blocked_gemm(const double* src, int64_t c_in, const int32_t* const* table,
                   int64_t K, const double* w, int64_t ldw, int64_t c_out, int64_t j0, int64_t j1,
                   const double* zero, double* out);
 
+/// One output channel (an occupancy or distance head): the same sum as rows_gemm with c_out = 1,
+///   out[j] = sum_k src[table[k][j], :c_in] · w[k, :c_in]
+/// with the products vectorised over the input channels instead of the (single) output column,
+/// which would leave 15 of 16 lanes idle. w [K, c_in] contiguous (the weight's only column);
+/// out [*] (rows [j0, j1) written); zero: c_in zeros.
+void rows_dot(const float* src, int64_t c_in, const int32_t* const* table, int64_t K,
+              const float* w, int64_t j0, int64_t j1, const float* zero, float* out);
+void rows_dot(const double* src, int64_t c_in, const int32_t* const* table, int64_t K,
+              const double* w, int64_t j0, int64_t j1, const double* zero, double* out);
+
 /// Weight gradient from the rows [j0, j1) of g, in the same block order:
 ///   dw[k, c, :] += sum_j x[table[k][j], c] g[j, :]   (entries -1 skipped)
 /// x [*, c_in]; g [*, c_out]; dw [K, c_in, ldw] padded (the padding columns stay zero).

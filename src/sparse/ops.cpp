@@ -334,13 +334,18 @@ at::Tensor tiled_apply(const at::Tensor& src, const at::Tensor& wpad, int64_t c_
   const std::vector<const int32_t*> table = v.table(forward);
   at::Tensor zero = at::zeros({c_in}, src.options());
   at::Tensor out = empty_features(n_dst, c_out, src);
+  // One output column: products over the input channels (both formulations; a missing
+  // neighbour costs one vector product per input vector there, not a whole tile of them).
+  const at::Tensor column = c_out == 1 ? wpad.select(2, 0).contiguous() : at::Tensor();
   AT_DISPATCH_FLOATING_TYPES(src.scalar_type(), "sparse_tiled_conv", [&] {
     const scalar_t* x = src.data_ptr<scalar_t>();
     const scalar_t* w = wpad.data_ptr<scalar_t>();
     const scalar_t* z = zero.data_ptr<scalar_t>();
     scalar_t* o = out.data_ptr<scalar_t>();
     at::parallel_for(0, n_dst, 256, [&](int64_t b, int64_t e) {
-      if (fused)
+      if (c_out == 1)
+        detail::rows_dot(x, c_in, table.data(), K, column.data_ptr<scalar_t>(), b, e, z, o);
+      else if (fused)
         detail::rows_gemm(x, c_in, table.data(), K, w, ldw, c_out, b, e, z, o);
       else
         detail::blocked_gemm(x, c_in, table.data(), K, w, ldw, c_out, b, e, z, o);
