@@ -14,8 +14,8 @@
 // BM_Mesh: marching cubes + labels. BM_Inference{Cpu,Paper}: the whole reconstruction of one
 // image (2D stage, lifting, 3D, fusion, mesh). BM_TrainIterationCpu: one 3D training iteration
 // (2D frozen: its prediction, lifting, forward, losses, backward, Adam step), target loading
-// excluded. BM_SparseConvModel/C: one 3x3x3 sparse convolution of C -> C channels on the finest
-// level's voxels (forward), beside BM_GemmSquare (torch::mm 1024^2) in the same run, to give the
+// excluded. BM_SparseConvModel: one 3x3x3 sparse convolution of C -> C channels on a voxel set of
+// the finest level (forward), beside BM_GemmSquare (torch::mm 1024^2) in the same run, to give the
 // efficiency of the model's own convolutions (counter GFLOPs: active pairs x 2 C^2).
 //
 // Run as `OMP_WAIT_POLICY=PASSIVE ./build/bench_model3d` (see bench_model2d).
@@ -123,6 +123,7 @@ void bench_forward(benchmark::State& state, const char* config) {
   set_threads(state);
   Setup& s = setup(config);
   torch::NoGradGuard no_grad;
+  torch::manual_seed(0);  // the same untrained weights in every case: the same labels, the same work
   model3d::Model3d m(s.options);
   m->eval();
   const auto input = lifting::to_sparse({s.lifted});
@@ -130,6 +131,7 @@ void bench_forward(benchmark::State& state, const char* config) {
   model3d::Output3d out = m(input, s.pyramid, levels, s.keep);  // warm-up
   const double faults = minor_faults();
   for (auto _ : state) {
+    out = {};  // as for one image after another: the previous output (and its kernel maps) gone
     out = m(lifting::to_sparse({s.lifted}), s.pyramid, levels, s.keep);
     benchmark::DoNotOptimize(out.levels.back().occupancy.features());
   }
@@ -144,6 +146,7 @@ void BM_Fusion(benchmark::State& state) {
   set_threads(state);
   Setup& s = setup("cpu");
   torch::NoGradGuard no_grad;
+  torch::manual_seed(0);  // the same untrained weights in every case: the same labels, the same work
   model3d::Model3d m(s.options);
   m->eval();
   const auto out = m(lifting::to_sparse({s.lifted}), s.pyramid, 0, s.keep);
@@ -173,6 +176,7 @@ void bench_inference(benchmark::State& state, const char* config) {
   set_threads(state);
   Setup& s = setup(config);
   torch::NoGradGuard no_grad;
+  torch::manual_seed(0);  // the same untrained weights in every case: the same labels, the same work
   model3d::Model3d m(s.options);
   m->eval();
   const auto grid = reconstruct::model_grid(s.config, s.sample.depth_intrinsics);
@@ -229,13 +233,35 @@ void BM_TrainIterationCpu(benchmark::State& state) {
   add_level_counters(state, last);
 }
 
+// The voxel sets the finest level really convolves: the generated set (every child of the kept
+// middle-level voxels inside the frustum: the occupancy block runs there) and the kept set (the
+// occupied voxels: distance, semantic and instance blocks), of the forward with the ground
+// truth's structure. Cached per config.
+struct ModelSets {
+  torch::Tensor generated, kept;  // [n, 4] coordinates
+};
+const ModelSets& model_sets(const std::string& config) {
+  static std::map<std::string, ModelSets> cache;
+  auto it = cache.find(config);
+  if (it != cache.end()) return it->second;
+  Setup& s = setup(config);
+  torch::NoGradGuard no_grad;
+  torch::manual_seed(0);  // the same untrained weights in every case: the same labels, the same work
+  model3d::Model3d m(s.options);
+  m->eval();
+  const auto out = m(lifting::to_sparse({s.lifted}), s.pyramid, 0, s.keep);
+  const auto& finest = out.levels.back();
+  return cache[config] = {finest.occupancy.coordinates().clone(), finest.semantic.coordinates().clone()};
+}
+
+// BM_SparseConvModel/config/set/C: one 3x3x3 convolution C -> C on a model set (0 generated,
+// 1 kept) of the cpu (0) or paper (1) config; counter GFLOPs: active pairs x 2 C^2 per second,
+// fill: active pairs / (27 x voxels).
 void BM_SparseConvModel(benchmark::State& state) {
   at::set_num_threads(2);
-  Setup& s = setup("cpu");
-  const int64_t C = state.range(0);
-  // The finest level's voxels: the ground truth's occupied voxels inside the frustum.
-  const torch::Tensor occ = s.targets.levels.back().occupancy.logical_and(s.targets.levels.back().frustum);
-  const torch::Tensor coords = torch::cat({torch::zeros({occ.sum().item<int64_t>(), 1}, torch::kLong), occ.nonzero()}, 1);
+  const ModelSets& sets = model_sets(state.range(0) == 0 ? "cpu" : "paper");
+  const torch::Tensor& coords = state.range(1) == 0 ? sets.generated : sets.kept;
+  const int64_t C = state.range(2);
   const auto x = sparse::SparseTensor::from_coordinates(coords, torch::randn({coords.size(0), C}));
   const torch::Tensor w = torch::randn({27, C, C});
   auto y = sparse::conv3d(x, w, {}, sparse::ConvOptions(3));
@@ -245,6 +271,7 @@ void BM_SparseConvModel(benchmark::State& state) {
   const double flops = 2.0 * static_cast<double>(pairs) * static_cast<double>(C * C);
   state.counters["GFLOPs"] = benchmark::Counter(flops * 1e-9, benchmark::Counter::kIsIterationInvariantRate);
   state.counters["voxels"] = static_cast<double>(coords.size(0));
+  state.counters["fill"] = static_cast<double>(pairs) / (27.0 * static_cast<double>(coords.size(0)));
 }
 
 void BM_GemmSquare(benchmark::State& state) {
@@ -258,7 +285,7 @@ void BM_GemmSquare(benchmark::State& state) {
 
 #define P3D_THREADS_ARGS ArgName("threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)
 BENCHMARK(BM_GemmSquare)->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_SparseConvModel)->ArgName("C")->Arg(16)->Arg(32)->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_SparseConvModel)->ArgNames({"paper", "kept", "C"})->ArgsProduct({{0, 1}, {0, 1}, {16, 32}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Lifting)->P3D_THREADS_ARGS;
 BENCHMARK(BM_ForwardCpu)->ArgNames({"threads", "levels"})->ArgsProduct({{1, 2}, {1, 2, 3}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Fusion)->P3D_THREADS_ARGS;

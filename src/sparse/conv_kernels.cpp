@@ -105,23 +105,48 @@ HWY_INLINE void lanes_of_block(int64_t c_out, int64_t col0, int64_t (&n)[NV]) {
   for (int v = 0; v < NV; ++v) n[v] = min64(kLanes, c_out - col0 - v * kLanes);
 }
 
+// Input channels per step of `accumulate`: the weight vectors of CB channels stay in registers
+// while every tile row takes its CB products, so a row's pointer (more pointers than general
+// registers: they live on the stack) is loaded once per CB channels instead of once per product.
+// Budget: NV * R accumulators + CB * NV weights + the broadcast within the register file.
+#if HWY_TARGET == HWY_AVX3 || HWY_TARGET == HWY_AVX3_DL || HWY_TARGET == HWY_NEON
+constexpr int channel_block(int nv) { return nv == 1 ? 8 : nv == 2 ? 3 : 1; }
+#else
+constexpr int channel_block(int nv) { return nv == 1 ? 3 : 1; }
+#endif
+
+// acc[r][v] += sum_{c in [c0, c0 + CB)} p[r][c] * w[c * ldw + v * lanes] for the R rows p.
+template <class D, int R, int NV, int CB>
+HWY_INLINE void accumulate_block(const hn::TFromD<D>* const* p, int64_t c0, const hn::TFromD<D>* w,
+                                 int64_t ldw, hn::Vec<D> (&acc)[R][NV]) {
+  const D d;
+  constexpr int64_t kLanes = static_cast<int64_t>(hn::MaxLanes(D()));
+  hn::Vec<D> b[CB][NV];
+  P3D_UNROLL
+  for (int cc = 0; cc < CB; ++cc)
+    P3D_UNROLL
+    for (int v = 0; v < NV; ++v) b[cc][v] = hn::LoadU(d, w + (c0 + cc) * ldw + v * kLanes);
+  P3D_UNROLL
+  for (int r = 0; r < R; ++r) {
+    const hn::TFromD<D>* row = p[r] + c0;
+    P3D_UNROLL
+    for (int cc = 0; cc < CB; ++cc) {
+      const hn::Vec<D> a = hn::Set(d, row[cc]);
+      P3D_UNROLL
+      for (int v = 0; v < NV; ++v) acc[r][v] = hn::MulAdd(a, b[cc][v], acc[r][v]);
+    }
+  }
+}
+
 // acc[r][v] += sum_c p[r][c] * w[c * ldw + v * lanes] for the R rows p.
 template <class D, int R, int NV>
 HWY_INLINE void accumulate(const hn::TFromD<D>* const* p, int64_t c_in, const hn::TFromD<D>* w,
                            int64_t ldw, hn::Vec<D> (&acc)[R][NV]) {
-  const D d;
-  constexpr int64_t kLanes = static_cast<int64_t>(hn::MaxLanes(D()));
-  for (int64_t c = 0; c < c_in; ++c) {
-    hn::Vec<D> b[NV];
-    P3D_UNROLL
-    for (int v = 0; v < NV; ++v) b[v] = hn::LoadU(d, w + c * ldw + v * kLanes);
-    P3D_UNROLL
-    for (int r = 0; r < R; ++r) {
-      const hn::Vec<D> a = hn::Set(d, p[r][c]);
-      P3D_UNROLL
-      for (int v = 0; v < NV; ++v) acc[r][v] = hn::MulAdd(a, b[v], acc[r][v]);
-    }
-  }
+  constexpr int CB = channel_block(NV);
+  int64_t c = 0;
+  for (; c + CB <= c_in; c += CB) accumulate_block<D, R, NV, CB>(p, c, w, ldw, acc);
+  if constexpr (CB > 1)
+    for (; c < c_in; ++c) accumulate_block<D, R, NV, 1>(p, c, w, ldw, acc);
 }
 
 // rows_gemm for the output columns [col0, col0 + NV * lanes) (partial at c_out).

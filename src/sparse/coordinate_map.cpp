@@ -333,14 +333,42 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   map->nbr = at::empty({K, n_out}, at::kInt);
   int32_t* nbr = map->nbr.data_ptr<int32_t>();
   const int64_t s = step * sign;
+  const SortedKeys& in_keys = in.sorted;
+  const SortedKeys& q = out.sorted;
+  // Same set and an odd kernel: offsets k and K-1-k are opposite, so rev[k] = nbr[K-1-k].
+  const bool symmetric = in.id == out.id && kernel_size % 2 == 1;
+  map->symmetric = symmetric;
+  // Per offset an input feeds at most one output, so the rows of one offset never collide: rev
+  // is written by the same sweep that finds the pairs.
+  if (!symmetric) map->rev = at::full({K, n_in}, -1, at::kInt);
+  int32_t* rev = symmetric ? nullptr : map->rev.data_ptr<int32_t>();
+  // A transposed map onto a finer set (in.stride = r * step, r > 1): output c can read input
+  // c - d * step only when c = d * step (mod in.stride) on every axis, so each offset serves one
+  // residue class of the outputs (1/r^3 of them; 8 of the 64 offsets of a kernel-4 growth).
+  // The other outputs are skipped without searching.
+  const int64_t ratio = sign < 0 && in.stride > step && in.stride % step == 0 ? in.stride / step : 1;
+  std::vector<uint8_t> residue;  // per sorted output: its class (x, y, z residues mod ratio)
+  std::vector<uint8_t> wanted(static_cast<size_t>(K), 0);
+  if (ratio > 1 && ratio <= 6) {
+    auto mod = [&](int64_t v) { return ((v % ratio) + ratio) % ratio; };
+    residue.resize(static_cast<size_t>(n_out));
+    const int32_t* oc = out.coords.data_ptr<int32_t>();
+    at::parallel_for(0, n_out, 1 << 14, [&](int64_t b, int64_t e) {
+      for (int64_t t = b; t < e; ++t) {
+        const int32_t* c = oc + 4 * q.row[t];
+        residue[t] = static_cast<uint8_t>((mod(c[1] / step) * ratio + mod(c[2] / step)) * ratio + mod(c[3] / step));
+      }
+    });
+    for (int64_t k = 0; k < K; ++k)
+      wanted[k] = static_cast<uint8_t>((mod(offsets[k][0]) * ratio + mod(offsets[k][1])) * ratio + mod(offsets[k][2]));
+  }
+  const bool by_residue = !residue.empty();
   // Neighbours by merging sorted packed keys instead of hashing: for a fixed offset the packed
   // keys of out + offset are in the same order as those of out (packing is monotone while no
   // field leaves its range, and such queries are skipped), so each offset is one sequential
   // sweep over both sorted sets. Hash lookups cost a cache miss each once the table outgrows
   // the caches (a 1M-voxel map took 1.5x as long per voxel as a 100k one); the sweeps do not.
   // The pair counts are taken in the same pass, so nbr is written once and never reread here.
-  const SortedKeys& in_keys = in.sorted;
-  const SortedKeys& q = out.sorted;
   std::vector<std::atomic<int64_t>> counts(static_cast<size_t>(K));
   for (auto& c : counts) c.store(0, std::memory_order_relaxed);
   at::parallel_for(0, n_out, 4096, [&](int64_t b, int64_t e) {
@@ -357,13 +385,16 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
       for (int64_t t = b; t < e; ++t) {
         const uint64_t key = q.key[t];
         int32_t match = -1;
-        if (shift_in_range(key, d)) {
+        if ((!by_residue || residue[t] == wanted[k]) && shift_in_range(key, d)) {
           const uint64_t target = static_cast<uint64_t>(static_cast<int64_t>(key) + delta);
           while (i < n_in && in_keys.key[i] < target) ++i;
           if (i < n_in && in_keys.key[i] == target) match = in_keys.row[i];
         }
         row[q.row[t]] = match;
-        found += match >= 0;
+        if (match >= 0) {
+          ++found;
+          if (rev != nullptr) rev[k * n_in + match] = q.row[t];
+        }
       }
       counts[k].fetch_add(found, std::memory_order_relaxed);
     }
@@ -374,21 +405,6 @@ KernelMapPtr build_kernel_map(const CoordinateSet& in, const CoordinateSet& out,
   map->identity.assign(static_cast<size_t>(K), false);
   for (int64_t k = 0; k < K; ++k)
     map->identity[k] = in.id == out.id && offsets[k][0] == 0 && offsets[k][1] == 0 && offsets[k][2] == 0;
-  // Same set and an odd kernel: offsets k and K-1-k are opposite, so rev[k] = nbr[K-1-k].
-  const bool symmetric = in.id == out.id && kernel_size % 2 == 1;
-  map->symmetric = symmetric;
-  if (!symmetric) {
-    // Per offset an input feeds at most one output, so the rows of one offset never collide.
-    map->rev = at::full({K, n_in}, -1, at::kInt);
-    int32_t* rev = map->rev.data_ptr<int32_t>();
-    at::parallel_for(0, K, 1, [&](int64_t b, int64_t e) {
-      for (int64_t k = b; k < e; ++k)
-        for (int64_t j = 0; j < n_out; ++j) {
-          const int32_t v = nbr[k * n_out + j];
-          if (v >= 0) rev[k * n_in + v] = static_cast<int32_t>(j);
-        }
-    });
-  }
   return map;
 }
 
