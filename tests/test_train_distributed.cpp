@@ -13,6 +13,7 @@
 #include <unistd.h>
 
 #include <chrono>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <future>
@@ -151,6 +152,13 @@ namespace {
 template <class Load>
 void expect_ranks_train_alike(const std::string& name, const std::string& args, const Load& load, double tolerance) {
   const std::string dir = temp_dir(name);
+  // Every run on one LibTorch thread, as each rank is: with OMP_WAIT_POLICY=PASSIVE in the
+  // environment a one-process run would take both cores, and the weight gradients' per-thread
+  // partial sums would round differently (Adam turns that into lr-sized steps on weights whose
+  // gradient is near zero: 8e-5 after 3 iterations).
+  const char* threads_before = std::getenv("P3D_THREADS");
+  const std::string saved = threads_before != nullptr ? threads_before : "";
+  ::setenv("P3D_THREADS", "1", 1);
   auto run = [&](const std::string& out, int ranks, int iterations, bool resume, int port) {
     const std::string a = args + " --out " + dir + "/" + out + " --iterations " + std::to_string(iterations) +
                           (resume ? " --resume" : "");
@@ -169,6 +177,11 @@ void expect_ranks_train_alike(const std::string& name, const std::string& args, 
   run("one_then_two", 1, 2, false, 0);
   fs::copy_file(dir + "/one_then_two/checkpoint.pt", dir + "/after_2.pt");
   run("one_then_two", 2, 3, true, test_port(3));
+  if (threads_before != nullptr) {
+    ::setenv("P3D_THREADS", saved.c_str(), 1);
+  } else {
+    ::unsetenv("P3D_THREADS");
+  }
   const auto one = load(dir + "/one/checkpoint.pt");
   const auto start = load(dir + "/after_2.pt");
   for (const char* other : {"two", "two_then_one", "one_then_two"}) {
