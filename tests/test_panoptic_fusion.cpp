@@ -3,6 +3,9 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <array>
+#include <vector>
+
 #include "core/labels.h"
 #include "panoptic/clustering.h"
 #include "panoptic/fusion.h"
@@ -20,16 +23,28 @@ class PanopticFusion : public ::testing::Test {
 
 constexpr int64_t D = 16;
 
-}  // namespace
-
-TEST_F(PanopticFusion, StuffPrecedenceInstanceClassesAndNearestFill) {
+// Volumes of D^3 voxels: distance 3 (free), free space, no instance.
+struct Volumes {
   torch::Tensor dist = torch::full({D, D, D}, 3.0f);
   torch::Tensor sem = torch::zeros({D, D, D}, torch::kInt32);
   torch::Tensor ins = torch::zeros({D, D, D}, torch::kInt32);
+  /// A surface box (distance 0.5) of class `cls` and instance `id` over [a, b)^3.
+  void object(int64_t a, int64_t b, int32_t cls, int32_t id) { object({a, b}, {a, b}, {a, b}, cls, id); }
+  void object(std::array<int64_t, 2> x, std::array<int64_t, 2> y, std::array<int64_t, 2> z, int32_t cls, int32_t id) {
+    const std::vector<torch::indexing::TensorIndex> box{Slice(x[0], x[1]), Slice(y[0], y[1]), Slice(z[0], z[1])};
+    dist.index_put_(box, 0.5f);
+    sem.index_put_(box, cls);
+    ins.index_put_(box, id);
+  }
+};
+
+}  // namespace
+
+TEST_F(PanopticFusion, StuffPrecedenceInstanceClassesAndNearestFill) {
+  Volumes v;
+  torch::Tensor &dist = v.dist, &sem = v.sem, &ins = v.ins;
   // An object of 4x4x4 voxels, instance 2: mostly "chair", a few "table", one "wall" voxel.
-  dist.index_put_({Slice(2, 6), Slice(2, 6), Slice(2, 6)}, 0.5f);
-  sem.index_put_({Slice(2, 6), Slice(2, 6), Slice(2, 6)}, kChair);
-  ins.index_put_({Slice(2, 6), Slice(2, 6), Slice(2, 6)}, 2);
+  v.object(2, 6, kChair, 2);
   sem.index_put_({2, 2, Slice(2, 6)}, kTable);
   sem[5][5][5] = kWall;        // stuff wins over the instance
   sem[3][3][3] = kFreeSpace;   // free label inside the instance: takes the instance's class
@@ -122,21 +137,15 @@ TEST_F(PanopticFusion, ClusteringSplitsBySeparationAndLabel) {
 // Given classes (the lifted detections' classes): they replace the majority vote, keep an
 // instance that has no thing label at all, and leave stuff precedence and other instances alone.
 TEST_F(PanopticFusion, GivenClassesReplaceTheMajority) {
-  torch::Tensor dist = torch::full({D, D, D}, 3.0f);
-  torch::Tensor sem = torch::zeros({D, D, D}, torch::kInt32);
-  torch::Tensor ins = torch::zeros({D, D, D}, torch::kInt32);
+  Volumes v;
+  const torch::Tensor &dist = v.dist, &sem = v.sem, &ins = v.ins;
   // Instance 1: voted "cabinet" by the semantic head, detected as a sofa; one wall voxel.
-  dist.index_put_({Slice(2, 5), Slice(2, 5), Slice(2, 5)}, 0.5f);
-  sem.index_put_({Slice(2, 5), Slice(2, 5), Slice(2, 5)}, kCabinet);
-  ins.index_put_({Slice(2, 5), Slice(2, 5), Slice(2, 5)}, 1);
-  sem[4][4][4] = kWall;
+  v.object(2, 5, kCabinet, 1);
+  v.sem[4][4][4] = kWall;
   // Instance 2: free-space labels only (no thing vote), detected as a lamp.
-  dist.index_put_({Slice(8, 10), Slice(8, 10), Slice(8, 10)}, 0.5f);
-  ins.index_put_({Slice(8, 10), Slice(8, 10), Slice(8, 10)}, 2);
+  v.object(8, 10, kFreeSpace, 2);
   // Instance 3: voted "chair", no class given: the majority as before.
-  dist.index_put_({Slice(12, 14), Slice(2, 4), Slice(2, 4)}, 0.5f);
-  sem.index_put_({Slice(12, 14), Slice(2, 4), Slice(2, 4)}, kChair);
-  ins.index_put_({Slice(12, 14), Slice(2, 4), Slice(2, 4)}, 3);
+  v.object({12, 14}, {2, 4}, {2, 4}, kChair, 3);
   const FusionResult without = panoptic_fusion(dist, sem, ins, {0, 1, 2, 3});
   EXPECT_EQ(without.instance_classes, (std::map<int32_t, int32_t>{{1, kCabinet}, {3, kChair}}));
   const FusionResult r = panoptic_fusion(dist, sem, ins, {0, 1, 2, 3}, {}, FusionOptions(), {{1, kSofa}, {2, kLamp}});

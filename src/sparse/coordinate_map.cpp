@@ -149,6 +149,21 @@ Deduplicated dedup_checked(const at::Tensor& c, int64_t stride) {
   return {new_set(uc, stride), inverse};
 }
 
+// Smallest and largest (batch, x, y, z) of the set's rows (the bounds of a non-empty set).
+struct Bounds {
+  std::array<int64_t, 4> lo{kMaxBatch, kMaxCoord, kMaxCoord, kMaxCoord}, hi{0, kMinCoord, kMinCoord, kMinCoord};
+};
+Bounds bounds_of(const CoordinateSet& set) {
+  Bounds b;
+  const int32_t* p = set.coords.data_ptr<int32_t>();
+  for (int64_t i = 0; i < set.size(); ++i)
+    for (int a = 0; a < 4; ++a) {
+      b.lo[a] = std::min<int64_t>(b.lo[a], p[4 * i + a]);
+      b.hi[a] = std::max<int64_t>(b.hi[a], p[4 * i + a]);
+    }
+  return b;
+}
+
 // Unique points of a lattice, sorted, by a bitmap over their bounding box: the output sets of
 // strided and transposed convolutions. Hashing the candidates (one slot of 16 bytes per two of
 // them, plus their rows and inverse) needed ~0.9 GB of fresh memory to grow the 133k voxels of
@@ -415,13 +430,12 @@ CoordinateSetPtr downsample_coordinates(const CoordinateSet& in, int64_t factor)
   const int64_t n = in.size();
   const int32_t* p = in.coords.data_ptr<int32_t>();
   if (n > 0) {
-    std::array<int64_t, 4> lo{kMaxBatch, kMaxCoord, kMaxCoord, kMaxCoord}, hi{0, kMinCoord, kMinCoord, kMinCoord};
-    for (int64_t i = 0; i < n; ++i)
-      for (int a = 0; a < 4; ++a) {
-        const int64_t u = a == 0 ? p[4 * i] : floor_div(p[4 * i + a], s);
-        lo[a] = std::min(lo[a], u);
-        hi[a] = std::max(hi[a], u);
-      }
+    // Flooring is monotone: the floored bounds bound the floored coordinates.
+    auto [lo, hi] = bounds_of(in);
+    for (int a = 1; a < 4; ++a) {
+      lo[a] = floor_div(lo[a], s);
+      hi[a] = floor_div(hi[a], s);
+    }
     auto point = [&](int64_t i, int64_t, int64_t (&u)[4]) {
       u[0] = p[4 * i];
       for (int a = 1; a < 4; ++a) u[a] = floor_div(p[4 * i + a], s);
@@ -463,26 +477,22 @@ CoordinateSetPtr expand_coordinates(const CoordinateSet& in, int64_t kernel_size
   const int64_t n = in.size();
   const int32_t* p = in.coords.data_ptr<int32_t>();
   const int64_t off_lo = offsets.front()[0], off_hi = offsets.back()[0];
-  std::array<int64_t, 4> lo{kMaxBatch, kMaxCoord, kMaxCoord, kMaxCoord}, hi{0, kMinCoord, kMinCoord, kMinCoord};
-  for (int64_t i = 0; i < n; ++i)
-    for (int a = 0; a < 4; ++a) {
-      lo[a] = std::min<int64_t>(lo[a], p[4 * i + a]);
-      hi[a] = std::max<int64_t>(hi[a], p[4 * i + a]);
-    }
+  const auto [lo, hi] = bounds_of(in);
   for (int a = 1; a < 4 && n > 0; ++a)
     TORCH_CHECK(lo[a] + off_lo * s >= kMinCoord && hi[a] + off_hi * s <= kMaxCoord, "sparse: expanded coordinates leave [",
                 kMinCoord, ", ", kMaxCoord, "]");
+  // Candidate k of input i in lattice units of the output stride s (every input coordinate is a
+  // multiple of s).
+  auto point = [&](int64_t i, int64_t k, int64_t (&u)[4]) {
+    u[0] = p[4 * i];
+    for (int a = 0; a < 3; ++a) u[a + 1] = p[4 * i + a + 1] / s + offsets[k][a];
+  };
   if (n > 0) {
-    // Lattice units of the output stride s: every input coordinate is a multiple of s.
     std::array<int64_t, 4> ulo = lo, uhi = hi;
     for (int a = 1; a < 4; ++a) {
       ulo[a] = lo[a] / s + off_lo;
       uhi[a] = hi[a] / s + off_hi;
     }
-    auto point = [&](int64_t i, int64_t k, int64_t (&u)[4]) {
-      u[0] = p[4 * i];
-      for (int a = 0; a < 3; ++a) u[a + 1] = p[4 * i + a + 1] / s + offsets[k][a];
-    };
     if (auto set = lattice_union(n, K, ulo, uhi, s, point, keep)) return set;
   }
   // Far-apart voxels: the candidates in the region, deduplicated by hashing.
@@ -490,8 +500,8 @@ CoordinateSetPtr expand_coordinates(const CoordinateSet& in, int64_t kernel_size
   candidates.reserve(static_cast<size_t>(4 * n * K));
   for (int64_t i = 0; i < n; ++i)
     for (int64_t k = 0; k < K; ++k) {
-      int64_t u[4] = {p[4 * i], 0, 0, 0};
-      for (int a = 0; a < 3; ++a) u[a + 1] = p[4 * i + a + 1] / s + offsets[k][a];
+      int64_t u[4];
+      point(i, k, u);
       if (!keep(u)) continue;
       for (int a = 0; a < 4; ++a) candidates.push_back(static_cast<int32_t>(a == 0 ? u[0] : u[a] * s));
     }
