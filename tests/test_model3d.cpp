@@ -273,6 +273,12 @@ TEST_F(Model3dTest, FrustumUNetEqualsADenseNetworkZeroedOutsideTheFrustum) {
   const double err = (y.features() - dense_at).abs().max().item<double>();
   EXPECT_LT(err, 1e-4) << "max error " << err;
   EXPECT_GT(dense_at.abs().max().item<double>(), 0.1);
+  // At inference (no gradient recorded) the norms take their fused path: the same network.
+  torch::NoGradGuard no_grad;
+  const sparse::SparseTensor y_inference = net(x);
+  EXPECT_TRUE(torch::equal(y_inference.coordinates().to(torch::kLong), coords));
+  const double err_inference = (y_inference.features() - dense_at).abs().max().item<double>();
+  EXPECT_LT(err_inference, 1e-4) << "max error at inference " << err_inference;
 }
 
 // ---------------------------------------------------------------------------------------------

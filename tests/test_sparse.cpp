@@ -2,6 +2,7 @@
 // The sparse engine against dense LibTorch references (conv3d, conv_transpose3d, max_pool3d),
 // finite-difference gradients in double, hand-made cases and edge cases.
 #include <ATen/ATen.h>
+#include <ATen/Parallel.h>
 #include <gtest/gtest.h>
 #include <torch/csrc/autograd/autograd.h>
 
@@ -514,6 +515,52 @@ TEST_F(SparseOps, InstanceNormPerBatchItem) {
   EXPECT_LT(rel_error(instance_norm(one, g, b).features(), bn.features()), 1e-12);
   EXPECT_TRUE(relu(x).features().equal(at::relu(x.features())));
   EXPECT_TRUE(leaky_relu(x, 0.2).features().equal(at::leaky_relu(x.features(), 0.2)));
+}
+
+// The inference path (no gradient, one batch item): statistics in one pass over fixed row blocks
+// and one pass of norm + residual + ReLU, against the definition computed in double.
+TEST_F(SparseOps, InstanceNormReluAtInferenceMatchesTheDefinition) {
+  // ~5.6k rows: several statistics blocks and a partial last one; 7 channels: no whole vector.
+  SparseTensor x = random_sparse(1, 20, 0.7, 7, at::kFloat);
+  x = x.with_features(x.features() * 3 + 5);  // a mean far from zero
+  const at::Tensor g = at::randn({7}), b = at::randn({7}), res = at::randn({x.size(), 7});
+  auto reference = [&](const at::Tensor& f, bool with_res, bool relu) {
+    const at::Tensor d = f.to(at::kDouble);
+    at::Tensor y = (d - d.mean(0)) / at::sqrt(d.var(0, false) + 1e-5) * g.to(at::kDouble) + b.to(at::kDouble);
+    if (with_res) y = y + res.to(at::kDouble);
+    return relu ? at::relu(y) : y;
+  };
+  {
+    at::NoGradGuard no_grad;
+    EXPECT_LT(rel_error(instance_norm_relu(x, g, b, 1e-5, res).features().to(at::kDouble), reference(x.features(), true, true)), 1e-6);
+    EXPECT_LT(rel_error(instance_norm_relu(x, g, b, 1e-5).features().to(at::kDouble), reference(x.features(), false, true)), 1e-6);
+    EXPECT_LT(rel_error(instance_norm(x, g, b, 1e-5).features().to(at::kDouble), reference(x.features(), false, false)), 1e-6);
+    // the same bytes for any number of threads
+    const int threads = at::get_num_threads();
+    at::set_num_threads(1);
+    const at::Tensor one = instance_norm_relu(x, g, b, 1e-5, res).features();
+    at::set_num_threads(2);
+    const at::Tensor two = instance_norm_relu(x, g, b, 1e-5, res).features();
+    at::set_num_threads(threads);
+    EXPECT_TRUE(one.equal(two));
+    EXPECT_THROW(instance_norm_relu(x, g, b, 1e-5, res.slice(0, 1)), c10::Error);
+    // two batch items: per item, as the training path
+    SparseTensor two_items = random_sparse(2, 12, 0.5, 7, at::kFloat);
+    const at::Tensor batch = two_items.coordinates().select(1, 0);
+    const at::Tensor y = instance_norm_relu(two_items, g, b, 1e-5).features();
+    for (int i = 0; i < 2; ++i) {
+      const at::Tensor rows = two_items.features().index({batch == i}).to(at::kDouble);
+      const at::Tensor ref = at::relu((rows - rows.mean(0)) / at::sqrt(rows.var(0, false) + 1e-5) * g.to(at::kDouble) + b.to(at::kDouble));
+      EXPECT_LT(rel_error(y.index({batch == i}).to(at::kDouble), ref), 1e-6);
+    }
+  }
+  // with a gradient to record: the composition of ATen ops, the same values, gradients flow
+  const at::Tensor f = x.features().clone().requires_grad_(true);
+  const at::Tensor y = instance_norm_relu(x.with_features(f), g, b, 1e-5, res).features();
+  EXPECT_TRUE(y.requires_grad());
+  EXPECT_LT(rel_error(y.detach().to(at::kDouble), reference(x.features(), true, true)), 1e-6);
+  y.sum().backward();
+  EXPECT_TRUE(f.grad().defined());
 }
 
 TEST_F(SparseOps, KernelMapsAreCached) {

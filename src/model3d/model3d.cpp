@@ -132,11 +132,9 @@ void SparseBasicBlockImpl::reset() {
 }
 
 SparseTensor SparseBasicBlockImpl::forward(const SparseTensor& x) {
-  SparseTensor y = sparse::relu(norm1(conv1(x)));
-  y = norm2(conv2(y));
+  const SparseTensor y = norm1->forward_relu(conv1(x));
   const SparseTensor s = shortcut ? shortcut_norm(shortcut(x)) : x;
-  TORCH_INTERNAL_ASSERT(y.coordinate_set() == s.coordinate_set(), "SparseBasicBlock: shortcut on another set");
-  return sparse::relu(y.with_features(y.features() + s.features()));
+  return norm2->forward_relu(conv2(y), s);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -180,18 +178,18 @@ void FrustumUNetImpl::reset() {
 }
 
 SparseTensor FrustumUNetImpl::forward(const SparseTensor& x) {
-  SparseTensor h = sparse::relu(entry_norm(entry(x)));
+  SparseTensor h = entry_norm->forward_relu(entry(x));
   std::vector<SparseTensor> skips;
   const auto depth = static_cast<int64_t>(widths.size());
   for (int64_t k = 0; k < depth; ++k) {
-    if (k > 0) h = sparse::relu(down_norm[k - 1](down[k - 1](h)));
+    if (k > 0) h = down_norm[k - 1]->forward_relu(down[k - 1](h));
     h = blocks[2 * k + 1](blocks[2 * k](h));
     skips.push_back(h);
   }
   for (int64_t k = depth - 2; k >= 0; --k) {
     const SparseTensor& skip = skips[k];
-    const SparseTensor u = sparse::relu(up_norm[k](up[k](h, skip.coordinate_set())));
-    h = sparse::relu(merge_norm[k](merge[k](cat_same(u, skip))));
+    const SparseTensor u = up_norm[k]->forward_relu(up[k](h, skip.coordinate_set()));
+    h = merge_norm[k]->forward_relu(merge[k](cat_same(u, skip)));
   }
   return h;
 }
@@ -343,7 +341,7 @@ Output3d Model3dImpl::forward(const SparseTensor& input, const std::vector<torch
       // Children only inside the frustum (the same as growing everywhere and pruning).
       SparseTensor g = m.grow(carry, frustum[l]);
       if (g.size() == 0) break;
-      g = sparse::relu(m.grow_norm(g));
+      g = m.grow_norm->forward_relu(g);
       if (!finest) {
         SparseTensor t = m.block(g);
         if (heads) {

@@ -170,6 +170,14 @@ SparseTensor SparseInstanceNormImpl::forward(const SparseTensor& x) {
   return instance_norm(x, weight, bias, options.eps());
 }
 
+SparseTensor SparseInstanceNormImpl::forward_relu(const SparseTensor& x, const SparseTensor& residual) {
+  TORCH_CHECK(x.defined() && x.channels() == options.num_features(), "sparse: instance norm of ",
+              options.num_features(), " features applied to ", x.defined() ? x.channels() : 0, " channels");
+  TORCH_CHECK(!residual.defined() || residual.coordinate_set() == x.coordinate_set(),
+              "sparse: instance norm's residual on another coordinate set");
+  return instance_norm_relu(x, weight, bias, options.eps(), residual.defined() ? residual.features() : at::Tensor());
+}
+
 void SparseInstanceNormImpl::pretty_print(std::ostream& stream) const {
   stream << "p3d::sparse::SparseInstanceNorm(" << options.num_features() << ", eps=" << options.eps()
          << ", affine=" << (options.affine() ? "true" : "false") << ")";

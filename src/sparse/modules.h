@@ -146,6 +146,9 @@ class SparseInstanceNormImpl : public torch::nn::Cloneable<SparseInstanceNormImp
   void reset() override;
   void reset_parameters();
   SparseTensor forward(const SparseTensor& x);
+  /// relu(forward(x) + residual) (residual: features on x's set, or undefined), fused into one
+  /// pass at inference (sparse/ops.h instance_norm_relu).
+  SparseTensor forward_relu(const SparseTensor& x, const SparseTensor& residual = {});
   void pretty_print(std::ostream& stream) const override;
 
   SparseInstanceNormOptions options;

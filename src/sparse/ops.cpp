@@ -7,6 +7,8 @@
 
 #include <algorithm>
 #include <cctype>
+#include <cmath>
+#include <initializer_list>
 #include <cstdlib>
 #include <cstring>
 
@@ -598,11 +600,117 @@ SparseTensor batch_norm(const SparseTensor& x, const at::Tensor& weight, const a
                                         training, momentum, eps, /*cudnn_enabled=*/false));
 }
 
+namespace {
+
+/// Whether the batch column of x holds one item only (every voxel in item 0).
+bool single_item(const SparseTensor& x) {
+  return x.coordinates().select(1, 0).max().item<int64_t>() == 0;
+}
+
+bool records_gradient(std::initializer_list<const at::Tensor*> tensors) {
+  if (!at::GradMode::is_enabled()) return false;
+  for (const at::Tensor* t : tensors)
+    if (t->defined() && t->requires_grad()) return true;
+  return false;
+}
+
+// Rows per block of the statistics pass: partial sums per block, added in block order.
+constexpr int64_t kNormRows = 2048;
+
+/// The fused inference path of instance_norm / instance_norm_relu on one batch item:
+/// y = act((f - mean) * scale + bias [+ residual]), scale = weight / sqrt(var + eps).
+template <typename T>
+void fused_instance_norm(const T* f, int64_t n, int64_t c, const T* weight, const T* bias, double eps,
+                         const T* residual, bool relu, T* y) {
+  const int64_t blocks = (n + kNormRows - 1) / kNormRows;
+  std::vector<double> partial(static_cast<size_t>(blocks * 2 * c), 0.0);
+  at::parallel_for(0, blocks, 1, [&](int64_t b0, int64_t b1) {
+    for (int64_t b = b0; b < b1; ++b) {
+      double* sum = partial.data() + b * 2 * c;
+      double* sq = sum + c;
+      const int64_t r1 = std::min(n, (b + 1) * kNormRows);
+      for (int64_t r = b * kNormRows; r < r1; ++r) {
+        const T* row = f + r * c;
+        for (int64_t ch = 0; ch < c; ++ch) {
+          const double v = row[ch];
+          sum[ch] += v;
+          sq[ch] += v * v;
+        }
+      }
+    }
+  });
+  std::vector<T> mean(static_cast<size_t>(c)), scale(static_cast<size_t>(c)), shift(static_cast<size_t>(c));
+  for (int64_t ch = 0; ch < c; ++ch) {
+    double s = 0, q = 0;
+    for (int64_t b = 0; b < blocks; ++b) {
+      s += partial[static_cast<size_t>(b * 2 * c + ch)];
+      q += partial[static_cast<size_t>(b * 2 * c + c + ch)];
+    }
+    const double m = s / static_cast<double>(n);
+    const double var = std::max(q / static_cast<double>(n) - m * m, 0.0);
+    mean[ch] = static_cast<T>(m);
+    scale[ch] = static_cast<T>((weight != nullptr ? static_cast<double>(weight[ch]) : 1.0) / std::sqrt(var + eps));
+    shift[ch] = bias != nullptr ? bias[ch] : T(0);
+  }
+  const T* mp = mean.data();
+  const T* sp = scale.data();
+  const T* hp = shift.data();
+  at::parallel_for(0, n, kNormRows, [&](int64_t r0, int64_t r1) {
+    for (int64_t r = r0; r < r1; ++r) {
+      const T* row = f + r * c;
+      const T* res = residual != nullptr ? residual + r * c : nullptr;
+      T* out = y + r * c;
+      for (int64_t ch = 0; ch < c; ++ch) {
+        T v = (row[ch] - mp[ch]) * sp[ch] + hp[ch];
+        if (res != nullptr) v += res[ch];
+        out[ch] = relu ? std::max(v, T(0)) : v;
+      }
+    }
+  });
+}
+
+/// The fused path on x's features, or an undefined tensor when it does not apply (a gradient
+/// to record, several batch items, an empty set).
+at::Tensor try_fused_instance_norm(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                                   double eps, const at::Tensor& residual, bool relu) {
+  const at::Tensor& f = x.features();
+  if (x.size() == 0 || records_gradient({&f, &weight, &bias, &residual}) || !single_item(x)) return {};
+  const int64_t n = x.size(), c = x.channels();
+  const at::Tensor fc = f.contiguous();
+  const at::Tensor w = weight.defined() ? weight.to(f.scalar_type()).contiguous() : at::Tensor();
+  const at::Tensor b = bias.defined() ? bias.to(f.scalar_type()).contiguous() : at::Tensor();
+  at::Tensor r;
+  if (residual.defined()) {
+    TORCH_CHECK(residual.sizes() == f.sizes(), "sparse: residual of shape ", residual.sizes(),
+                " added to features of shape ", f.sizes());
+    r = residual.to(f.scalar_type()).contiguous();
+  }
+  at::Tensor y = at::empty_like(fc);
+  AT_DISPATCH_FLOATING_TYPES(f.scalar_type(), "sparse_instance_norm", [&] {
+    fused_instance_norm<scalar_t>(fc.data_ptr<scalar_t>(), n, c, w.defined() ? w.data_ptr<scalar_t>() : nullptr,
+                                  b.defined() ? b.data_ptr<scalar_t>() : nullptr, eps,
+                                  r.defined() ? r.data_ptr<scalar_t>() : nullptr, relu, y.data_ptr<scalar_t>());
+  });
+  return y;
+}
+
+}  // namespace
+
+SparseTensor instance_norm_relu(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                                double eps, const at::Tensor& residual) {
+  if (at::Tensor y = try_fused_instance_norm(x, weight, bias, eps, residual, true); y.defined())
+    return x.with_features(y);
+  const SparseTensor n = instance_norm(x, weight, bias, eps);
+  return x.with_features(at::relu(residual.defined() ? n.features() + residual : n.features()));
+}
+
 SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight,
                            const at::Tensor& bias, double eps) {
   const at::Tensor& f = x.features();
   const int64_t n = x.size(), c = x.channels();
   if (n == 0) return x;
+  if (at::Tensor y = try_fused_instance_norm(x, weight, bias, eps, {}, false); y.defined())
+    return x.with_features(y);
   at::Tensor b = x.coordinates().select(1, 0).to(at::kLong);
   const int64_t batches = b.max().item<int64_t>() + 1;
   if (batches == 1) {

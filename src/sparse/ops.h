@@ -124,6 +124,13 @@ SparseTensor batch_norm(const SparseTensor& x, const at::Tensor& weight, const a
 /// weight/bias [C] or undefined.
 SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight = {},
                            const at::Tensor& bias = {}, double eps = 1e-5);
+/// relu(instance_norm(x, weight, bias, eps) + residual): `residual` [N, C] features on x's set,
+/// or undefined for none. Without a gradient to record (no grad mode, or no input requiring one)
+/// and with one batch item, the norm, the sum and the ReLU are one pass over the features after
+/// one pass of statistics (sum and sum of squares in double, over fixed row blocks: the same
+/// result for any number of threads); otherwise the composition of the ATen ops.
+SparseTensor instance_norm_relu(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,
+                                double eps, const at::Tensor& residual = {});
 
 SparseTensor relu(const SparseTensor& x);
 SparseTensor leaky_relu(const SparseTensor& x, double negative_slope = 0.01);
