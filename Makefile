@@ -16,7 +16,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset train-3d train-3d-ic paper-tables readme-picture clean
+.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset ablation-2d train-3d train-3d-ic paper-tables readme-picture clean
 
 all: build
 
@@ -100,7 +100,16 @@ DATASET_ROOT ?= runs/dataset
 DATASET_ROOMS ?= 1000
 dataset: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
-	$(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms $(DATASET_ROOMS) --seed 1 --threads $(JOBS)
+	GLIBC_TUNABLES=glibc.malloc.hugetlb=1 $(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms $(DATASET_ROOMS) --seed 1 --threads $(JOBS)
+
+# The 2D stage's augmentation / weight-decay ablation on the dataset (resumable: rerun continues;
+# scripts/ablation_2d.sh): the cpu config and configs/cpu_blur_noise.json, cpu_weight_decay.json,
+# cpu_blur_noise_weight_decay.json, ABLATION_ITERATIONS each, scored on the validation list.
+ABLATION_OUT ?= runs/ablation2d
+ABLATION_ITERATIONS ?= 3000
+ablation-2d: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(ABLATION_OUT) $(ABLATION_ITERATIONS)
 
 # The cpu 3D stage on the dataset, from the shipped 2D model (resumable: rerun continues from the
 # run folder's checkpoint). RANKS=N: N data-parallel processes on this machine

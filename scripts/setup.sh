@@ -29,6 +29,8 @@ packages=(
   clang libclang-rt-14-dev
   # the viewer's browser test (headless, driven by playwright-core)
   chromium
+  # JSON in shell scripts (scripts/ablation_2d.sh's table)
+  jq
 )
 # The viewer embeds three.js from npm: Node.js and npm from Debian unless a node is already there.
 command -v node >/dev/null 2>&1 || packages+=(nodejs npm)

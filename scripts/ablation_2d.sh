@@ -1,0 +1,45 @@
+#!/bin/bash
+# SPDX-License-Identifier: MIT
+# The 2D stage's augmentation / weight-decay ablation: the cpu config and its three variants
+# (configs/cpu_blur_noise.json, cpu_weight_decay.json, cpu_blur_noise_weight_decay.json) trained
+# from scratch for the same number of iterations on the same training list (same seed), then
+# scored by `evaluate-2d` on the validation list (COCO setting: score 0.05, 100 detections).
+#   scripts/ablation_2d.sh PANOPTIC3D DATA_ROOT OUT_ROOT ITERATIONS [VAL_IMAGES]
+# Resumable: a variant with OUT_ROOT/<config>/val.json is done; one with a checkpoint continues
+# from it (`train --resume`). Writes OUT_ROOT/table.md (one row per variant) at the end.
+# VAL_IMAGES (default 0: all) limits the evaluation to that many views spread over the list.
+set -euo pipefail
+bin=${1:?panoptic3d binary}
+data=${2:?data root}
+out=${3:?output root}
+iterations=${4:?iterations}
+val_images=${5:-0}
+configs=(cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay)
+here=$(cd "$(dirname "$0")/.." && pwd)
+mkdir -p "$out"
+for c in "${configs[@]}"; do
+  run="$out/$c"
+  [[ -f "$run/val.json" ]] && continue
+  config=$c
+  [[ $c != cpu ]] && config="$here/configs/$c.json"
+  resume=()
+  [[ -f "$run/checkpoint.pt" ]] && resume=(--resume)
+  echo "ablation-2d: $c: training to $iterations iterations -> $run"
+  OMP_WAIT_POLICY=PASSIVE "$bin" train --stage 2d --config "$config" --data-root "$data" --out "$run" \
+    --iterations "$iterations" "${resume[@]}"
+  echo "ablation-2d: $c: evaluate-2d on val_list_3d.txt"
+  OMP_WAIT_POLICY=PASSIVE "$bin" evaluate-2d --model "$run/checkpoint.pt" --data-root "$data" \
+    --list val_list_3d.txt --score-threshold 0.05 --max-detections 100 --max-images "$val_images" \
+    --json "$run/val.json.tmp"
+  mv "$run/val.json.tmp" "$run/val.json"
+done
+{
+  echo "| config | val views | depth abs-rel | RMSE (m) | δ1 | box AP | box AP50 | mask AP | mask AP50 |"
+  echo "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+  for c in "${configs[@]}"; do
+    jq -r --arg c "$c" '"| \($c) | \(.num_images) | " + ([.depth_abs_rel, .depth_rmse, .depth_delta1, .box_ap, .box_ap50, .mask_ap, .mask_ap50]
+      | map(. * 1000 | round / 1000 | tostring) | join(" | ")) + " |"' "$out/$c/val.json"
+  done
+} > "$out/table.md.tmp"
+mv "$out/table.md.tmp" "$out/table.md"
+cat "$out/table.md"
