@@ -93,6 +93,10 @@ TEST_F(SparseCoords, HashFindsEveryRowAndNothingElse) {
   // inverse maps every original row to an identical unique row
   at::Tensor back = d.set->coords.index_select(0, d.inverse);
   EXPECT_TRUE(back.equal(c));
+  // batches(): 1 + the largest batch index, from the sorted keys; negative coordinates included
+  EXPECT_EQ(d.set->batches(), 3);
+  EXPECT_EQ(make_coordinate_set(at::tensor({5, -7, 0, 3, 0, 0, 0, 0}, at::kInt).view({2, 4}), 1)->batches(), 6);
+  EXPECT_EQ(make_coordinate_set(at::zeros({0, 4}, at::kInt), 1)->batches(), 0);
 }
 
 TEST_F(SparseCoords, QuantizationModesOnDuplicates) {

@@ -112,6 +112,9 @@ struct CoordinateSet {
   int64_t id = 0;
   SortedKeys sorted;
   int64_t size() const { return coords.size(0); }
+  /// 1 + the largest batch index (0 for an empty set), read off the last sorted key: the batch
+  /// index is the key's most significant field.
+  int64_t batches() const { return sorted.key.empty() ? 0 : static_cast<int64_t>(sorted.key.back() >> 48) + 1; }
   const CoordHash& hash() const;
   /// Installs an already built table of these coordinates (before the set is shared).
   void adopt_hash(CoordHash&& table);

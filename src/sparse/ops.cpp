@@ -603,9 +603,7 @@ SparseTensor batch_norm(const SparseTensor& x, const at::Tensor& weight, const a
 namespace {
 
 /// Whether the batch column of x holds one item only (every voxel in item 0).
-bool single_item(const SparseTensor& x) {
-  return x.coordinates().select(1, 0).max().item<int64_t>() == 0;
-}
+bool single_item(const SparseTensor& x) { return x.coordinate_set()->batches() == 1; }
 
 bool records_gradient(std::initializer_list<const at::Tensor*> tensors) {
   if (!at::GradMode::is_enabled()) return false;
@@ -712,7 +710,7 @@ SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight,
   if (at::Tensor y = try_fused_instance_norm(x, weight, bias, eps, {}, false); y.defined())
     return x.with_features(y);
   at::Tensor b = x.coordinates().select(1, 0).to(at::kLong);
-  const int64_t batches = b.max().item<int64_t>() + 1;
+  const int64_t batches = x.coordinate_set()->batches();
   if (batches == 1) {
     // One item (inference, batch-1 training): plain column reductions, which LibTorch runs
     // vectorised on all threads; the scatter_add below is serial and was ~14 % of a cpu forward.
