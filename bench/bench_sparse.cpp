@@ -254,6 +254,34 @@ void BM_Scaling(benchmark::State& state) {
   state.counters["ns_per_pair"] = best / pairs * 1e9;
 }
 
+// relu(instance_norm(x) + residual) at inference on the band's voxels (the shape of a finest-level
+// BasicBlock's second norm): arg 1 = the fused pass of sparse::instance_norm_relu, arg 0 = the same
+// formula as ATen ops (column mean, centring, variance, scale, affine, residual, ReLU: what the
+// op computes when a gradient is recorded), in the same run.
+void BM_InstanceNormRelu(benchmark::State& state) {
+  const int64_t c = state.range(0);
+  const bool fused = state.range(1) != 0;
+  torch::manual_seed(0);
+  const torch::Tensor& coords = band_coords();
+  const SparseTensor x = SparseTensor::from_coordinates(coords, torch::randn({coords.size(0), c}));
+  const torch::Tensor w = torch::rand({c}) + 0.5, b = torch::randn({c}), res = torch::randn({coords.size(0), c});
+  torch::NoGradGuard no_grad;
+  for (auto _ : state) {
+    torch::Tensor y;
+    if (fused) {
+      y = instance_norm_relu(x, w, b, 1e-5, res).features();
+    } else {
+      const torch::Tensor& f = x.features();
+      const torch::Tensor centred = f - f.mean(0, true);
+      y = torch::relu(centred * torch::rsqrt((centred * centred).mean(0, true) + 1e-5) * w + b + res);
+    }
+    benchmark::DoNotOptimize(y.data_ptr<float>());
+  }
+  state.counters["voxels"] = static_cast<double>(coords.size(0));
+  state.counters["GB/s"] = benchmark::Counter(4.0 * 3 * static_cast<double>(coords.size(0) * c) * 1e-9,
+                                              benchmark::Counter::kIsIterationInvariantRate);
+}
+
 // The GEMM shapes of the BLAS backend's fused row blocks ([rows, 27 C] x [27 C, C], C = 32 and
 // 16) and the square reference.
 void BM_GemmShape(benchmark::State& state) {
@@ -282,6 +310,7 @@ BENCHMARK(BM_SparseConv3x3)
     ->MinTime(2.0)
     ->Unit(benchmark::kMillisecond)
     ->Setup(Setup);
+BENCHMARK(BM_InstanceNormRelu)->ArgNames({"C", "fused"})->ArgsProduct({{16, 64}, {0, 1}})->Unit(benchmark::kMillisecond)->Setup(Setup);
 BENCHMARK(BM_GemmShape)
     ->Args({606, 864, 32})->Args({1212, 432, 16})->Args({1024, 1024, 1024})
     ->UseRealTime()
