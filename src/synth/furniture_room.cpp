@@ -376,12 +376,21 @@ void flip_first_two_axes_into(const std::vector<T>& v, const std::array<int64_t,
     }
 }
 
+/// `a` becomes the flipped volume; its storage is reused when it already has the size.
 template <class T>
-io::NdArray flipped_ndarray(const std::vector<T>& v, const std::array<int64_t, 3>& d) {
-  io::NdArray a(io::dtype_of<T>(), {d[0], d[1], d[2]});
+void flip_into_ndarray(const std::vector<T>& v, const std::array<int64_t, 3>& d, io::NdArray& a) {
+  a.dtype = io::dtype_of<T>();
+  a.shape = {d[0], d[1], d[2]};
+  a.data.resize(v.size() * sizeof(T));
   flip_first_two_axes_into(v, d, reinterpret_cast<T*>(a.data.data()));
-  return a;
 }
+
+/// Per-view buffers of the ground truth, kept from one view to the next: freshly mapped memory
+/// costs a page fault per page on first touch (~12 % of the generator's time at ~550 MB per view).
+struct ViewVolumeBuffers {
+  BoxVolumes volumes;
+  io::NdArray distance, segmentation, weighting;
+};
 
 template <class T>
 io::NdArray to_ndarray(const std::vector<T>& v, std::vector<int64_t> shape) {
@@ -744,7 +753,9 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
               if (view->segmap[p] < 13) pixels[view->segmap[p]]++;
             VolumeOptions vo = options.volumes;
             vo.threads = options.threads;
-            BoxVolumes vol = compute_triangle_volumes(room->scene, grid, c2w, vo);
+            thread_local ViewVolumeBuffers buffers;
+            BoxVolumes& vol = buffers.volumes;
+            compute_triangle_volumes(room->scene, grid, c2w, vo, vol);
             for (size_t i = 0; i < vol.semantic.size(); ++i)
               if (vol.distance[i] < 1.0f && vol.semantic[i] >= 0 && vol.semantic[i] < 13) voxels[static_cast<size_t>(vol.semantic[i])]++;
             // Write the volumes in parallel (deflate dominates); each file is deterministic.
@@ -761,12 +772,16 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
                             {{"camera2world", to_ndarray(pose, {4, 4})}, {"intrinsic", to_ndarray(intr, {4, 4})}}, true);
             });
             jobs.push_back([&] {
-              const io::NdArray g = flipped_ndarray(vol.distance, dims);
+              io::NdArray& g = buffers.distance;
+              flip_into_ndarray(vol.distance, dims, g);
               io::write_npz(dir + "geometry_" + id + ".npz", std::vector<io::NpzMember>{{"data", &g}}, true,
                             options.volume_deflate_level);
             });
             jobs.push_back([&] {
-              io::NdArray seg(io::DType::kInt32, {2, dims[0], dims[1], dims[2]});
+              io::NdArray& seg = buffers.segmentation;
+              seg.dtype = io::DType::kInt32;
+              seg.shape = {2, dims[0], dims[1], dims[2]};
+              seg.data.resize(2 * vol.semantic.size() * sizeof(int32_t));
               int32_t* sp = reinterpret_cast<int32_t*>(seg.data.data());
               flip_first_two_axes_into(vol.semantic, dims, sp);
               flip_first_two_axes_into(vol.instance, dims, sp + vol.semantic.size());
@@ -774,7 +789,8 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
                             options.volume_deflate_level);
             });
             jobs.push_back([&] {
-              const io::NdArray w = flipped_ndarray(vol.weighting, dims);
+              io::NdArray& w = buffers.weighting;
+              flip_into_ndarray(vol.weighting, dims, w);
               io::write_npz(dir + "weighting_" + id + ".npz", std::vector<io::NpzMember>{{"data", &w}}, true,
                             options.volume_deflate_level);
             });

@@ -453,10 +453,16 @@ std::shared_ptr<const GridMasks> cached_masks(const geometry::FrustumGrid& grid,
 
 BoxVolumes compute_triangle_volumes(const TriangleScene& scene, const geometry::FrustumGrid& grid,
                                     const geometry::Mat4& c2w, const VolumeOptions& options) {
+  BoxVolumes out;
+  compute_triangle_volumes(scene, grid, c2w, options, out);
+  return out;
+}
+
+void compute_triangle_volumes(const TriangleScene& scene, const geometry::FrustumGrid& grid,
+                              const geometry::Mat4& c2w, const VolumeOptions& options, BoxVolumes& out) {
   const auto& dims = grid.grid_dims();
   const size_t nvox = static_cast<size_t>(grid.num_voxels());
   const float inf = std::numeric_limits<float>::infinity();
-  BoxVolumes out;
 
   // Triangles in grid coordinates (world -> camera -> grid; the grid is an isotropic scaling of
   // camera space, so grid distances are voxel units).
@@ -634,7 +640,6 @@ BoxVolumes compute_triangle_volumes(const TriangleScene& scene, const geometry::
           out.weighting[i] = d < 1.0f ? 8 : (d < 3.0f ? 4 : 1);
         }
   });
-  return out;
 }
 
 }  // namespace p3d::synth

@@ -118,5 +118,9 @@ struct VolumeOptions {
 ///  - weighting: 0 outside the frustum, 8 where distance < 1, 4 where < 3, 1 elsewhere.
 BoxVolumes compute_triangle_volumes(const TriangleScene& scene, const geometry::FrustumGrid& grid,
                                     const geometry::Mat4& camera_to_world, const VolumeOptions& options);
+/// The same volumes written into `out`, whose vectors keep their storage from one view to the
+/// next (the generator's 256^3 volumes: ~270 MB that would otherwise be faulted in afresh per view).
+void compute_triangle_volumes(const TriangleScene& scene, const geometry::FrustumGrid& grid,
+                              const geometry::Mat4& camera_to_world, const VolumeOptions& options, BoxVolumes& out);
 
 }  // namespace p3d::synth
