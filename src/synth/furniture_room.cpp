@@ -652,6 +652,8 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
   }
   SynthStats stats;
   Progress progress("synth views", (room_end - room_begin) * options.views_per_room);
+  // One set for all views (a local, not thread_local: the writing jobs run on other threads).
+  ViewVolumeBuffers buffers;
   for (int64_t r = room_begin; r < room_end; ++r) {
     const std::string folder = room_folder(seed, r);
     const std::string dir = root + "/" + folder + "/";
@@ -753,7 +755,6 @@ SynthStats generate_rooms(const std::string& root, const FurnitureLibrary& libra
               if (view->segmap[p] < 13) pixels[view->segmap[p]]++;
             VolumeOptions vo = options.volumes;
             vo.threads = options.threads;
-            thread_local ViewVolumeBuffers buffers;
             BoxVolumes& vol = buffers.volumes;
             compute_triangle_volumes(room->scene, grid, c2w, vo, vol);
             for (size_t i = 0; i < vol.semantic.size(); ++i)
