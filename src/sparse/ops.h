@@ -121,7 +121,8 @@ SparseTensor batch_norm(const SparseTensor& x, const at::Tensor& weight, const a
                         const at::Tensor& running_mean, const at::Tensor& running_var,
                         bool training, double momentum = 0.1, double eps = 1e-5);
 /// Instance norm: per batch item and channel, over that item's voxels (biased variance);
-/// weight/bias [C] or undefined.
+/// weight/bias [C] or undefined. At inference on one batch item: the fused pass of
+/// instance_norm_relu (without residual and ReLU).
 SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight = {},
                            const at::Tensor& bias = {}, double eps = 1e-5);
 /// relu(instance_norm(x, weight, bias, eps) + residual): `residual` [N, C] features on x's set,

@@ -386,7 +386,8 @@ void flip_into_ndarray(const std::vector<T>& v, const std::array<int64_t, 3>& d,
 }
 
 /// Per-view buffers of the ground truth, kept from one view to the next: freshly mapped memory
-/// costs a page fault per page on first touch (~12 % of the generator's time at ~550 MB per view).
+/// costs a page fault per page on first touch (at ~550 MB per view, faults and fills were about a
+/// quarter of the generator's main-thread time).
 struct ViewVolumeBuffers {
   BoxVolumes volumes;
   io::NdArray distance, segmentation, weighting;
