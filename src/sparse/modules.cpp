@@ -164,15 +164,20 @@ void SparseInstanceNormImpl::reset() {
 
 void SparseInstanceNormImpl::reset_parameters() { reset_affine(weight, bias); }
 
-SparseTensor SparseInstanceNormImpl::forward(const SparseTensor& x) {
+namespace {
+void check_norm_input(const SparseInstanceNormOptions& options, const SparseTensor& x) {
   TORCH_CHECK(x.defined() && x.channels() == options.num_features(), "sparse: instance norm of ",
               options.num_features(), " features applied to ", x.defined() ? x.channels() : 0, " channels");
+}
+}  // namespace
+
+SparseTensor SparseInstanceNormImpl::forward(const SparseTensor& x) {
+  check_norm_input(options, x);
   return instance_norm(x, weight, bias, options.eps());
 }
 
 SparseTensor SparseInstanceNormImpl::forward_relu(const SparseTensor& x, const SparseTensor& residual) {
-  TORCH_CHECK(x.defined() && x.channels() == options.num_features(), "sparse: instance norm of ",
-              options.num_features(), " features applied to ", x.defined() ? x.channels() : 0, " channels");
+  check_norm_input(options, x);
   TORCH_CHECK(!residual.defined() || residual.coordinate_set() == x.coordinate_set(),
               "sparse: instance norm's residual on another coordinate set");
   return instance_norm_relu(x, weight, bias, options.eps(), residual.defined() ? residual.features() : at::Tensor());

@@ -709,7 +709,6 @@ SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight,
   if (n == 0) return x;
   if (at::Tensor y = try_fused_instance_norm(x, weight, bias, eps, {}, false); y.defined())
     return x.with_features(y);
-  at::Tensor b = x.coordinates().select(1, 0).to(at::kLong);
   const int64_t batches = x.coordinate_set()->batches();
   if (batches == 1) {
     // One item (inference, batch-1 training): plain column reductions, which LibTorch runs
@@ -721,6 +720,7 @@ SparseTensor instance_norm(const SparseTensor& x, const at::Tensor& weight,
     if (bias.defined()) y = y + bias;
     return x.with_features(y);
   }
+  const at::Tensor b = x.coordinates().select(1, 0).to(at::kLong);
   at::Tensor count = at::bincount(b, {}, batches).to(f.scalar_type()).clamp_min(1).unsqueeze(1);
   at::Tensor index = b.unsqueeze(1).expand({n, c});
   at::Tensor mean = at::zeros({batches, c}, f.options()).scatter_add(0, index, f) / count;
