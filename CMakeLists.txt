@@ -107,7 +107,8 @@ p3d_embed(${P3D_REPORT_ASSETS} p3d::train kReportAssetsEmbedded
 # run time (sparse/conv_kernels.h). An object library of their own, so that Highway's
 # definitions reach that file only and LibTorch stays out of it.
 find_package(hwy REQUIRED)
-set(P3D_KERNEL_SOURCES ${CMAKE_SOURCE_DIR}/src/sparse/conv_kernels.cpp)
+set(P3D_KERNEL_SOURCES ${CMAKE_SOURCE_DIR}/src/sparse/conv_kernels.cpp
+                       ${CMAKE_SOURCE_DIR}/src/sparse/conv_kernels_bf16.cpp)
 list(REMOVE_ITEM P3D_SOURCES ${P3D_KERNEL_SOURCES})
 add_library(p3d_conv_kernels OBJECT ${P3D_KERNEL_SOURCES})
 target_include_directories(p3d_conv_kernels PRIVATE ${CMAKE_SOURCE_DIR}/src)

@@ -121,10 +121,15 @@ void BM_Lifting(benchmark::State& state) {
 
 void bench_forward(benchmark::State& state, const char* config) {
   set_threads(state);
+  const bool bf16 = state.range(2) != 0;
+  if (bf16 && !sparse::bf16_inference_available())
+    return state.SkipWithError("this CPU (or SIMD target) has no AVX512_BF16 dot products");
   Setup& s = setup(config);
   torch::NoGradGuard no_grad;
   torch::manual_seed(0);  // the same untrained weights in every case: the same labels, the same work
-  model3d::Model3d m(s.options);
+  model3d::Model3dOptions options = s.options;
+  options.bf16_inference = bf16;
+  model3d::Model3d m(options);
   m->eval();
   const auto input = lifting::to_sparse({s.lifted});
   const int64_t levels = state.range(1);
@@ -172,12 +177,16 @@ void BM_Mesh(benchmark::State& state) {
   state.counters["triangles"] = static_cast<double>(faces);
 }
 
-void bench_inference(benchmark::State& state, const char* config) {
+void bench_inference(benchmark::State& state, const char* config, bool bf16 = false) {
   set_threads(state);
+  if (bf16 && !sparse::bf16_inference_available())
+    return state.SkipWithError("this CPU (or SIMD target) has no AVX512_BF16 dot products");
   Setup& s = setup(config);
   torch::NoGradGuard no_grad;
   torch::manual_seed(0);  // the same untrained weights in every case: the same labels, the same work
-  model3d::Model3d m(s.options);
+  model3d::Model3dOptions options = s.options;
+  options.bf16_inference = bf16;
+  model3d::Model3d m(options);
   m->eval();
   const auto grid = reconstruct::model_grid(s.config, s.sample.depth_intrinsics);
   auto run = [&] {
@@ -201,7 +210,9 @@ void bench_inference(benchmark::State& state, const char* config) {
   state.counters["peak_rss_GiB"] = peak_rss_gib();
 }
 void BM_InferenceCpu(benchmark::State& state) { bench_inference(state, "cpu"); }
+void BM_InferenceCpuBf16(benchmark::State& state) { bench_inference(state, "cpu", true); }
 void BM_InferencePaper(benchmark::State& state) { bench_inference(state, "paper"); }
+void BM_InferencePaperBf16(benchmark::State& state) { bench_inference(state, "paper", true); }
 
 void BM_TrainIterationCpu(benchmark::State& state) {
   set_threads(state);
@@ -254,8 +265,8 @@ const ModelSets& model_sets(const std::string& config) {
   return cache[config] = {finest.occupancy.coordinates().clone(), finest.semantic.coordinates().clone()};
 }
 
-// BM_SparseConvModel/config/set/C: one 3x3x3 convolution C -> C on a model set (0 generated,
-// 1 kept) of the cpu (0) or paper (1) config; counter GFLOPs: active pairs x 2 C^2 per second,
+// BM_SparseConvModel/config/set/C/bf16: one 3x3x3 convolution C -> C on a model set (0 generated,
+// 1 kept) of the cpu (0) or paper (1) config, in float (bf16 0) or with bf16 products (1); counter GFLOPs: active pairs x 2 C^2 per second,
 // fill: active pairs / (27 x voxels).
 void BM_SparseConvModel(benchmark::State& state) {
   at::set_num_threads(2);
@@ -264,6 +275,9 @@ void BM_SparseConvModel(benchmark::State& state) {
   const int64_t C = state.range(2);
   const auto x = sparse::SparseTensor::from_coordinates(coords, torch::randn({coords.size(0), C}));
   const torch::Tensor w = torch::randn({27, C, C});
+  if (state.range(3) != 0 && !sparse::bf16_inference_available())
+    return state.SkipWithError("this CPU (or SIMD target) has no AVX512_BF16 dot products");
+  sparse::Bf16InferenceGuard bf16(state.range(3) != 0);
   auto y = sparse::conv3d(x, w, {}, sparse::ConvOptions(3));
   const auto map = x.manager()->kernel_map(x.coordinate_set(), y.coordinate_set(), 3, false);
   const int64_t pairs = map->pairs();
@@ -285,15 +299,17 @@ void BM_GemmSquare(benchmark::State& state) {
 
 #define P3D_THREADS_ARGS ArgName("threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)
 BENCHMARK(BM_GemmSquare)->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_SparseConvModel)->ArgNames({"paper", "kept", "C"})->ArgsProduct({{0, 1}, {0, 1}, {16, 32}})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_SparseConvModel)->ArgNames({"paper", "kept", "C", "bf16"})->ArgsProduct({{0, 1}, {0, 1}, {8, 16, 32, 64}, {0, 1}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Lifting)->P3D_THREADS_ARGS;
-BENCHMARK(BM_ForwardCpu)->ArgNames({"threads", "levels"})->ArgsProduct({{1, 2}, {1, 2, 3}})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ForwardCpu)->ArgNames({"threads", "levels", "bf16"})->ArgsProduct({{1, 2}, {1, 2, 3}, {0, 1}})->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_Fusion)->P3D_THREADS_ARGS;
 BENCHMARK(BM_Mesh)->P3D_THREADS_ARGS;
 BENCHMARK(BM_InferenceCpu)->P3D_THREADS_ARGS->MinTime(3.0);
+BENCHMARK(BM_InferenceCpuBf16)->P3D_THREADS_ARGS->MinTime(3.0);
 BENCHMARK(BM_TrainIterationCpu)->P3D_THREADS_ARGS->MinTime(5.0);
-BENCHMARK(BM_ForwardPaper)->ArgNames({"threads", "levels"})->ArgsProduct({{2}, {1, 2, 3}})->Unit(benchmark::kMillisecond);
-BENCHMARK(BM_InferencePaper)->ArgName("threads")->Arg(2)->Unit(benchmark::kMillisecond)->MinTime(3.0);
+BENCHMARK(BM_ForwardPaper)->ArgNames({"threads", "levels", "bf16"})->ArgsProduct({{2}, {1, 2, 3}, {0, 1}})->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_InferencePaper)->ArgName("threads")->Arg(2)->Unit(benchmark::kMillisecond)->MinTime(10.0);
+BENCHMARK(BM_InferencePaperBf16)->ArgName("threads")->Arg(2)->Unit(benchmark::kMillisecond)->MinTime(10.0);
 
 int main(int argc, char** argv) {
   configure_tensor_runtime();

@@ -18,6 +18,7 @@
 #include "reconstruct/evaluate_dataset.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
+#include "sparse/ops.h"
 
 using namespace p3d;
 
@@ -64,6 +65,49 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   EXPECT_TRUE(torch::equal(a.panoptic.volume.distance, b.panoptic.volume.distance));
   EXPECT_TRUE(torch::equal(a.panoptic.volume.instance, b.panoptic.volume.instance));
   EXPECT_EQ(a.panoptic.instance_classes, b.panoptic.instance_classes);
+}
+
+// bfloat16 products (model3d.inference_precision / `reconstruct --precision bfloat16`) on the
+// same photo: where the CPU has AVX512_BF16, nearly the same volume (the surface voxels, their
+// labels, the distances) and the same matches; elsewhere the float32 volume bit for bit.
+TEST(ShippedModel3d, Bf16InferenceAgreesWithFloat32OnTheSample) {
+  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
+  const Config config = Config::from_json(m.config, kModel);
+  ASSERT_FALSE(m.model3d->options.bf16_inference);  // the shipped config: float32
+  reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+  const data::Dataset ds(kSample, "train_list_3d.txt",
+                         reconstruct::evaluation_dataset_options(
+                             data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+  const data::Sample s = ds.load(0);
+  const auto exact = rec.run(s.color, s.intrinsics, false, 0);
+  const nlohmann::json q32 = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0}, {}));
+  m.model3d->options.bf16_inference = true;
+  const auto reduced = rec.run(s.color, s.intrinsics, false, 0);
+  const nlohmann::json q16 = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0}, {}));
+  m.model3d->options.bf16_inference = false;
+  const auto& a = exact.panoptic.volume;
+  const auto& b = reduced.panoptic.volume;
+  if (!sparse::bf16_inference_available()) {
+    EXPECT_TRUE(torch::equal(a.distance, b.distance));
+    EXPECT_TRUE(torch::equal(a.semantic, b.semantic));
+    EXPECT_TRUE(torch::equal(a.instance, b.instance));
+    return;
+  }
+  EXPECT_FALSE(torch::equal(a.distance, b.distance));  // the bf16 kernels did run
+  const torch::Tensor surface_a = a.distance.lt(1.0), surface_b = b.distance.lt(1.0);
+  const torch::Tensor either = surface_a.logical_or(surface_b);
+  const double n = either.sum().item<double>();
+  ASSERT_GT(n, 1000);
+  EXPECT_GT(surface_a.logical_and(surface_b).sum().item<double>() / n, 0.98);
+  EXPECT_GT(a.semantic.eq(b.semantic).logical_and(either).sum().item<double>() / n, 0.98);
+  EXPECT_LT((a.distance - b.distance).abs().mean().item<double>(), 0.02);
+  std::cout << "bf16 vs float32: " << n << " surface voxels, same surface "
+            << surface_a.logical_and(surface_b).sum().item<double>() / n << ", same class "
+            << a.semantic.eq(b.semantic).logical_and(either).sum().item<double>() / n
+            << ", mean |distance difference| " << (a.distance - b.distance).abs().mean().item<double>()
+            << " voxels; PRQ " << q32["prq"] << " -> " << q16["prq"] << "\n";
+  EXPECT_NEAR(q16["prq"].get<double>(), q32["prq"].get<double>(), 0.5);
+  EXPECT_EQ(q16["rrq"].get<double>(), q32["rrq"].get<double>());
 }
 
 // The oracle inputs of `paper-tables --oracle-instances`: ground-truth depth and 2D instance

@@ -863,6 +863,73 @@ TEST_F(SparseSimd, UnknownTargetIsAnErrorAndChangesNothing) {
   EXPECT_EQ(simd_target(), fallback);
 }
 
+// The bfloat16 inference path: on a CPU with AVX512_BF16 it equals the float kernel applied to
+// the bf16-rounded features and weights (the products are exact in float; only the summation
+// order and VDPBF16PS's intermediate rounding differ), for odd and even input widths and output
+// widths with partial vectors and several column blocks; while a gradient is recorded, or on
+// the AVX2 target, or on a CPU without the instructions, the guard changes no bit.
+TEST_F(SparseSimd, Bf16InferenceEqualsTheFloatKernelOnRoundedInputs) {
+#if defined(__x86_64__) && (defined(__GNUC__) || defined(__clang__))
+  __builtin_cpu_init();
+  const bool cpu_bf16 = __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512bw") &&
+                        __builtin_cpu_supports("avx512bf16");
+#else
+  const bool cpu_bf16 = false;
+#endif
+  EXPECT_EQ(bf16_inference_available(), cpu_bf16 && simd_targets().front().rfind("avx512", 0) == 0);
+  if (contains(simd_targets(), "avx2")) {
+    set_simd_target("avx2");
+    EXPECT_FALSE(bf16_inference_available());
+    set_simd_target("");
+  }
+  EXPECT_FALSE(bf16_inference_requested());
+  {
+    Bf16InferenceGuard on;
+    EXPECT_TRUE(bf16_inference_requested());
+    {
+      Bf16InferenceGuard off(false);
+      EXPECT_FALSE(bf16_inference_requested());
+    }
+    EXPECT_TRUE(bf16_inference_requested());
+  }
+  EXPECT_FALSE(bf16_inference_requested());
+
+  const auto round_bf16 = [](const at::Tensor& t) { return t.to(at::kBFloat16).to(at::kFloat); };
+  const ConvOptions options = ConvOptions(3).algorithm(ConvAlgorithm::kFused).backend(ConvBackend::kSimd);
+  for (int64_t c_in : {5, 16, 64}) {
+    for (int64_t c_out : {4, 16, 20, 64, 70}) {
+      SCOPED_TRACE("c_in " + std::to_string(c_in) + " c_out " + std::to_string(c_out));
+      SparseTensor x = random_sparse(2, 10, 0.35, c_in, at::kFloat, -5);
+      const at::Tensor w = at::randn({27, c_in, c_out});
+      at::NoGradGuard no_grad;
+      const SparseTensor exact = conv3d(x, w, {}, options);
+      const SparseTensor rounded = conv3d(x.with_features(round_bf16(x.features())), round_bf16(w), {}, options);
+      SparseTensor reduced;
+      {
+        Bf16InferenceGuard bf16;
+        reduced = conv3d(x, w, {}, options);
+      }
+      ASSERT_TRUE(reduced.coordinates().equal(exact.coordinates()));
+      if (bf16_inference_available()) {
+        EXPECT_LT(rel_error(reduced.features(), rounded.features()), 1e-5);
+        // bf16 rounding itself: ~3 significant digits per product, well below 1e-2 of the scale.
+        EXPECT_LT(rel_error(reduced.features(), exact.features()), 1e-2);
+        EXPECT_GT(rel_error(reduced.features(), exact.features()), 0.0);
+      } else {
+        EXPECT_TRUE(reduced.features().equal(exact.features()));
+      }
+    }
+  }
+  // A recorded gradient keeps the float kernel, bit for bit, inside the guard.
+  SparseTensor x = random_sparse(1, 10, 0.35, 16, at::kFloat, -5);
+  const at::Tensor w = at::randn({27, 16, 32}).requires_grad_();
+  const at::Tensor exact = conv3d(x, w, {}, options).features();
+  Bf16InferenceGuard bf16;
+  const at::Tensor trained = conv3d(x, w, {}, options).features();
+  EXPECT_TRUE(trained.requires_grad());
+  EXPECT_TRUE(trained.equal(exact));
+}
+
 // Kernel maps against direct hash lookups, on unsorted sets with several batch items and
 // coordinates at both ends of the range (where packed keys must not carry between fields).
 TEST_F(SparseOps, KernelMapsMatchHashLookups) {

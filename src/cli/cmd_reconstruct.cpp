@@ -29,6 +29,7 @@
 #include "io/npy.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
+#include "sparse/ops.h"
 #include "viewer/viewer.h"
 
 namespace p3d::cli {
@@ -121,7 +122,7 @@ std::vector<std::string> list_photos(const std::string& input) {
 void write_results(const std::string& dir, const std::string& photo, const torch::Tensor& rgb, bool resized,
                    const PhotoCrop& crop,
                    const geometry::Intrinsics& k, const reconstruct::Reconstruction& r, const Config& config,
-                   const std::string& model_path) {
+                   const std::string& model_path, const std::string& precision) {
   const fs::path out(dir);
   fs::create_directories(out);
   const auto& p2 = r.prediction2d;
@@ -179,6 +180,7 @@ void write_results(const std::string& dir, const std::string& photo, const torch
                                {"intrinsics", {{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy}, {"width", k.width}, {"height", k.height}}},
                                {"model", model_path},
                                {"config", config.json().value("name", "")},
+                               {"precision", precision},
                                {"grid", {{"dims", grid.grid_dims()}, {"voxel_size", grid.voxel_size()}}},
                                {"lifted_voxels", r.lifted_voxels},
                                {"triangles", r.mesh.faces.size()},
@@ -193,7 +195,7 @@ Command add_reconstruct(CLI::App& app) {
   auto* cmd = app.add_subcommand("reconstruct", "Panoptic 3D reconstruction of photos: labelled meshes, the evaluable volume, 2D results");
   struct Args {
     std::string input, intrinsics, intrinsics_file, model = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt", out;
-    std::string pred_root, list, data_root;
+    std::string pred_root, list, data_root, precision;
     int threads = 0;
   };
   auto args = std::make_shared<Args>();
@@ -203,6 +205,8 @@ Command add_reconstruct(CLI::App& app) {
   cmd->add_option("--model", args->model, "Panoptic model file (2D + 3D weights; default: the shipped one)")->capture_default_str();
   cmd->add_option("--out", args->out, "Folder for the results: OUT/<photo name>/");
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
+  cmd->add_option("--precision", args->precision,
+                  "3D stage's convolution products: float32 or bfloat16 (AVX512_BF16 CPUs; float32 elsewhere); default: the model's config (model3d.inference_precision, float32 when absent)");
   cmd->add_option("--pred-root", args->pred_root, "Instead of photos: write ROOT/<scene>/prediction_<image>.npz for --list");
   cmd->add_option("--list", args->list, "File list of --data-root (with --pred-root)");
   cmd->add_option("--data-root", args->data_root, "Dataset root (with --pred-root)");
@@ -211,6 +215,14 @@ Command add_reconstruct(CLI::App& app) {
     if (args->threads > 0) at::set_num_threads(args->threads);
     reconstruct::PanopticModel m = reconstruct::load_panoptic_model(args->model);
     const Config config = Config::from_json(m.config, args->model + ":config_json");
+    if (!args->precision.empty())
+      m.model3d->options.bf16_inference = model3d::parse_inference_precision(args->precision, "--precision");
+    // What the 3D stage's convolutions really run in (summary.json "precision").
+    const bool bf16 = m.model3d->options.bf16_inference && sparse::bf16_inference_available();
+    const std::string precision = bf16 ? "bfloat16" : "float32";
+    if (m.model3d->options.bf16_inference)
+      log_info(bf16 ? "reconstruct: 3D convolutions with bfloat16 products (AVX512_BF16), float accumulation"
+                    : "reconstruct: bfloat16 asked for, but this CPU has no AVX512_BF16: float32");
     reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
     const data::DatasetOptions data = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
 
@@ -280,7 +292,7 @@ Command add_reconstruct(CLI::App& app) {
         const geometry::Intrinsics k = g.rescaled(data.image_width, data.image_height);
         const auto r = rec.run(data::normalize_rgb(rgb), k);
         fs::remove_all(tmp);
-        write_results(tmp, photo, rgb, resized, crop, k, r, config, args->model);
+        write_results(tmp, photo, rgb, resized, crop, k, r, config, args->model, precision);
         fs::remove_all(dir);
         fs::rename(tmp, dir);
         std::cout << "reconstruct: " << photo << ": " << r.panoptic.instance_classes.size() << " objects, "

@@ -14,6 +14,12 @@ namespace p3d::model3d {
 
 using sparse::SparseTensor;
 
+bool parse_inference_precision(const std::string& name, const std::string& source) {
+  P3D_CHECK_INPUT(name == "float32" || name == "bfloat16", source,
+                  ": inference precision must be \"float32\" or \"bfloat16\", got \"", name, "\"");
+  return name == "bfloat16";
+}
+
 Model3dOptions Model3dOptions::from_config(const Config& c) {
   Model3dOptions o;
   const std::string p = "model3d.";
@@ -37,6 +43,8 @@ Model3dOptions Model3dOptions::from_config(const Config& c) {
                     ": model3d.instance_class must be \"majority\" or \"detection\", got \"", v, "\"");
     o.instance_class_from_detection = v == "detection";
   }
+  if (c.has(p + "inference_precision"))
+    o.bf16_inference = parse_inference_precision(c.get_string(p + "inference_precision"), c.source());
   o.finest_occupancy_block = c.get_bool(p + "finest_occupancy_block");
   o.growth_kernel = c.get_int(p + "growth_kernel");
   P3D_CHECK_INPUT(o.growth_kernel == 2 || o.growth_kernel == 4, c.source(), ": model3d.growth_kernel must be 2 or 4, got ",
@@ -289,6 +297,7 @@ Output3d Model3dImpl::forward(const SparseTensor& input, const std::vector<torch
               " levels");
   TORCH_CHECK(keep.empty() || static_cast<int64_t>(keep.size()) == L, "Model3d: ", keep.size(), " keep masks for ", L,
               " levels");
+  const sparse::Bf16InferenceGuard reduced_precision(o.bf16_inference && !is_training());
   // Which voxels of level l (occupancy logits `occ` on the voxels of `x`) seed the next level.
   auto kept = [&](int64_t l, const SparseTensor& x, const SparseTensor& occ) {
     if (!keep.empty()) return inside(x, keep[l]);

@@ -57,6 +57,9 @@ struct Loss3dWeights {
   double instance_no_object = 0.05;  ///< class weight of instance channel 0
 };
 
+/// "bfloat16" -> true, "float32" -> false; anything else is an InputError naming `source`.
+bool parse_inference_precision(const std::string& name, const std::string& source);
+
 struct Model3dOptions {
   int64_t grid_factor = 1;
   int64_t levels = 3;
@@ -82,6 +85,12 @@ struct Model3dOptions {
   /// reference) lets a voxel grow children one fine voxel beyond its own 2x2x2 block; 2 grows
   /// exactly its block (8 children), ~1/3 of the voxels the next level must run on.
   int64_t growth_kernel = 4;
+  /// Inference (eval mode) with the sparse convolutions' products in bfloat16 where the CPU has
+  /// AVX512_BF16 (sparse::Bf16InferenceGuard; float accumulation, ~3 significant digits per
+  /// product), float32 elsewhere and always in training. Optional key
+  /// model3d.inference_precision: "float32" (default) or "bfloat16"; a runtime choice, not part of
+  /// the weights (`reconstruct --precision` overrides it).
+  bool bf16_inference = false;
   int64_t input_encoder = 16;
   std::vector<int64_t> encoder{16, 32};        ///< strides 2 .. 2^(L-1)
   std::vector<int64_t> dense{64, 128, 128, 128};  ///< U-Net widths at the coarsest stride and below

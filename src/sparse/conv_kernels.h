@@ -64,6 +64,24 @@ void blocked_weight_grad(const double* x, int64_t c_in, const int32_t* const* ta
                          int64_t K, const double* g, int64_t c_out, int64_t j0, int64_t j1,
                          int64_t ldw, double* dw);
 
+/// The bfloat16 forward (conv_kernels_bf16.cpp): AVX-512 BF16 dot products, float accumulators.
+/// True when this CPU has them (x86-64 with AVX512_BF16) and the kernels are not restricted to a
+/// target below AVX-512 (restrict_kernel_target); the two functions below run only then.
+bool bf16_kernels_available();
+
+/// dst[i] = bf16(src[i]) for i < n, rounded to nearest even (denormals flushed to zero, as the
+/// instruction does). A row of 2P floats becomes P pairs of bf16: the lower 16 bits of pair q
+/// are channel 2q, the upper channel 2q + 1.
+void floats_to_bf16(const float* src, int64_t n, uint16_t* dst);
+
+/// rows_gemm on bf16 pairs: out[j, :c_out] = sum_k src[table[k][j], :] · w[k] with float
+/// accumulation. src [*, pairs] (2 * pairs channels, an odd channel count padded with a zero
+/// channel); w [K, pairs, ldw] pairs: lower half W[k, 2q, col], upper half W[k, 2q + 1, col],
+/// ldw = c_out rounded up to 16, zero padding columns; zero: `pairs` zero pairs.
+void rows_gemm_bf16(const uint32_t* src, int64_t pairs, const int32_t* const* table, int64_t K,
+                    const uint32_t* w, int64_t ldw, int64_t c_out, int64_t j0, int64_t j1,
+                    const uint32_t* zero, float* out);
+
 /// One instruction set the kernels are compiled for: its Highway target bit and our name
 /// ("avx512", "avx2", "sse4", "neon", "scalar", ...).
 struct KernelTarget {

@@ -379,6 +379,52 @@ at::Tensor tiled_weight_grad(const at::Tensor& x, const at::Tensor& g, const Map
   return partial.sum(0).narrow(2, 0, c_out).contiguous();
 }
 
+bool& bf16_requested_flag() {
+  thread_local bool requested = false;
+  return requested;
+}
+
+// Float rows [n, c] -> bf16 pairs [n, ceil(c / 2)] (int32 storage), a zero channel after an odd c.
+at::Tensor to_bf16_pairs(const at::Tensor& x) {
+  const at::Tensor even = x.size(1) % 2 == 0 ? x : at::constant_pad_nd(x, {0, 1});
+  const int64_t n = even.size(0), pairs = even.size(1) / 2;
+  at::Tensor out = at::empty({n, pairs}, at::TensorOptions().dtype(at::kInt));
+  const float* src = even.data_ptr<float>();
+  auto* dst = reinterpret_cast<uint16_t*>(out.data_ptr<int32_t>());
+  at::parallel_for(0, n, 4096, [&](int64_t b, int64_t e) {
+    detail::floats_to_bf16(src + b * 2 * pairs, (e - b) * 2 * pairs, dst + b * 2 * pairs);
+  });
+  return out;
+}
+
+// out[j] = sum_k x[table_k[j]] · W_k on bf16 pairs (conv_kernels.h: rows_gemm_bf16), float out.
+// w [K, c_in, c_out] float.
+at::Tensor bf16_apply(const at::Tensor& x, const at::Tensor& w, const MapView& v) {
+  const int64_t K = v.K, c_out = w.size(2), n_dst = v.rows(/*forward=*/true);
+  const int64_t ldw = (c_out + 15) / 16 * 16;
+  const at::Tensor xb = to_bf16_pairs(x);
+  const int64_t pairs = xb.size(1);
+  // [K, 2 * pairs, ldw] zero-padded, then channel pairs interleaved per column:
+  // [K, pairs, ldw, 2] -> bf16 pairs [K, pairs, ldw].
+  const at::Tensor wp = at::constant_pad_nd(w, {0, ldw - c_out, 0, 2 * pairs - w.size(1)})
+                            .view({K, pairs, 2, ldw})
+                            .transpose(2, 3)
+                            .contiguous();
+  at::Tensor wb = at::empty({K, pairs, ldw}, at::TensorOptions().dtype(at::kInt));
+  detail::floats_to_bf16(wp.data_ptr<float>(), wp.numel(), reinterpret_cast<uint16_t*>(wb.data_ptr<int32_t>()));
+  const at::Tensor zero = at::zeros({pairs}, at::TensorOptions().dtype(at::kInt));
+  at::Tensor out = empty_features(n_dst, c_out, x);
+  const std::vector<const int32_t*> table = v.table(/*forward=*/true);
+  const auto* src = reinterpret_cast<const uint32_t*>(xb.data_ptr<int32_t>());
+  const auto* wt = reinterpret_cast<const uint32_t*>(wb.data_ptr<int32_t>());
+  const auto* z = reinterpret_cast<const uint32_t*>(zero.data_ptr<int32_t>());
+  float* o = out.data_ptr<float>();
+  at::parallel_for(0, n_dst, 256, [&](int64_t b, int64_t e) {
+    detail::rows_gemm_bf16(src, pairs, table.data(), K, wt, ldw, c_out, b, e, z, o);
+  });
+  return out;
+}
+
 class SparseConvFunction : public torch::autograd::Function<SparseConvFunction> {
  public:
   static at::Tensor forward(AutogradContext* ctx, const at::Tensor& features,
@@ -480,7 +526,28 @@ at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
                   weight.size(1) == features.size(1),
               "sparse: weight ", weight.sizes(), " for ", map->kernel_volume, " offsets and ",
               features.size(1), " input channels");
+  const bool records_gradient =
+      at::GradMode::is_enabled() && (features.requires_grad() || weight.requires_grad());
+  if (!records_gradient && bf16_requested_flag() && features.scalar_type() == at::kFloat &&
+      weight.size(2) > 1 && use_simd(backend) && bf16_inference_available()) {
+    const MapView v = view_of(*map);
+    if (use_fused(algorithm, v.pairs(), v.K, v.n_out, /*simd=*/true))
+      return bf16_apply(features.contiguous(), weight.contiguous(), v);
+  }
   return SparseConvFunction::apply(features, weight, map, algorithm, backend);
+}
+
+Bf16InferenceGuard::Bf16InferenceGuard(bool enabled) : previous_(bf16_requested_flag()) {
+  bf16_requested_flag() = enabled;
+}
+
+Bf16InferenceGuard::~Bf16InferenceGuard() { bf16_requested_flag() = previous_; }
+
+bool bf16_inference_requested() { return bf16_requested_flag(); }
+
+bool bf16_inference_available() {
+  apply_environment();
+  return detail::bf16_kernels_available();
 }
 
 SparseTensor conv3d(const SparseTensor& x, const at::Tensor& weight, const at::Tensor& bias,

@@ -72,6 +72,33 @@ std::string simd_target();
 ///   set_simd_target("avx2");  // ... measure ...;  set_simd_target("");
 void set_simd_target(const std::string& name);
 
+/// Reduced-precision inference: while a guard lives on a thread, the convolutions on that thread
+/// that record no gradient (no grad mode, or no input requiring one) and take the register-tiled
+/// output-stationary path (ConvBackend::kSimd, ConvAlgorithm::kFused or kAuto on a dense map,
+/// float features, C_out > 1) round their features and weights to bfloat16 and accumulate in
+/// float, with the CPU's bf16 dot products (bf16_inference_available()): half the instructions
+/// and half the gathered bytes of the float kernel, ~3 significant digits per product. Elsewhere
+/// (training, other paths, CPUs without the instructions) nothing changes. A guard sets the
+/// request to `enabled` for its lifetime and restores the one before it.
+///   { sparse::Bf16InferenceGuard bf16; out = model(x); }
+class Bf16InferenceGuard {
+ public:
+  explicit Bf16InferenceGuard(bool enabled = true);
+  ~Bf16InferenceGuard();
+  Bf16InferenceGuard(const Bf16InferenceGuard&) = delete;
+  Bf16InferenceGuard& operator=(const Bf16InferenceGuard&) = delete;
+
+ private:
+  bool previous_;
+};
+
+/// Whether this thread is inside an enabled Bf16InferenceGuard.
+bool bf16_inference_requested();
+
+/// Whether this CPU and the current SIMD target (set_simd_target) have the bf16 dot products
+/// (x86-64 AVX512_BF16: AMD Zen 4 and later, Intel Cooper Lake, Sapphire Rapids and later).
+bool bf16_inference_available();
+
 struct ConvOptions {
   /* implicit */ ConvOptions(int64_t kernel_size = 3) : kernel_size_(kernel_size) {}
   TORCH_ARG(int64_t, kernel_size);
