@@ -87,6 +87,11 @@ P3D_BF16_TARGET void rows_block_bf16(const uint32_t* src, int64_t pairs, const i
     const int64_t n = min64(kLanes, c_out - col0 - v * kLanes);
     masks[v] = static_cast<__mmask16>((1u << n) - 1u);
   }
+  // Byte addresses for the row pointers: src + i * (4 * pairs); i * 4 * pairs fits in 64 bits and
+  // both factors in 32 (VPMULDQ multiplies the low signed halves).
+  const __m512i base = _mm512_set1_epi64(static_cast<long long>(reinterpret_cast<uintptr_t>(src)));
+  const __m512i row_bytes = _mm512_set1_epi64(4 * pairs);
+  const __m512i zero_row = _mm512_set1_epi64(static_cast<long long>(reinterpret_cast<uintptr_t>(zero)));
   for (int64_t j = j0; j < j1; j += R) {
     const int64_t rows = min64(R, j1 - j);
     __m512 acc[R][NV];
@@ -94,19 +99,39 @@ P3D_BF16_TARGET void rows_block_bf16(const uint32_t* src, int64_t pairs, const i
     for (int r = 0; r < R; ++r)
       P3D_BF16_UNROLL
       for (int v = 0; v < NV; ++v) acc[r][v] = _mm512_setzero_ps();
+    // The tile's entries of a table row as vector lanes (NV = 1; rows past j1 read as -1).
+    const __mmask16 live = static_cast<__mmask16>((1u << rows) - 1u);
     for (int64_t k = 0; k < K; ++k) {
       const int32_t* t = table[k] + j;
       // K table rows are read side by side, more streams than the hardware prefetchers follow.
       __builtin_prefetch(t + 4 * R);
-      const uint32_t* p[R];
-      bool any = false;
-      P3D_BF16_UNROLL
-      for (int r = 0; r < R; ++r) {
-        const int32_t i = r < rows ? t[r] : -1;
-        p[r] = i >= 0 ? src + static_cast<int64_t>(i) * pairs : zero;
-        any = any || i >= 0;
+      alignas(64) const uint32_t* p[16];
+      if constexpr (NV == 1) {
+        // One output vector: the products of a (row, offset) are few, and a scalar select per
+        // row cost about as much again, so the row pointers (src + i * pairs, the zero row for
+        // i = -1) are made in vector registers. With more output vectors the scalar selects
+        // were faster (paired runs: C = 32 / 64 slower by 10-15 / 5 %, C = 16 faster by 15-20 %).
+        const __m512i idx = _mm512_mask_loadu_epi32(_mm512_set1_epi32(-1), live, t);
+        const __mmask16 has = _mm512_cmpge_epi32_mask(idx, _mm512_setzero_si512());
+        if (has == 0) continue;
+        P3D_BF16_UNROLL
+        for (int h = 0; h < (R + 7) / 8; ++h) {
+          const __m256i half = h == 0 ? _mm512_castsi512_si256(idx) : _mm512_extracti64x4_epi64(idx, 1);
+          const __m512i at = _mm512_add_epi64(base, _mm512_mul_epi32(_mm512_cvtepi32_epi64(half), row_bytes));
+          const __m512i ptr = _mm512_mask_blend_epi64(static_cast<__mmask8>(has >> (8 * h)), zero_row, at);
+          _mm512_store_si512(reinterpret_cast<__m512i*>(p + 8 * h), ptr);
+        }
+      } else {
+        bool any = false;
+        P3D_BF16_UNROLL
+        for (int r = 0; r < R; ++r) {
+          const int32_t i = r < rows ? t[r] : -1;
+          p[r] = i >= 0 ? src + static_cast<int64_t>(i) * pairs : zero;
+          any = any || i >= 0;
+        }
+        if (!any) continue;
       }
-      if (any) accumulate_all<R, NV>(p, pairs, w + k * pairs * ldw + col0, ldw, acc);
+      accumulate_all<R, NV>(p, pairs, w + k * pairs * ldw + col0, ldw, acc);
     }
     for (int64_t r = 0; r < rows; ++r)
       P3D_BF16_UNROLL
