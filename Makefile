@@ -16,7 +16,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset ablation-2d train-3d train-3d-ic paper-tables readme-picture clean
+.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset ablation-2d retrain train-3d train-3d-ic paper-tables readme-picture clean
 
 all: build
 
@@ -110,6 +110,15 @@ ABLATION_ITERATIONS ?= 3000
 ablation-2d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(ABLATION_OUT) $(ABLATION_ITERATIONS)
+
+# Everything after the dataset in one resumable chain (scripts/retrain_cpu.sh; rerun continues):
+# the dataset, the 2D ablation, the winner's 2D model to the config's iterations and its
+# evaluate-2d JSONs, the cpu 3D stage on it, the IC baseline, the paper's tables. Run folders
+# under $(RETRAIN_OUT): ablation2d, train2d, train3d, train3d_ic, paper_tables.
+RETRAIN_OUT ?= runs
+retrain: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	scripts/retrain_cpu.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(RETRAIN_OUT) $(ABLATION_ITERATIONS)
 
 # The cpu 3D stage on the dataset, from the shipped 2D model (resumable: rerun continues from the
 # run folder's checkpoint). RANKS=N: N data-parallel processes on this machine

@@ -1,0 +1,99 @@
+#!/bin/bash
+# SPDX-License-Identifier: MIT
+# The whole retraining of the shipped cpu models on the dataset, as one resumable chain (make
+# retrain): every step leaves a file that marks it done, so rerunning the script after an
+# interruption (a killed job, a reboot) continues where it stopped and repeats nothing.
+#   scripts/retrain_cpu.sh PANOPTIC3D DATA_ROOT OUT_ROOT [ABLATION_ITERATIONS]
+# SYNTH_BIN (default PANOPTIC3D) generates step 1: a dataset begun by one binary is finished by it.
+# Steps (outputs under OUT_ROOT unless said):
+#  1. the dataset: `panoptic3d synth` resumes the 1000 rooms of seed 1 into DATA_ROOT;
+#  2. the 2D ablation (scripts/ablation_2d.sh into OUT_ROOT/ablation2d, ABLATION_ITERATIONS each);
+#  3. the winner (ablation2d/winner.txt): the variant with the lowest sum of its ranks by val
+#     depth abs-rel (lower is better) and by val mask AP50 (higher is better), ties broken by mask
+#     AP50; the cpu config when none is better;
+#  4. the 2D model: the winner's run is copied to train2d and continued with --resume to the
+#     config's train2d.iterations (same as training them straight: every random choice is derived
+#     from (seed, iteration)), exported (train2d/model2d_cpu.pt, float16) and scored by
+#     `evaluate-2d` on the val, test and test_unseen_models lists (COCO setting 0.05 / 100; the
+#     test list also at the model's settings);
+#  5. the 3D stage on that 2D model (configs/cpu.json into train3d, exported to
+#     train3d/panoptic_cpu.pt), then the "w/o instance propagation + IC" baseline
+#     (configs/cpu_ic.json into train3d_ic, train3d_ic/panoptic_cpu_ic.pt);
+#  6. the paper's tables (`panoptic3d paper-tables`, with the oracle-instance row) on the test list
+#     into paper_tables.
+# Nothing is copied to models/: shipping is a reviewed commit.
+set -euo pipefail
+bin=${1:?panoptic3d binary}
+data=${2:?data root}
+out=${3:?output root}
+ablation_iterations=${4:-3000}
+here=$(cd "$(dirname "$0")/.." && pwd)
+export OMP_WAIT_POLICY=PASSIVE
+mkdir -p "$out"
+say() { echo "retrain [$(date -u +%FT%TZ)]: $*"; }
+# config NAME -> what `--config` takes (cpu is built in; variants are files).
+config_arg() { if [[ $1 == cpu ]]; then echo cpu; else echo "$here/configs/$1.json"; fi; }
+
+say "1. dataset $data"
+GLIBC_TUNABLES=glibc.malloc.hugetlb=1 "${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
+
+say "2. 2D ablation, $ablation_iterations iterations per variant"
+"$here/scripts/ablation_2d.sh" "$bin" "$data" "$out/ablation2d" "$ablation_iterations"
+
+say "3. the winner"
+if [[ ! -f $out/ablation2d/winner.txt ]]; then
+  for c in cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay; do
+    jq -c --arg c "$c" '{config: $c, abs_rel: .depth_abs_rel, mask_ap50: .mask_ap50}' "$out/ablation2d/$c/val.json"
+  done | jq -rs '
+    (sort_by(.abs_rel) | to_entries | map({key: .value.config, value: .key}) | from_entries) as $rank_depth
+    | (sort_by(-.mask_ap50) | to_entries | map({key: .value.config, value: .key}) | from_entries) as $rank_mask
+    | map(. + {rank: ($rank_depth[.config] + $rank_mask[.config])})
+    | sort_by(.rank, -.mask_ap50, (if .config == "cpu" then 0 else 1 end)) | .[0].config' > "$out/ablation2d/winner.txt.tmp"
+  mv "$out/ablation2d/winner.txt.tmp" "$out/ablation2d/winner.txt"
+fi
+winner=$(cat "$out/ablation2d/winner.txt")
+say "   winner: $winner"
+
+say "4. 2D model from $winner"
+run2d=$out/train2d
+model2d=$run2d/model2d_cpu.pt
+if [[ ! -f $model2d ]]; then
+  if [[ ! -d $run2d ]]; then
+    cp -r "$out/ablation2d/$winner" "$run2d.tmp"
+    mv "$run2d.tmp/val.json" "$run2d.tmp/val_at_ablation.json"
+    mv "$run2d.tmp" "$run2d"
+  fi
+  "$bin" train --stage 2d --config "$(config_arg "$winner")" --data-root "$data" --out "$run2d" --resume
+  "$bin" export-2d --checkpoint "$run2d/checkpoint.pt" --out "$model2d.tmp"
+  mv "$model2d.tmp" "$model2d"
+fi
+evaluate_2d() {  # list json [extra options]
+  local list=$1 json=$2; shift 2
+  [[ -f $json ]] && return 0
+  "$bin" evaluate-2d --model "$model2d" --data-root "$data" --list "$list" --json "$json.tmp" "$@"
+  mv "$json.tmp" "$json"
+}
+evaluate_2d val_list_3d.txt "$run2d/eval_val_coco.json" --score-threshold 0.05 --max-detections 100
+evaluate_2d test_list_3d.txt "$run2d/eval_test_coco.json" --score-threshold 0.05 --max-detections 100
+evaluate_2d test_list_3d.txt "$run2d/eval_test_default.json"
+evaluate_2d test_unseen_models_list_3d.txt "$run2d/eval_test_unseen_models_coco.json" --score-threshold 0.05 --max-detections 100
+
+train_3d() {  # config run_dir model_file
+  local config=$1 run=$2 model=$3
+  [[ -f $model ]] && return 0
+  local resume=(--model2d "$model2d")
+  [[ -f $run/checkpoint.pt ]] && resume=(--resume)
+  say "5. 3D stage, config $config -> $run"
+  "$bin" train --stage 3d --config "$config" --data-root "$data" --out "$run" "${resume[@]}"
+  "$bin" export-3d --checkpoint "$run/checkpoint.pt" --out "$model.tmp"
+  mv "$model.tmp" "$model"
+}
+train_3d cpu "$out/train3d" "$out/train3d/panoptic_cpu.pt"
+train_3d cpu_ic "$out/train3d_ic" "$out/train3d_ic/panoptic_cpu_ic.pt"
+
+say "6. paper tables"
+if [[ ! -f $out/paper_tables/paper_tables.md ]]; then
+  "$bin" paper-tables --data-root "$data" --list test_list_3d.txt --model "$out/train3d/panoptic_cpu.pt" \
+    --model-ic "$out/train3d_ic/panoptic_cpu_ic.pt" --oracle-instances --out "$out/paper_tables"
+fi
+say "done: $out/paper_tables/paper_tables.md"
