@@ -4,9 +4,12 @@
 #include <cmath>
 #include <random>
 
+#include <torch/types.h>
+
 #include "core/error.h"
 #include "geometry/camera.h"
 #include "geometry/frustum_grid.h"
+#include "geometry/volume_blocks.h"
 
 using namespace p3d::geometry;
 
@@ -139,6 +142,50 @@ TEST(FrustumGrid, MaskContainsTheFrustumAndNothingBehindTheCamera) {
   const double a0 = w0 * h0, a6 = w6 * h6;
   const double volume = (5.6 / 0.03) / 3.0 * (a0 + a6 + std::sqrt(a0 * a6));
   EXPECT_NEAR(static_cast<double>(count), volume, 0.01 * volume);
+}
+
+// The tabulated mask equals the definition voxel by voxel: grid_to_camera of the voxel centre,
+// depth within [depth_min, depth_max], Intrinsics::project inside [0, W] x [0, H]. Also for an
+// off-centre camera (Matterport-like) and a coarser grid, where the frustum reaches other faces.
+TEST(FrustumGrid, MaskEqualsThePerVoxelProjectionEverywhere) {
+  FrustumGridOptions offcentre;
+  offcentre.intrinsics = Intrinsics{101.3, 97.9, 64.2, 55.7, 160, 120};
+  offcentre.grid_dims = {128, 112, 96};
+  offcentre.voxel_size = 0.08;
+  for (const FrustumGrid& g : {front3d_grid(), FrustumGrid(offcentre), front3d_grid().downsampled(2)}) {
+    const std::vector<uint8_t> mask = g.compute_frustum_mask();
+    const auto& d = g.grid_dims();
+    ASSERT_EQ(mask.size(), static_cast<size_t>(d[0] * d[1] * d[2]));
+    const Intrinsics& k = g.options().intrinsics;
+    int64_t inside = 0, mismatches = 0;
+    for (int64_t x = 0; x < d[0]; ++x)
+      for (int64_t y = 0; y < d[1]; ++y)
+        for (int64_t z = 0; z < d[2]; ++z) {
+          const Vec3 p = g.grid_to_camera({static_cast<double>(x), static_cast<double>(y), static_cast<double>(z)});
+          bool in = !(p[2] < g.options().depth_min || p[2] > g.options().depth_max);
+          if (in) {
+            const auto uv = k.project(p);
+            in = !(uv[0] < 0 || uv[0] > k.width || uv[1] < 0 || uv[1] > k.height);
+          }
+          inside += in;
+          mismatches += mask[static_cast<size_t>(g.flat_index({x, y, z}))] != static_cast<uint8_t>(in);
+        }
+    EXPECT_GT(inside, 0);
+    EXPECT_LT(inside, d[0] * d[1] * d[2]);
+    EXPECT_EQ(mismatches, 0) << d[0] << "x" << d[1] << "x" << d[2];
+    // Block-wise: the mask of the coarser grid equals any-in-block of the full one.
+    const torch::Tensor full =
+        torch::from_blob(const_cast<uint8_t*>(mask.data()), {d[0], d[1], d[2]}, torch::kUInt8).to(torch::kBool);
+    for (const int64_t b : {2, 4}) {
+      std::vector<uint8_t> coarse = g.compute_frustum_mask(b);
+      const torch::Tensor got = torch::from_blob(coarse.data(), {d[0] / b, d[1] / b, d[2] / b}, torch::kUInt8).to(torch::kBool);
+      const torch::Tensor want = any_in_blocks(full, b);
+      EXPECT_TRUE(torch::equal(got, want)) << "block " << b << ": " << got.sum().item<int64_t>() << " vs "
+                                           << want.sum().item<int64_t>();
+      EXPECT_GT(want.sum().item<int64_t>(), 0);
+    }
+  }
+  EXPECT_THROW(front3d_grid().compute_frustum_mask(3), p3d::InputError);  // 256 is not a multiple of 3
 }
 
 TEST(FrustumGrid, DownsampledVoxelIsTheBlockOfFineVoxels) {

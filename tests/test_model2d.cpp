@@ -14,6 +14,7 @@
 #include "core/config.h"
 #include "core/error.h"
 #include "core/labels.h"
+#include "core/module_state.h"
 #include "data/dataset.h"
 #include "data/tensor_convert.h"
 #include "eval/metrics_2d.h"
@@ -362,6 +363,46 @@ TEST_F(Model2dTest, GroupNormModuleKeepsTorchNamesAndChecksShapes) {
   EXPECT_LT((gn(x) - theirs(x)).abs().max().item<float>(), 1e-5);
   EXPECT_THROW(gn(torch::randn({3, 6, 5, 5})), c10::Error);
   EXPECT_THROW(group_norm(x, 3, gn->weight, gn->bias), c10::Error);  // 8 channels, 3 groups
+}
+
+// Built for a file (SkipParameterInit) the convolution allocates its tensors without LibTorch's
+// random initialisation but is otherwise the same module: options, parameter names and shapes,
+// channels-last weight, outputs. Built normally it draws exactly torch::nn::Conv2d's weights.
+TEST_F(Model2dTest, ChannelsLastConv2dBuiltForAFileIsTheSameModuleWithoutTheDraws) {
+  for (const bool bias : {false, true})
+    for (const int64_t k : {1, 3, 7}) {
+      const auto opts = torch::nn::Conv2dOptions(6, 10, k).stride(2).padding(k / 2).bias(bias);
+      torch::manual_seed(5);
+      torch::nn::Conv2d reference(opts);
+      torch::manual_seed(5);
+      ChannelsLastConv2d drawn(opts);
+      EXPECT_TRUE(torch::equal(drawn->weight.contiguous(), reference->weight));
+      if (bias) EXPECT_TRUE(torch::equal(drawn->bias, reference->bias));
+      ChannelsLastConv2d from_file = nullptr;
+      {
+        const p3d::SkipParameterInit skip;
+        from_file = ChannelsLastConv2d(opts);
+      }
+      EXPECT_TRUE(from_file->weight.is_contiguous(torch::MemoryFormat::ChannelsLast));
+      EXPECT_EQ(from_file->weight.sizes(), reference->weight.sizes());
+      EXPECT_EQ(from_file->bias.defined(), bias);
+      if (bias) EXPECT_EQ(from_file->bias.sizes(), reference->bias.sizes());
+      EXPECT_EQ(*from_file->options.kernel_size(), *reference->options.kernel_size());
+      EXPECT_EQ(*from_file->options.stride(), *reference->options.stride());
+      std::vector<std::string> names_mine, names_theirs;
+      for (const auto& p : from_file->named_parameters()) names_mine.push_back(p.key());
+      for (const auto& p : reference->named_parameters()) names_theirs.push_back(p.key());
+      EXPECT_EQ(names_mine, names_theirs);
+      {
+        torch::NoGradGuard no_grad;
+        from_file->weight.copy_(reference->weight);
+        if (bias) from_file->bias.copy_(reference->bias);
+      }
+      const auto x = torch::randn({2, 6, 9, 11});
+      torch::NoGradGuard no_grad;
+      EXPECT_LT((from_file(x) - reference(x)).abs().max().item<float>(), 1e-5) << "k" << k << " bias " << bias;
+      EXPECT_LT((from_file(x.slice(0, 0, 1)) - reference(x.slice(0, 0, 1))).abs().max().item<float>(), 1e-5);
+    }
 }
 
 TEST_F(Model2dTest, ChannelsLastConv2dMatchesTorchConv2d) {

@@ -33,7 +33,9 @@ void write_prediction(const std::string& path, const PanopticVolume& volume, boo
   const io::NdArray instance = data::tensor_to_ndarray(volume.instance.to(torch::kInt32));
   const std::filesystem::path parent = std::filesystem::path(path).parent_path();
   if (!parent.empty()) make_directories(parent.string());
-  io::write_npz(path, {{"distance", &distance}, {"semantic", &semantic}, {"instance", &instance}}, compressed);
+  // zlib level 1: the demo's 128^3 prediction deflates in ~1/3 of level 6's time.
+  io::write_npz(path, {{"distance", &distance}, {"semantic", &semantic}, {"instance", &instance}}, compressed,
+                /*deflate_level=*/1);
 }
 
 namespace {

@@ -93,9 +93,11 @@ FrustumGrid FrustumGrid::downsampled(int factor) const {
   return g;
 }
 
-std::vector<uint8_t> FrustumGrid::compute_frustum_mask() const {
+std::vector<uint8_t> FrustumGrid::compute_frustum_mask(int64_t block) const {
   const Intrinsics& k = options_.intrinsics;
-  std::vector<uint8_t> mask(static_cast<size_t>(num_voxels()), 0);
+  P3D_CHECK_INPUT(block >= 1, "frustum mask: block must be >= 1, got ", block);
+  for (int a = 0; a < 3; ++a)
+    P3D_CHECK_INPUT(grid_dims_[a] % block == 0, "frustum mask: grid dims ", grid_dims_[a], " not divisible by block ", block);
   // grid_to_camera is per axis, so each axis' camera coordinates are computed once (the same
   // expressions, so the same bits as per voxel); the voxel test is Intrinsics::project's.
   std::array<std::vector<double>, 3> camera;
@@ -106,17 +108,37 @@ std::vector<uint8_t> FrustumGrid::compute_frustum_mask() const {
   std::vector<int64_t> in_depth;  // z with depth_min <= p_z <= depth_max
   for (int64_t z = 0; z < grid_dims_[2]; ++z)
     if (!(camera[2][z] < options_.depth_min || camera[2][z] > options_.depth_max)) in_depth.push_back(z);
+  // The image test is u in [0, width] and v in [0, height]; u depends on (x, z) only, v on (y, z),
+  // so both are tabulated once per pair (65k divisions each instead of 16.7M per 256^3 grid) and
+  // a voxel is inside when both entries are. For a block of voxels at one z the same separation
+  // holds: some (x, y) of the block is inside iff some x passes u and some y passes v, so the
+  // tables are OR-ed over each block's x (y) first and the mask over its z last.
+  const auto nz = static_cast<int64_t>(in_depth.size());
+  const int64_t bx = grid_dims_[0] / block, by = grid_dims_[1] / block, bz = grid_dims_[2] / block;
+  std::vector<uint8_t> u_inside(static_cast<size_t>(bx * nz), 0), v_inside(static_cast<size_t>(by * nz), 0);
   for (int64_t x = 0; x < grid_dims_[0]; ++x) {
     const double fpx = k.fx * camera[0][x];
-    for (int64_t y = 0; y < grid_dims_[1]; ++y) {
-      const double fpy = k.fy * camera[1][y];
-      uint8_t* row = mask.data() + flat_index({x, y, 0});
-      for (int64_t z : in_depth) {
-        const double pz = camera[2][z];
-        const double u = fpx / pz + k.cx, v = fpy / pz + k.cy;
-        if (u < 0 || u > k.width || v < 0 || v > k.height) continue;
-        row[z] = 1;
-      }
+    uint8_t* row = u_inside.data() + (x / block) * nz;
+    for (int64_t i = 0; i < nz; ++i) {
+      const double u = fpx / camera[2][in_depth[i]] + k.cx;
+      row[i] |= static_cast<uint8_t>(!(u < 0 || u > k.width));
+    }
+  }
+  for (int64_t y = 0; y < grid_dims_[1]; ++y) {
+    const double fpy = k.fy * camera[1][y];
+    uint8_t* row = v_inside.data() + (y / block) * nz;
+    for (int64_t i = 0; i < nz; ++i) {
+      const double v = fpy / camera[2][in_depth[i]] + k.cy;
+      row[i] |= static_cast<uint8_t>(!(v < 0 || v > k.height));
+    }
+  }
+  std::vector<uint8_t> mask(static_cast<size_t>(bx * by * bz), 0);
+  for (int64_t x = 0; x < bx; ++x) {
+    const uint8_t* ux = u_inside.data() + x * nz;
+    for (int64_t y = 0; y < by; ++y) {
+      const uint8_t* vy = v_inside.data() + y * nz;
+      uint8_t* row = mask.data() + (x * by + y) * bz;
+      for (int64_t i = 0; i < nz; ++i) row[in_depth[i] / block] |= ux[i] & vy[i];
     }
   }
   return mask;

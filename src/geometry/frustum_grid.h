@@ -65,7 +65,9 @@ class FrustumGrid {
 
   /// 1 for voxels whose centre lies inside the frustum (depth in [depth_min, depth_max] and
   /// projecting into [0, W] x [0, H]), else 0. Layout as flat_index, size num_voxels().
-  std::vector<uint8_t> compute_frustum_mask() const;
+  /// block > 1: the mask of the `block` times coarser grid whose voxel is 1 when any voxel of its
+  /// block is (= any_in_blocks of the full mask, computed without it); grid_dims must divide.
+  std::vector<uint8_t> compute_frustum_mask(int64_t block = 1) const;
 
  private:
   FrustumGrid() = default;

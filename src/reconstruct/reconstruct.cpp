@@ -103,11 +103,13 @@ const torch::Tensor& Reconstructor::frustum_mask(const geometry::Intrinsics& k) 
   for (const auto& [ki, mask] : masks_)
     if (ki.fx == k.fx && ki.fy == k.fy && ki.cx == k.cx && ki.cy == k.cy && ki.width == k.width && ki.height == k.height)
       return mask;
+  // The data grid's mask reduced to the model grid by any-in-block, as training reduces the
+  // dataset's frustum_mask.npz (computed block-wise, without the 256^3 mask).
   const geometry::FrustumGrid grid = data_grid(config_, k);
-  std::vector<uint8_t> m = grid.compute_frustum_mask();
+  const int64_t f = model3d_->options.grid_factor;
+  std::vector<uint8_t> m = grid.compute_frustum_mask(f);
   const auto& d = grid.grid_dims();
-  const torch::Tensor fine = torch::from_blob(m.data(), {d[0], d[1], d[2]}, torch::kUInt8).to(torch::kBool);
-  masks_.emplace_back(k, geometry::any_in_blocks(fine, model3d_->options.grid_factor));
+  masks_.emplace_back(k, torch::from_blob(m.data(), {d[0] / f, d[1] / f, d[2] / f}, torch::kUInt8).to(torch::kBool));
   return masks_.back().second;
 }
 
