@@ -1,4 +1,5 @@
 // SPDX-License-Identifier: MIT
+#include <algorithm>
 #include <fstream>
 #include <iomanip>
 #include <iostream>
@@ -28,6 +29,7 @@ Command add_synth(CLI::App& app) {
     std::vector<std::string> catalogs;
     std::string class_table;
     int sheet_views = 8;
+    std::vector<std::string> sheet_lists{"train", "val", "test", "test_unseen_models"};
   };
   auto args = std::make_shared<Args>();
   synth::SynthOptions defaults;
@@ -46,6 +48,12 @@ Command add_synth(CLI::App& app) {
       ->capture_default_str();
   cmd->add_option("--class-table", args->class_table, "Catalog-to-class mapping table")->capture_default_str();
   cmd->add_option("--contact-sheet-views", args->sheet_views, "Views on root/contact_sheet.png (0 = none)")
+      ->capture_default_str();
+  cmd->add_option("--contact-sheet-lists", args->sheet_lists,
+                  "Splits shown on the contact sheet (train, val, test, test_unseen_models): its views shared "
+                  "between them, spread evenly over each list")
+      ->delimiter(',')
+      ->check(CLI::IsMember({"train", "val", "test", "test_unseen_models"}))
       ->capture_default_str();
   return {cmd, [args]() {
     P3D_CHECK_INPUT(args->rooms >= 1, "synth: --rooms must be >= 1, got ", args->rooms);
@@ -104,15 +112,24 @@ Command add_synth(CLI::App& app) {
     if (complete < args->rooms) std::cout << " (run the other shards, then once more without --shard to finish the lists)";
     std::cout << "\n";
     if (args->sheet_views > 0) {
+      // sheet_views / lists per split (the first ones one more when it does not divide), each
+      // split's views spread evenly over its list (lists are ordered by room).
       std::vector<std::string> names;
-      for (const char* list : {"train", "val", "test", "test_unseen_models"}) {
-        std::ifstream in(args->out + "/" + list + "_list_3d.txt");
+      const auto n_lists = static_cast<int>(args->sheet_lists.size());
+      for (int l = 0; l < n_lists; ++l) {
+        std::vector<std::string> list;
+        std::ifstream in(args->out + "/" + args->sheet_lists[static_cast<size_t>(l)] + "_list_3d.txt");
         for (std::string line; std::getline(in, line);)
-          if (!line.empty()) names.push_back(line);
+          if (!line.empty()) list.push_back(line);
+        const int want = args->sheet_views / n_lists + (l < args->sheet_views % n_lists ? 1 : 0);
+        const int take = std::min<int>(want, static_cast<int>(list.size()));
+        for (int i = 0; i < take; ++i) names.push_back(list[static_cast<size_t>(i) * list.size() / static_cast<size_t>(take)]);
       }
       if (!names.empty()) {
-        synth::write_contact_sheet(args->out, names, args->out + "/contact_sheet.png", args->sheet_views);
-        std::cout << "contact sheet: " << args->out << "/contact_sheet.png\n";
+        synth::write_contact_sheet(args->out, names, args->out + "/contact_sheet.png", static_cast<int>(names.size()));
+        std::cout << "contact sheet: " << args->out << "/contact_sheet.png (";
+        for (size_t i = 0; i < names.size(); ++i) std::cout << (i ? ", " : "") << names[i];
+        std::cout << ")\n";
       }
     }
     return 0;
