@@ -115,23 +115,20 @@ std::vector<uint8_t> FrustumGrid::compute_frustum_mask(int64_t block) const {
   // tables are OR-ed over each block's x (y) first and the mask over its z last.
   const auto nz = static_cast<int64_t>(in_depth.size());
   const int64_t bx = grid_dims_[0] / block, by = grid_dims_[1] / block, bz = grid_dims_[2] / block;
-  std::vector<uint8_t> u_inside(static_cast<size_t>(bx * nz), 0), v_inside(static_cast<size_t>(by * nz), 0);
-  for (int64_t x = 0; x < grid_dims_[0]; ++x) {
-    const double fpx = k.fx * camera[0][x];
-    uint8_t* row = u_inside.data() + (x / block) * nz;
-    for (int64_t i = 0; i < nz; ++i) {
-      const double u = fpx / camera[2][in_depth[i]] + k.cx;
-      row[i] |= static_cast<uint8_t>(!(u < 0 || u > k.width));
+  // inside[(i / block) * nz + j] |= (f * camera[i] / p_z(j) + c within [0, extent]) for axis a.
+  auto tabulate = [&](int a, double f, double c, int extent) {
+    std::vector<uint8_t> inside(static_cast<size_t>(grid_dims_[a] / block * nz), 0);
+    for (int64_t i = 0; i < grid_dims_[a]; ++i) {
+      const double fp = f * camera[a][i];
+      uint8_t* row = inside.data() + (i / block) * nz;
+      for (int64_t j = 0; j < nz; ++j) {
+        const double t = fp / camera[2][in_depth[j]] + c;
+        row[j] |= static_cast<uint8_t>(!(t < 0 || t > extent));
+      }
     }
-  }
-  for (int64_t y = 0; y < grid_dims_[1]; ++y) {
-    const double fpy = k.fy * camera[1][y];
-    uint8_t* row = v_inside.data() + (y / block) * nz;
-    for (int64_t i = 0; i < nz; ++i) {
-      const double v = fpy / camera[2][in_depth[i]] + k.cy;
-      row[i] |= static_cast<uint8_t>(!(v < 0 || v > k.height));
-    }
-  }
+    return inside;
+  };
+  const std::vector<uint8_t> u_inside = tabulate(0, k.fx, k.cx, k.width), v_inside = tabulate(1, k.fy, k.cy, k.height);
   std::vector<uint8_t> mask(static_cast<size_t>(bx * by * bz), 0);
   for (int64_t x = 0; x < bx; ++x) {
     const uint8_t* ux = u_inside.data() + x * nz;
