@@ -6,7 +6,8 @@
 #   scripts/retrain_cpu.sh PANOPTIC3D DATA_ROOT OUT_ROOT [ABLATION_ITERATIONS]
 # SYNTH_BIN (default PANOPTIC3D) generates step 1: a dataset begun by one binary is finished by it.
 # Steps (outputs under OUT_ROOT unless said):
-#  1. the dataset: `panoptic3d synth` resumes the 1000 rooms of seed 1 into DATA_ROOT;
+#  1. the dataset: `panoptic3d synth` resumes the 1000 rooms of seed 1 into DATA_ROOT; then the
+#     3D stage's class weights on 800 views of its training list (class_weights_train.json);
 #  2. the 2D ablation (scripts/ablation_2d.sh into OUT_ROOT/ablation2d, ABLATION_ITERATIONS each);
 #  3. the winner (ablation2d/winner.txt): the variant with the lowest sum of its ranks by val
 #     depth abs-rel (lower is better) and by val mask AP50 (higher is better), ties broken by mask
@@ -16,7 +17,7 @@
 #     from (seed, iteration)), exported (train2d/model2d_cpu.pt, float16) and scored by
 #     `evaluate-2d` on the val, test and test_unseen_models lists (COCO setting 0.05 / 100; the
 #     test list also at the model's settings);
-#  5. the 3D stage on that 2D model (configs/cpu.json into train3d, exported to
+#  5. (only once configs/cpu.json's semantic_class_weights are those of step 1) the 3D stage on that 2D model (configs/cpu.json into train3d, exported to
 #     train3d/panoptic_cpu.pt), then the "w/o instance propagation + IC" baseline
 #     (configs/cpu_ic.json into train3d_ic, train3d_ic/panoptic_cpu_ic.pt);
 #  6. the paper's tables (`panoptic3d paper-tables`, with the oracle-instance row) on the test list
@@ -36,6 +37,16 @@ config_arg() { if [[ $1 == cpu ]]; then echo cpu; else echo "$here/configs/$1.js
 
 say "1. dataset $data"
 GLIBC_TUNABLES=glibc.malloc.hugetlb=1 "${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
+
+# The 3D stage's class weights belong to the training list: computed here, and step 5 stops until
+# configs/cpu.json holds them (a model3d change is a reviewed commit, and --resume refuses a run
+# whose model3d config changed afterwards).
+class_weights=$out/class_weights_train.json
+if [[ ! -f $class_weights ]]; then
+  say "1b. class weights on 800 views of the training list"
+  "$bin" class-weights --config cpu --data-root "$data" --list train_list_3d.txt --max-images 800 --json "$class_weights.tmp"
+  mv "$class_weights.tmp" "$class_weights"
+fi
 
 say "2. 2D ablation, $ablation_iterations iterations per variant"
 "$here/scripts/ablation_2d.sh" "$bin" "$data" "$out/ablation2d" "$ablation_iterations"
@@ -88,6 +99,13 @@ train_3d() {  # config run_dir model_file
   "$bin" export-3d --checkpoint "$run/checkpoint.pt" --out "$model.tmp"
   mv "$model.tmp" "$model"
 }
+want=$(jq -c '.semantic_class_weights' "$class_weights")
+have=$(grep -o '"semantic_class_weights": *\[[^]]*\]' "$here/configs/cpu.json" | sed 's/^[^:]*: *//' | jq -c .)
+if [[ $want != "$have" ]]; then
+  say "stop: configs/cpu.json's semantic_class_weights $have are not the training list's $want" \
+      "($class_weights): put them in the config, commit, rerun"
+  exit 3
+fi
 train_3d cpu "$out/train3d" "$out/train3d/panoptic_cpu.pt"
 train_3d cpu_ic "$out/train3d_ic" "$out/train3d_ic/panoptic_cpu_ic.pt"
 
