@@ -111,8 +111,8 @@ ablation-2d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(ABLATION_OUT) $(ABLATION_ITERATIONS)
 
-# Everything after the dataset in one resumable chain (scripts/retrain_cpu.sh; rerun continues):
-# the dataset, the 2D ablation, the winner's 2D model to the config's iterations and its
+# The whole retraining in one resumable chain (scripts/retrain_cpu.sh; rerun continues): the
+# dataset, the 2D ablation, the winner's 2D model to the config's iterations and its
 # evaluate-2d JSONs, the cpu 3D stage on it, the IC baseline, the paper's tables. Run folders
 # under $(RETRAIN_OUT): ablation2d, train2d, train3d, train3d_ic, paper_tables.
 RETRAIN_OUT ?= runs

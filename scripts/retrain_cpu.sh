@@ -11,9 +11,9 @@
 #  2. the 2D ablation (scripts/ablation_2d.sh into OUT_ROOT/ablation2d, ABLATION_ITERATIONS each);
 #  3. the winner (ablation2d/winner.txt): the variant with the lowest sum of its ranks by val
 #     depth abs-rel (lower is better) and by val mask AP50 (higher is better), ties broken by mask
-#     AP50; the cpu config when none is better;
-#  4. the 2D model: the winner's run is copied to train2d and continued with --resume to the
-#     config's train2d.iterations (same as training them straight: every random choice is derived
+#     AP50, then in favour of the plain cpu config;
+#  4. the 2D model: the winner's run is copied to train2d and continued with --resume (its own
+#     config.json, the config it was started with) to train2d.iterations (same as training them straight: every random choice is derived
 #     from (seed, iteration)), exported (train2d/model2d_cpu.pt, float16) and scored by
 #     `evaluate-2d` on the val, test and test_unseen_models lists (COCO setting 0.05 / 100; the
 #     test list also at the model's settings);
@@ -32,8 +32,6 @@ here=$(cd "$(dirname "$0")/.." && pwd)
 export OMP_WAIT_POLICY=PASSIVE
 mkdir -p "$out"
 say() { echo "retrain [$(date -u +%FT%TZ)]: $*"; }
-# config NAME -> what `--config` takes (cpu is built in; variants are files).
-config_arg() { if [[ $1 == cpu ]]; then echo cpu; else echo "$here/configs/$1.json"; fi; }
 
 say "1. dataset $data"
 GLIBC_TUNABLES=glibc.malloc.hugetlb=1 "${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
@@ -53,8 +51,9 @@ say "2. 2D ablation, $ablation_iterations iterations per variant"
 
 say "3. the winner"
 if [[ ! -f $out/ablation2d/winner.txt ]]; then
-  for c in cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay; do
-    jq -c --arg c "$c" '{config: $c, abs_rel: .depth_abs_rel, mask_ap50: .mask_ap50}' "$out/ablation2d/$c/val.json"
+  # Every variant the ablation scored (scripts/ablation_2d.sh's list; it finished all of them).
+  for val in "$out"/ablation2d/*/val.json; do
+    jq -c --arg c "$(basename "$(dirname "$val")")" '{config: $c, abs_rel: .depth_abs_rel, mask_ap50: .mask_ap50}' "$val"
   done | jq -rs '
     (sort_by(.abs_rel) | to_entries | map({key: .value.config, value: .key}) | from_entries) as $rank_depth
     | (sort_by(-.mask_ap50) | to_entries | map({key: .value.config, value: .key}) | from_entries) as $rank_mask
@@ -74,7 +73,7 @@ if [[ ! -f $model2d ]]; then
     mv "$run2d.tmp/val.json" "$run2d.tmp/val_at_ablation.json"
     mv "$run2d.tmp" "$run2d"
   fi
-  "$bin" train --stage 2d --config "$(config_arg "$winner")" --data-root "$data" --out "$run2d" --resume
+  "$bin" train --stage 2d --config "$run2d/config.json" --data-root "$data" --out "$run2d" --resume
   "$bin" export-2d --checkpoint "$run2d/checkpoint.pt" --out "$model2d.tmp"
   mv "$model2d.tmp" "$model2d"
 fi

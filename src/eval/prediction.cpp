@@ -33,7 +33,8 @@ void write_prediction(const std::string& path, const PanopticVolume& volume, boo
   const io::NdArray instance = data::tensor_to_ndarray(volume.instance.to(torch::kInt32));
   const std::filesystem::path parent = std::filesystem::path(path).parent_path();
   if (!parent.empty()) make_directories(parent.string());
-  // zlib level 1: the demo's 128^3 prediction deflates in ~1/3 of level 6's time.
+  // zlib level 1 (io::write_npz: ~2.4x faster than level 6, files ~20 % larger; the demo's
+  // prediction 505 -> 623 KB).
   io::write_npz(path, {{"distance", &distance}, {"semantic", &semantic}, {"instance", &instance}}, compressed,
                 /*deflate_level=*/1);
 }
