@@ -102,9 +102,10 @@ dataset: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	GLIBC_TUNABLES=glibc.malloc.hugetlb=1 $(BUILD)/panoptic3d synth --out $(DATASET_ROOT) --rooms $(DATASET_ROOMS) --seed 1 --threads $(JOBS)
 
-# The 2D stage's augmentation / weight-decay ablation on the dataset (resumable: rerun continues;
-# scripts/ablation_2d.sh): the cpu config and configs/cpu_blur_noise.json, cpu_weight_decay.json,
-# cpu_blur_noise_weight_decay.json, ABLATION_ITERATIONS each, scored on the validation list.
+# The 2D stage's augmentation / weight-decay / precision ablation on the dataset (resumable: rerun
+# continues; scripts/ablation_2d.sh): the cpu config and configs/cpu_blur_noise.json,
+# cpu_weight_decay.json, cpu_blur_noise_weight_decay.json, cpu_bf16.json, ABLATION_ITERATIONS each,
+# scored on the validation list.
 ABLATION_OUT ?= runs/ablation2d
 ABLATION_ITERATIONS ?= 3000
 ablation-2d: setup configure

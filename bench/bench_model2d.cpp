@@ -161,9 +161,10 @@ void BM_Train2dCpuIteration(benchmark::State& state) {
   model2d::Model2d m(model2d::Model2dOptions::from_config(config));
   m->train();
   torch::optim::Adam optimizer(m->parameters(), torch::optim::AdamOptions(to.learning_rate));
+  const bool bf16 = state.range(1) != 0;
   auto iteration = [&] {
     optimizer.zero_grad();
-    const torch::Tensor total = m->losses(batch)["total"];
+    const torch::Tensor total = m->losses(batch, bf16)["total"];
     total.backward();
     optimizer.step();
     return total.item<double>();
@@ -172,6 +173,7 @@ void BM_Train2dCpuIteration(benchmark::State& state) {
   for (auto _ : state) benchmark::DoNotOptimize(iteration());
   state.counters["batch"] = static_cast<double>(to.batch_size);
   state.counters["instances"] = static_cast<double>(sample->instances2d.size());
+  state.SetLabel(bf16 ? "bfloat16 autocast" : "float32");
 }
 
 }  // namespace
@@ -187,7 +189,12 @@ BENCHMARK(BM_CpuBoxHead)->P3D_THREADS_ARGS;
 BENCHMARK(BM_CpuMaskHead)->P3D_THREADS_ARGS;
 BENCHMARK(BM_CpuDetect)->P3D_THREADS_ARGS;
 BENCHMARK(BM_CpuPasteMasks)->P3D_THREADS_ARGS;
-BENCHMARK(BM_Train2dCpuIteration)->P3D_THREADS_ARGS->MinTime(5.0);
+// threads x {float32, bfloat16 autocast of the encoder and depth decoder (train2d.bfloat16_autocast)}.
+BENCHMARK(BM_Train2dCpuIteration)
+    ->ArgNames({"threads", "bf16"})
+    ->ArgsProduct({{1, 2}, {0, 1}})
+    ->Unit(benchmark::kMillisecond)
+    ->MinTime(5.0);
 
 int main(int argc, char** argv) {
   configure_tensor_runtime();

@@ -1,7 +1,8 @@
 #!/bin/bash
 # SPDX-License-Identifier: MIT
-# The 2D stage's augmentation / weight-decay ablation: the cpu config and its three variants
-# (configs/cpu_blur_noise.json, cpu_weight_decay.json, cpu_blur_noise_weight_decay.json) trained
+# The 2D stage's augmentation / weight-decay / precision ablation: the cpu config and its four
+# variants (configs/cpu_blur_noise.json, cpu_weight_decay.json, cpu_blur_noise_weight_decay.json,
+# cpu_bf16.json) trained
 # from scratch for the same number of iterations on the same training list (same seed), then
 # scored by `evaluate-2d` on the validation list (COCO setting: score 0.05, 100 detections).
 #   scripts/ablation_2d.sh PANOPTIC3D DATA_ROOT OUT_ROOT ITERATIONS [VAL_IMAGES]
@@ -14,7 +15,12 @@ data=${2:?data root}
 out=${3:?output root}
 iterations=${4:?iterations}
 val_images=${5:-0}
-configs=(cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay)
+configs=(cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay cpu_bf16)
+# cpu_bf16 needs bfloat16 convolutions (AVX-512 CPUs): left out, and said, where there are none.
+if ! "$bin" doctor 2>/dev/null | grep -q '^bfloat16 convolutions (LibTorch oneDNN): yes$'; then
+  echo "ablation-2d: this CPU has no bfloat16 convolutions: cpu_bf16 left out"
+  configs=(cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay)
+fi
 here=$(cd "$(dirname "$0")/.." && pwd)
 mkdir -p "$out"
 for c in "${configs[@]}"; do

@@ -3,6 +3,7 @@
 // inspect summary of the shipped sample.
 #include <gtest/gtest.h>
 
+#include "model2d/autocast.h"
 #include "sparse/ops.h"
 #include "test_util.h"
 
@@ -48,6 +49,11 @@ TEST(Cli, DoctorNamesTheSimdTargetOfTheEnvironment) {
   ::setenv("P3D_SIMD_TARGET", fallback.c_str(), 1);
   RunResult r = run_cli("doctor");
   EXPECT_NE(r.output.find("sparse conv SIMD target: " + fallback + " (this CPU and build: "),
+            std::string::npos)
+      << r.output;
+  // The line scripts/ablation_2d.sh reads (whether cpu_bf16 can train here).
+  EXPECT_NE(r.output.find(std::string("\nbfloat16 convolutions (LibTorch oneDNN): ") +
+                          (p3d::model2d::bfloat16_convolutions_available() ? "yes\n" : "no\n")),
             std::string::npos)
       << r.output;
   ::setenv("P3D_SIMD_TARGET", "avx9", 1);

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 // The 2D stage: detection ops against hand-computed values, losses on hand-made inputs, the model's
 // shapes/determinism/checkpoints, one optimisation step, metrics and the trainer on a tiny model.
+#include <ATen/autocast_mode.h>
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
@@ -21,6 +22,7 @@
 #include "io/exr.h"
 #include "io/image.h"
 #include "io/npy.h"
+#include "model2d/autocast.h"
 #include "model2d/conv2d.h"
 #include "model2d/detection_ops.h"
 #include "model2d/group_norm.h"
@@ -1110,8 +1112,78 @@ TEST_F(Model2dTest, CliPredict2dWritesTheModelsPrediction) {
 }
 
 // Resume proven by equality: 2 iterations, stop, resume for 2 more give the weights of 4 straight.
-TEST_F(Model2dTest, ResumedTrainingEqualsStraightTraining) {
-  const Config config = Config::from_json(tiny_config(), "tiny");
+// train2d.bfloat16_autocast: the encoder and depth decoder under bfloat16 autocast give float32
+// outputs close to float32's, gradients for the same parameters pointing the same way, and leave
+// the thread's autocast state as it was.
+// On a CPU whose oneDNN has no bfloat16 convolutions (AVX2) both the model and the trainer
+// refuse with one line instead (what the test then checks; it says which case it ran).
+TEST_F(Model2dTest, Bfloat16AutocastIsCloseToFloat32AndLeavesNoStateBehind) {
+  torch::manual_seed(0);
+  Model2d model(tiny_options());
+  const Batch2d batch = tiny_batch();
+  if (!model2d::bfloat16_convolutions_available()) {
+    std::cout << "[ NOTE     ] no bfloat16 convolutions on this CPU: checking the refusals\n";
+    EXPECT_THROW(model->forward(batch.images, true), c10::Error);
+    EXPECT_FALSE(at::autocast::is_cpu_enabled());
+    auto json = tiny_config();
+    json["train2d"]["bfloat16_autocast"] = true;
+    const std::string dir = temp_dir("bf16_refused");
+    const std::string m = test::input_error_of([&] {
+      train::train_2d(Config::from_json(json, "tiny.json"), std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom", dir, false, 1);
+    });
+    EXPECT_NE(m.find("train2d.bfloat16_autocast needs bfloat16 convolutions"), std::string::npos) << m;
+    EXPECT_FALSE(fs::exists(dir + "/losses.csv"));
+    fs::remove_all(dir);
+    return;
+  }
+  std::cout << "[ NOTE     ] bfloat16 convolutions available: comparing with float32\n";
+  const Model2dOutput f32 = model->forward(batch.images);
+  const Model2dOutput bf16 = model->forward(batch.images, /*bfloat16_autocast=*/true);
+  EXPECT_FALSE(at::autocast::is_cpu_enabled());
+  auto relative = [](const torch::Tensor& a, const torch::Tensor& b) {
+    return ((a - b).norm() / b.norm()).item<double>();
+  };
+  for (const auto& [name, a, b] : {std::tuple{"depth", bf16.depth, f32.depth}, std::tuple{"theta", bf16.theta, f32.theta},
+                                   std::tuple{"c4", bf16.c4, f32.c4}}) {
+    EXPECT_EQ(a.scalar_type(), torch::kFloat) << name;
+    EXPECT_EQ(a.sizes(), b.sizes()) << name;
+    const double r = relative(a, b);
+    EXPECT_LT(r, 0.05) << name;
+    EXPECT_GT(r, 0.0) << name << ": bfloat16 changed nothing, so autocast did not run";
+  }
+  // The depth loss: the detection terms' RoI samples follow the proposals, which bfloat16 moves.
+  auto gradient = [&](bool autocast, const std::string& term) {
+    model->zero_grad();
+    torch::manual_seed(5);
+    model->losses(batch, autocast)[term].backward();
+    std::vector<torch::Tensor> g;
+    for (const auto& p : model->parameters())
+      g.push_back(p.grad().defined() ? p.grad().flatten() : torch::zeros({p.numel()}));
+    return g;
+  };
+  const std::vector<torch::Tensor> t32 = gradient(false, "total"), t16 = gradient(true, "total");
+  for (size_t i = 0; i < t32.size(); ++i) {
+    EXPECT_TRUE(torch::isfinite(t16[i]).all().item<bool>()) << "parameter " << i;
+    EXPECT_EQ(t32[i].abs().max().item<double>() > 0, t16[i].abs().max().item<double>() > 0) << "parameter " << i;
+  }
+  const torch::Tensor g32 = torch::cat(gradient(false, "depth")), g16 = torch::cat(gradient(true, "depth"));
+  ASSERT_GT(g32.norm().item<double>(), 0.0);
+  const double cosine = (g32 * g16).sum().item<double>() / (g32.norm() * g16.norm()).item<double>();
+  EXPECT_GT(cosine, 0.99);
+  EXPECT_FALSE(at::autocast::is_cpu_enabled());
+  auto both = tiny_config();
+  both["train2d"]["bfloat16_autocast"] = true;
+  both["train2d"]["float64"] = true;
+  const std::string m = test::input_error_of([&] { train::Train2dOptions::from_config(Config::from_json(both, "both.json")); });
+  EXPECT_NE(m.find("exclude each other"), std::string::npos) << m;
+}
+
+// N + M iterations straight = N, stop, resume for M (same weights to float tolerance); returns
+// the straight run's weights.
+torch::Tensor expect_resumed_training_equals_straight_training(bool bfloat16_autocast) {
+  nlohmann::json json = tiny_config();
+  json["train2d"]["bfloat16_autocast"] = bfloat16_autocast;
+  const Config config = Config::from_json(json, "tiny");
   const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
   const std::string straight = temp_dir("train_straight"), resumed = temp_dir("train_resumed");
   train::train_2d(config, root, straight, false, 4);
@@ -1121,7 +1193,8 @@ TEST_F(Model2dTest, ResumedTrainingEqualsStraightTraining) {
   EXPECT_EQ(r.iterations_done, 4);
   Model2d a = load_model2d(straight + "/checkpoint.pt"), b = load_model2d(resumed + "/checkpoint.pt");
   const auto pa = a->named_parameters(), pb = b->named_parameters();
-  ASSERT_EQ(pa.size(), pb.size());
+  EXPECT_EQ(pa.size(), pb.size());
+  if (pa.size() != pb.size()) return {};
   double max_diff = 0;
   for (const auto& p : pa) max_diff = std::max(max_diff, (p.value() - pb[p.key()]).abs().max().item<double>());
   EXPECT_LT(max_diff, 1e-6);
@@ -1129,6 +1202,25 @@ TEST_F(Model2dTest, ResumedTrainingEqualsStraightTraining) {
   double moved = 0;
   for (const auto& p : pa) moved = std::max(moved, (p.value() - mid->named_parameters()[p.key()]).abs().max().item<double>());
   EXPECT_GT(moved, 1e-5);
+  std::vector<torch::Tensor> weights;
+  for (const auto& p : a->parameters()) weights.push_back(p.detach().flatten());
   fs::remove_all(straight);
   fs::remove_all(resumed);
+  return torch::cat(weights);
+}
+
+TEST_F(Model2dTest, ResumedTrainingEqualsStraightTraining) {
+  std::vector<torch::Tensor> weights;
+  // Without bfloat16 convolutions the trainer refuses bfloat16_autocast (checked by
+  // Bfloat16AutocastIsCloseToFloat32AndLeavesNoStateBehind): float32 alone then.
+  const bool bf16_here = model2d::bfloat16_convolutions_available();
+  std::cout << "[ NOTE     ] resume checked in float32" << (bf16_here ? " and bfloat16 autocast\n" : " only (no bfloat16 convolutions here)\n");
+  for (const bool bf16 : {false, true}) {
+    if (bf16 && !bf16_here) return;
+    SCOPED_TRACE(bf16 ? "bfloat16 autocast" : "float32");
+    weights.push_back(expect_resumed_training_equals_straight_training(bf16));
+  }
+  // train2d.bfloat16_autocast reaches the training step: its run is not float32's.
+  ASSERT_TRUE(weights[0].defined() && weights[1].defined());
+  EXPECT_GT((weights[0] - weights[1]).abs().max().item<double>(), 1e-6);
 }

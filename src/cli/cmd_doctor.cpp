@@ -2,6 +2,7 @@
 #include <cstdio>
 #include <iostream>
 
+#include "model2d/autocast.h"
 #include "cli/commands.h"
 #include "core/blas_check.h"
 #include "core/error.h"
@@ -29,6 +30,9 @@ Command add_doctor(CLI::App& app) {
     std::string all;
     for (const std::string& t : sparse::simd_targets()) all += (all.empty() ? "" : ", ") + t;
     std::cout << "sparse conv SIMD target: " << simd << " (this CPU and build: " << all << ")\n";
+    // train2d.bfloat16_autocast needs them (configs/cpu_bf16.json; scripts/ablation_2d.sh reads this line).
+    std::cout << "bfloat16 convolutions (LibTorch oneDNN): "
+              << (model2d::bfloat16_convolutions_available() ? "yes" : "no") << "\n";
     if (!ok) warn_if_reference_blas();
     return ok ? 0 : 1;
   }};

@@ -209,6 +209,11 @@ void GroupNormImpl::reset() {
 torch::Tensor GroupNormImpl::forward(const torch::Tensor& x) {
   TORCH_CHECK(x.dim() == 4 && x.size(1) == options.num_channels(), "GroupNorm: expected [N, ", options.num_channels(),
               ", H, W], got ", x.sizes());
+  // Under bfloat16 autocast the convolutions before it hand over bfloat16: normalised in the
+  // weights' float32 (its statistics need more than bfloat16's 8 bits); the next convolution
+  // casts back.
+  if (x.scalar_type() == torch::kBFloat16 && weight.scalar_type() == torch::kFloat)
+    return group_norm(x.to(torch::kFloat), options.num_groups(), weight, bias, options.eps());
   return group_norm(x, options.num_groups(), weight, bias, options.eps());
 }
 

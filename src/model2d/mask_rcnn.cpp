@@ -7,6 +7,8 @@
 
 #include <ATen/Parallel.h>
 
+#include "model2d/autocast.h"
+
 #include <algorithm>
 #include <cmath>
 
@@ -235,19 +237,22 @@ MaskRcnnImpl::RpnOutput MaskRcnnImpl::rpn(const torch::Tensor& c4, std::array<in
   return out;
 }
 
-std::pair<torch::Tensor, torch::Tensor> MaskRcnnImpl::box_head(const torch::Tensor& c4, const torch::Tensor& rois) {
+std::pair<torch::Tensor, torch::Tensor> MaskRcnnImpl::box_head(const torch::Tensor& c4, const torch::Tensor& rois,
+                                                               bool bfloat16_autocast) {
   const torch::Tensor pooled = roi_align(c4, rois, options.roi_size, 1.0 / options.feature_stride, options.sampling_ratio);
+  const Bfloat16Autocast autocast(bfloat16_autocast);
   const torch::Tensor f = box_stage->forward(pooled).mean({2, 3});
-  return {cls_score(f), bbox_pred(f)};
+  return {cls_score(f).to(torch::kFloat), bbox_pred(f).to(torch::kFloat)};
 }
 
-torch::Tensor MaskRcnnImpl::mask_head(const torch::Tensor& c4, const torch::Tensor& rois) {
+torch::Tensor MaskRcnnImpl::mask_head(const torch::Tensor& c4, const torch::Tensor& rois, bool bfloat16_autocast) {
   const torch::Tensor pooled = roi_align(c4, rois, options.roi_size, 1.0 / options.feature_stride, options.sampling_ratio);
-  return mask_logits(deconv_2x2(mask_stage->forward(pooled), *mask_deconv).relu_());
+  const Bfloat16Autocast autocast(bfloat16_autocast);
+  return mask_logits(deconv_2x2(mask_stage->forward(pooled), *mask_deconv).relu_()).to(torch::kFloat);
 }
 
 LossTerms MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
-                                const std::vector<InstanceTargets>& targets) {
+                                const std::vector<InstanceTargets>& targets, bool bfloat16_autocast) {
   const auto& o = options;
   const int64_t B = c4.size(0);
   TORCH_CHECK(static_cast<int64_t>(targets.size()) == B, "MaskRcnn::losses: ", targets.size(), " targets for batch ", B);
@@ -329,7 +334,7 @@ LossTerms MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> i
           sampled_anchors);
   const torch::Tensor rois = rois_of(roi_boxes);
   const torch::Tensor labels = torch::cat(roi_labels);
-  const auto [class_logits, deltas] = box_head(c4, rois);
+  const auto [class_logits, deltas] = box_head(c4, rois, bfloat16_autocast);
   const auto sampled_rois = static_cast<double>(labels.size(0));
   out.add("roi_class", roi_classification_loss(class_logits, labels), sampled_rois);
   const torch::Tensor pos_idx = (labels > 0).nonzero().reshape({-1});
@@ -338,7 +343,7 @@ LossTerms MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> i
           sampled_rois);
   const torch::Tensor prois = rois_of(pos_boxes);
   if (prois.size(0) > 0) {
-    const torch::Tensor mask_logits = mask_head(c4, prois);
+    const torch::Tensor mask_logits = mask_head(c4, prois, bfloat16_autocast);
     out.add("mask", mask_loss(mask_logits, torch::cat(pos_labels), torch::cat(mask_targets)),
             static_cast<double>(prois.size(0) * mask_logits.size(2) * mask_logits.size(3)));
   } else {

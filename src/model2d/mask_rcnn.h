@@ -126,8 +126,10 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
   /// InstanceTargets per image. Keys: rpn_objectness, rpn_box (both over the sampled anchors),
   /// roi_class, roi_box (over the sampled RoIs), mask (over the positive RoIs' mask pixels);
   /// weights 1.
+  /// `bfloat16_autocast` (training): the RoI heads' convolution stages and layers under bfloat16
+  /// autocast, their logits and deltas back in float32 (RPN, box coding and losses stay float32).
   LossTerms losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
-                                              const std::vector<InstanceTargets>& targets);
+                                              const std::vector<InstanceTargets>& targets, bool bfloat16_autocast = false);
   /// Inference: score >= score_threshold, per-class NMS, at most max_detections per image.
   std::vector<Detections> detect(const torch::Tensor& c4, std::array<int64_t, 2> image_size);
 
@@ -140,9 +142,11 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
   };
   RpnOutput rpn(const torch::Tensor& c4, std::array<int64_t, 2> image_size, bool training);
   /// Class logits [R, K] and box deltas [R, 4K] of RoIs [R, 5] (batch index, box).
-  std::pair<torch::Tensor, torch::Tensor> box_head(const torch::Tensor& c4, const torch::Tensor& rois);
+  /// Both float32; `bfloat16_autocast` as in losses().
+  std::pair<torch::Tensor, torch::Tensor> box_head(const torch::Tensor& c4, const torch::Tensor& rois,
+                                                   bool bfloat16_autocast = false);
   /// Mask logits [R, K, M, M] of RoIs [R, 5].
-  torch::Tensor mask_head(const torch::Tensor& c4, const torch::Tensor& rois);
+  torch::Tensor mask_head(const torch::Tensor& c4, const torch::Tensor& rois, bool bfloat16_autocast = false);
 
   MaskRcnnOptions options;
   ChannelsLastConv2d rpn_conv = nullptr, rpn_objectness = nullptr, rpn_deltas = nullptr;

@@ -12,6 +12,7 @@
 #include "core/atomic_file.h"
 #include "core/error.h"
 #include "core/module_state.h"
+#include "model2d/autocast.h"
 
 namespace p3d::model2d {
 
@@ -167,14 +168,28 @@ torch::Tensor Model2dImpl::to_input(const torch::Tensor& images) const {
                                     .antialias(true));
 }
 
-Model2dOutput Model2dImpl::forward(const torch::Tensor& images) {
-  const EncoderFeatures f = encoder->forward(to_input(images));
-  DepthOutput d = depth->forward(f);
-  return {d.depth.squeeze(1), d.theta, f.layer3};
+Model2dOutput Model2dImpl::forward(const torch::Tensor& images, bool bfloat16_autocast) {
+  if (!bfloat16_autocast) {
+    const EncoderFeatures f = encoder->forward(to_input(images));
+    DepthOutput d = depth->forward(f);
+    return {d.depth.squeeze(1), d.theta, f.layer3};
+  }
+  TORCH_CHECK(images.scalar_type() == torch::kFloat, "Model2d: bfloat16 autocast needs float32 images, got ",
+              images.scalar_type());
+  TORCH_CHECK(bfloat16_convolutions_available(),
+              "Model2d: bfloat16 autocast needs bfloat16 convolutions, which this CPU's oneDNN cannot run (AVX-512 needed)");
+  EncoderFeatures f;
+  DepthOutput d;
+  {
+    const Bfloat16Autocast autocast(true);
+    f = encoder->forward(to_input(images));
+    d = depth->forward(f);
+  }
+  return {d.depth.squeeze(1).to(torch::kFloat), d.theta.to(torch::kFloat), f.layer3.to(torch::kFloat)};
 }
 
-LossTerms Model2dImpl::loss_terms(const Batch2d& batch) {
-  const Model2dOutput out = forward(batch.images);
+LossTerms Model2dImpl::loss_terms(const Batch2d& batch, bool bfloat16_autocast) {
+  const Model2dOutput out = forward(batch.images, bfloat16_autocast);
   const double alpha = options.depth_alpha;
   TORCH_CHECK(batch.depth.dim() == 3 && batch.depth.size(0) == out.depth.size(0), "Model2d::losses: GT depth ",
               batch.depth.sizes(), " vs prediction ", out.depth.sizes());
@@ -206,12 +221,15 @@ LossTerms Model2dImpl::loss_terms(const Batch2d& batch) {
   const std::map<std::string, double> detection_weights{{"rpn_objectness", w.rpn_objectness}, {"rpn_box", w.rpn_box},
                                                         {"roi_class", w.roi_class},           {"roi_box", w.roi_box},
                                                         {"mask", w.mask}};
-  for (auto& [k, t] : detection->losses(out.c4, {options.input_height, options.input_width}, targets).terms)
+  for (auto& [k, t] :
+       detection->losses(out.c4, {options.input_height, options.input_width}, targets, bfloat16_autocast).terms)
     l.add(k, t.mean, t.count, detection_weights.at(k));
   return l;
 }
 
-std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch) { return loss_terms(batch).means(); }
+std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch, bool bfloat16_autocast) {
+  return loss_terms(batch, bfloat16_autocast).means();
+}
 
 std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images) {
   torch::NoGradGuard no_grad;

@@ -84,14 +84,18 @@ class Model2dImpl : public torch::nn::Cloneable<Model2dImpl> {
   void reset() override;
 
   /// images [B, 3, H, W] (any size; bilinearly resized to the model input when different).
-  Model2dOutput forward(const torch::Tensor& images);
+  /// `bfloat16_autocast` (training, train2d.bfloat16_autocast): the encoder and the depth decoder
+  /// run under LibTorch's CPU autocast (convolutions in bfloat16 on float32 weights) and their
+  /// outputs come back as float32; loss_terms() does the same for the RoI heads
+  /// (MaskRcnnImpl::losses). The RPN, box coding, sampling and losses stay float32.
+  Model2dOutput forward(const torch::Tensor& images, bool bfloat16_autocast = false);
   /// Weighted losses of a batch; keys: depth, depth_gradient, depth_normal, rpn_objectness,
   /// rpn_box, roi_class, roi_box, mask and total (the weighted sum).
-  std::map<std::string, torch::Tensor> losses(const Batch2d& batch);
+  std::map<std::string, torch::Tensor> losses(const Batch2d& batch, bool bfloat16_autocast = false);
   /// The same terms with what each mean divides by (valid depth pixels, sampled anchors, sampled
   /// RoIs, positive RoIs' mask pixels) and their weights: a batch split across processes sums
   /// to these losses.
-  LossTerms loss_terms(const Batch2d& batch);
+  LossTerms loss_terms(const Batch2d& batch, bool bfloat16_autocast = false);
   /// Inference (no grad), one Prediction2d per image; masks pasted at the images' resolution.
   std::vector<Prediction2d> predict(const torch::Tensor& images);
 

@@ -15,6 +15,7 @@
 #include "core/log.h"
 #include "core/module_state.h"
 #include "eval/metrics_2d.h"
+#include "model2d/autocast.h"
 #include "train/checkpoint.h"
 #include "train/data_parallel.h"
 #include "train/loop.h"
@@ -37,6 +38,9 @@ Train2dOptions Train2dOptions::from_config(const Config& c) {
   o.blur_probability = optional("blur_probability", 0.0);
   o.max_blur_sigma = optional("max_blur_sigma", 0.0);
   o.max_noise_sigma = optional("max_noise_sigma", 0.0);
+  o.bfloat16_autocast = c.has("train2d.bfloat16_autocast") && c.get_bool("train2d.bfloat16_autocast");
+  P3D_CHECK_INPUT(!(o.bfloat16_autocast && o.float64), c.source(),
+                  ": train2d.bfloat16_autocast and train2d.float64 exclude each other");
   P3D_CHECK_INPUT(o.blur_probability >= 0 && o.blur_probability <= 1 && o.max_blur_sigma >= 0 && o.max_blur_sigma <= 10 &&
                       o.max_noise_sigma >= 0 && o.max_noise_sigma <= 1,
                   c.source(), ": train2d.augment: blur_probability must be in [0, 1], max_blur_sigma in [0, 10], "
@@ -158,6 +162,16 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
                        int64_t iterations, const DistributedOptions& distributed) {
   const Train2dOptions to = Train2dOptions::from_config(config);
   const int64_t total_iterations = iterations > 0 ? iterations : to.iterations;
+  // Before anything of the run folder is touched.
+  if (to.bfloat16_autocast) {
+    P3D_CHECK_INPUT(model2d::bfloat16_convolutions_available(), config.source(),
+                    ": train2d.bfloat16_autocast needs bfloat16 convolutions, which LibTorch's oneDNN has only on "
+                    "AVX-512 CPUs; this one cannot run them: train with it off");
+    log_info(__builtin_cpu_supports("avx512bf16")
+                 ? "train-2d: encoder, depth decoder and RoI heads under bfloat16 autocast (AVX512_BF16)"
+                 : "train-2d: encoder, depth decoder and RoI heads under bfloat16 autocast; this CPU has no "
+                   "AVX512_BF16, so oneDNN emulates its products with AVX-512 (slower than native)");
+  }
   const std::vector<int64_t> slots = batch_slots(to.batch_size, distributed);  // before waiting for the others
   DataParallel dp(distributed);
   dp.check_same_config(config.json());
@@ -239,7 +253,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     set_learning_rate(optimizer, lr);
     optimizer.zero_grad();
     std::map<std::string, double> values;
-    const torch::Tensor loss = dp.loss_part(model->loss_terms(batch), values);
+    const torch::Tensor loss = dp.loss_part(model->loss_terms(batch, to.bfloat16_autocast), values);
     P3D_CHECK_INPUT(std::isfinite(values.at("total")), "train-2d: loss is not finite at iteration ", it);
     loss.backward();
     dp.reduce_gradients(parameters);

@@ -21,6 +21,11 @@ struct Train2dOptions : TrainSchedule {
   /// Optional keys: a Gaussian blur with sigma ~ U(0, max_blur_sigma) pixels in a share
   /// blur_probability of the images, Gaussian noise of std ~ U(0, max_noise_sigma) (intensity 0..1).
   double blur_probability = 0, max_blur_sigma = 0, max_noise_sigma = 0;
+  /// Optional key train2d.bfloat16_autocast (default false): the encoder, depth decoder and RoI
+  /// heads train under CPU autocast to bfloat16 (Model2dImpl::forward); weights, Adam, the RPN,
+  /// box coding and losses stay float32. Native on AVX512_BF16 CPUs; elsewhere LibTorch emulates it (slower
+  /// than float32, the same arithmetic). Validation and exported models run in float32.
+  bool bfloat16_autocast = false;
 
   /// Reads the `train2d` section of a config (every key required).
   static Train2dOptions from_config(const Config& config);
