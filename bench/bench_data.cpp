@@ -10,6 +10,9 @@
 #include "bench_main.h"
 #include "data/dataset.h"
 #include "io/npz.h"
+#include "core/config.h"
+
+#include <random>
 
 namespace {
 
@@ -65,6 +68,23 @@ void BM_LoadSample(benchmark::State& state) {
   state.SetLabel(state.range(0) ? "all fields" : "2D fields");
 }
 BENCHMARK(BM_LoadSample)->Arg(1)->Arg(0)->Unit(benchmark::kMillisecond);
+
+// A sample as the 3D trainer loads it (train::train_3d: the 2D fields, geometry, 3D segmentation
+// and weighting, instance ids shuffled) from the shipped synthetic furniture sample.
+void BM_LoadTrainingSample3d(benchmark::State& state) {
+  const p3d::Config config = p3d::Config::load("cpu");
+  p3d::data::DatasetOptions options = p3d::data::DatasetOptions::from_config(config, p3d::data::DatasetKind::kFront3d);
+  options.fields = p3d::data::kAll2d | p3d::data::kGeometry | p3d::data::kSegmentation3d | p3d::data::kWeighting;
+  options.shuffle_instance_ids = true;
+  torch::set_num_threads(static_cast<int>(state.range(0)));
+  const p3d::data::Dataset ds(std::string(P3D_SOURCE_DIR) + "/data/samples/front3d-furniture", "train_list_3d.txt", options);
+  std::mt19937 rng(0);
+  for (auto _ : state) {
+    auto s = ds.try_load(0, &rng);
+    benchmark::DoNotOptimize(s->geometry.data_ptr());
+  }
+}
+BENCHMARK(BM_LoadTrainingSample3d)->ArgName("threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond);
 
 void BM_ComputeFrustumMask(benchmark::State& state) {
   p3d::geometry::FrustumGridOptions o;

@@ -30,11 +30,14 @@ out=${3:?output root}
 ablation_iterations=${4:-3000}
 here=$(cd "$(dirname "$0")/.." && pwd)
 export OMP_WAIT_POLICY=PASSIVE
+# malloc's large blocks (the 64-134 MB volumes each 3D sample inflates) on transparent huge pages:
+# 25 iterations of the 3D trainer with every level, alternating runs: 20.5-20.7 s -> 19.0-19.4 s.
+export GLIBC_TUNABLES=glibc.malloc.hugetlb=1
 mkdir -p "$out"
 say() { echo "retrain [$(date -u +%FT%TZ)]: $*"; }
 
 say "1. dataset $data"
-GLIBC_TUNABLES=glibc.malloc.hugetlb=1 "${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
+"${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
 
 # The 3D stage's class weights belong to the training list: computed here, and step 5 stops until
 # configs/cpu.json holds them (a model3d change is a reviewed commit, and --resume refuses a run

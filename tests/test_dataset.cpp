@@ -319,6 +319,49 @@ TEST_F(DatasetTest, BadFilesNameThePathAndTryLoadSkips) {
   }
 }
 
+// Voxel-level faults name the grid voxel (flip undone) of the first file that has them.
+TEST_F(DatasetTest, BadVoxelsNameTheFileAndTheGridVoxel) {
+  auto options = small_options(DatasetKind::kFront3d);
+  options.fields = kGeometry | kSegmentation3d;
+  const std::string dir = root_ + "/s1/";
+  auto error_of = [&](const DatasetOptions& o) {
+    try {
+      Dataset(root_, std::vector<std::string>{"s1/0007"}, o).load(0);
+    } catch (const InputError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  const int64_t grid_voxel = (12 * D + 22) * D + 33;  // grid (12, 22, 33), stored at (D-13, D-23, 33)
+  // NaN distance.
+  io::NdArray geometry = volume_f32(12.0f);
+  geometry.ptr<float>()[flat(D - 1 - 12, D - 1 - 22, 33)] = std::numeric_limits<float>::quiet_NaN();
+  io::write_npz(dir + "geometry_0007.npz", {{"data", geometry}}, true);
+  std::string m = error_of(options);
+  EXPECT_NE(m.find("geometry_0007.npz: key 'data' contains NaN"), std::string::npos) << m;
+  io::write_npz(dir + "geometry_0007.npz", {{"data", volume_f32(12.0f)}}, true);
+  EXPECT_EQ(error_of(options), "no error");
+  // A semantic label above 255, then a negative instance id (kept ids are int32).
+  io::NdArray segmentation(io::DType::kInt64, {2, D, D, D});
+  const int64_t n = D * D * D;
+  segmentation.ptr<int64_t>()[flat(D - 1 - 12, D - 1 - 22, 33)] = 300;
+  io::write_npz(dir + "segmentation_0007.mapped.npz", {{"data", segmentation}}, true);
+  m = error_of(options);
+  EXPECT_NE(m.find("segmentation_0007.mapped.npz: semantic label outside 0..255 at voxel " + std::to_string(grid_voxel)),
+            std::string::npos)
+      << m;
+  segmentation.ptr<int64_t>()[flat(D - 1 - 12, D - 1 - 22, 33)] = 4;
+  segmentation.ptr<int64_t>()[n + flat(D - 1 - 12, D - 1 - 22, 33)] = -1;
+  io::write_npz(dir + "segmentation_0007.mapped.npz", {{"data", segmentation}}, true);
+  auto keep_all = options;
+  keep_all.keep_all_instances3d = true;
+  m = error_of(keep_all);
+  EXPECT_NE(m.find("segmentation_0007.mapped.npz: instance id outside 0..2^31-1 at voxel " + std::to_string(grid_voxel)),
+            std::string::npos)
+      << m;
+  EXPECT_EQ(error_of(options), "no error");  // the 2D-target mapping reads only ids it knows
+}
+
 TEST_F(DatasetTest, MatterportVariant) {
   const std::string dir = root_ + "/mp1/";
   fs::create_directories(dir);

@@ -290,19 +290,20 @@ io::NdArray read_volume(const std::string& path, const std::vector<int64_t>& sha
   return a;
 }
 
-// Calls f(grid_index, stored_index) for every voxel of a [D0, D1, D2] volume stored in the
+// Calls f(grid_row, stored_row, n) for every z row of a [D0, D1, D2] volume stored in the
 // orientation of `kind` (volumes_stored_flipped): flipped, grid voxel (x, y, z) is stored at
-// (D0-1-x, D1-1-y, z); else at (x, y, z). One parallel pass replaces flip + convert + clamp passes
-// over 16.7M voxels (and their 64-256 MB temporaries).
+// (D0-1-x, D1-1-y, z); else at (x, y, z). Either way a row's n = D2 voxels are contiguous in both,
+// so each f is a plain loop the compiler vectorises. One parallel pass replaces flip + convert +
+// clamp passes over 16.7M voxels (and their 64-256 MB temporaries).
 template <class Fn>
-void for_each_stored(DatasetKind kind, const std::array<int64_t, 3>& d, const Fn& f) {
+void for_each_stored_row(DatasetKind kind, const std::array<int64_t, 3>& d, const Fn& f) {
   const bool flipped = volumes_stored_flipped(kind);
   at::parallel_for(0, d[0], 1, [&](int64_t x0, int64_t x1) {
     for (int64_t x = x0; x < x1; ++x)
       for (int64_t y = 0; y < d[1]; ++y) {
         const int64_t grid_row = (x * d[1] + y) * d[2];
         const int64_t stored_row = flipped ? ((d[0] - 1 - x) * d[1] + (d[1] - 1 - y)) * d[2] : grid_row;
-        for (int64_t z = 0; z < d[2]; ++z) f(grid_row + z, stored_row + z);
+        f(grid_row, stored_row, d[2]);
       }
   });
 }
@@ -484,14 +485,22 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     bool* occ256 = s.occupancy_256.data_ptr<bool>();
     std::atomic<int64_t> nan_at{-1};
     dispatch_dtype(stored, paths.geometry, [&](const auto* src) {
-      for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) {
-        const float v = static_cast<float>(src[st]);
-        if (std::isnan(v)) nan_at = g;
-        const float c = std::min(t, std::max(-t, v));
-        const float a = std::abs(c);
-        dist[g] = c;
-        geo[g] = std::min(a, trunc);
-        occ256[g] = a < occ;
+      for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t n) {
+        const auto* __restrict in = src + st;
+        float* __restrict d = dist + g;
+        float* __restrict m = geo + g;
+        bool* __restrict o = occ256 + g;
+        bool nan = false;
+        for (int64_t i = 0; i < n; ++i) {
+          const float v = static_cast<float>(in[i]);
+          nan |= v != v;
+          const float c = std::min(t, std::max(-t, v));  // NaN -> -t (reported below)
+          const float a = std::abs(c);
+          d[i] = c;
+          m[i] = std::min(a, trunc);
+          o[i] = a < occ;
+        }
+        if (nan) nan_at = g;
       });
     });
     P3D_CHECK_INPUT(nan_at < 0, paths.geometry, ": key 'data' contains NaN");
@@ -506,7 +515,9 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
       s.frustum_mask = empty_volume(vol, torch::kBool);
       bool* fm = s.frustum_mask.data_ptr<bool>();
       dispatch_dtype(m, paths.geometry, [&](const auto* src) {
-        for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) { fm[g] = src[st] == 0; });
+        for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t n) {
+          for (int64_t i = 0; i < n; ++i) fm[g + i] = src[st + i] == 0;
+        });
       });
     }
   }
@@ -531,21 +542,41 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     std::atomic<int64_t> bad_label{-1};
     std::atomic<int64_t> bad_id{-1};
     dispatch_dtype(seg, paths.segmentation, [&](const auto* src) {
-      for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) {
-        const int64_t label = static_cast<int64_t>(src[st]);
-        if (label < 0 || label > 255) bad_label = g;
-        sem[g] = static_cast<uint8_t>(label);
-        const int64_t id = static_cast<int64_t>(src[n + st]);
+      for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t count) {
+        const auto* __restrict labels = src + st;
+        const auto* __restrict ids = src + n + st;
+        uint8_t* __restrict sem_row = sem + g;
+        bool bad = false;
+        for (int64_t i = 0; i < count; ++i) {
+          const int64_t label = static_cast<int64_t>(labels[i]);
+          bad |= label < 0 || label > 255;
+          sem_row[i] = static_cast<uint8_t>(label);
+        }
+        if (bad)
+          for (int64_t i = 0; i < count; ++i)
+            if (static_cast<int64_t>(labels[i]) < 0 || static_cast<int64_t>(labels[i]) > 255) bad_label = g + i;
         if (keep_all) {
-          if (id < 0 || id > INT32_MAX) bad_id = g;
-          ins_all[g] = static_cast<int32_t>(id);
+          int32_t* __restrict out = ins_all + g;
+          bool bad_row = false;
+          for (int64_t i = 0; i < count; ++i) {
+            const int64_t id = static_cast<int64_t>(ids[i]);
+            bad_row |= id < 0 || id > INT32_MAX;
+            out[i] = static_cast<int32_t>(id);
+          }
+          if (bad_row)
+            for (int64_t i = 0; i < count; ++i)
+              if (static_cast<int64_t>(ids[i]) < 0 || static_cast<int64_t>(ids[i]) > INT32_MAX) bad_id = g + i;
           return;
         }
-        uint8_t target = 0;
-        if (id != 0)
-          for (const auto& [stored_id, mapped] : id_map)
-            if (stored_id == id) target = mapped;
-        ins[g] = target;
+        uint8_t* __restrict out = ins + g;
+        for (int64_t i = 0; i < count; ++i) {
+          const int64_t id = static_cast<int64_t>(ids[i]);
+          uint8_t target = 0;
+          if (id != 0)
+            for (const auto& [stored_id, mapped] : id_map)
+              if (stored_id == id) target = mapped;
+          out[i] = target;
+        }
       });
     });
     P3D_CHECK_INPUT(bad_label < 0, paths.segmentation, ": semantic label outside 0..255 at voxel ", bad_label.load());
@@ -563,7 +594,9 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     s.weighting3d = empty_volume(vol, torch::kFloat32);
     float* dst = s.weighting3d.data_ptr<float>();
     dispatch_dtype(w, paths.weighting, [&](const auto* src) {
-      for_each_stored(options_.kind, dims, [&](int64_t g, int64_t st) { dst[g] = static_cast<float>(src[st]); });
+      for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t n) {
+        for (int64_t i = 0; i < n; ++i) dst[g + i] = static_cast<float>(src[st + i]);
+      });
     });
     if (fields & kHierarchy) {
       s.weighting3d_128 = downscale_trilinear(s.weighting3d, 2);
