@@ -169,23 +169,22 @@ torch::Tensor Model2dImpl::to_input(const torch::Tensor& images) const {
 }
 
 Model2dOutput Model2dImpl::forward(const torch::Tensor& images, bool bfloat16_autocast) {
-  if (!bfloat16_autocast) {
-    const EncoderFeatures f = encoder->forward(to_input(images));
-    DepthOutput d = depth->forward(f);
-    return {d.depth.squeeze(1), d.theta, f.layer3};
+  if (bfloat16_autocast) {
+    TORCH_CHECK(images.scalar_type() == torch::kFloat, "Model2d: bfloat16 autocast needs float32 images, got ",
+                images.scalar_type());
+    TORCH_CHECK(bfloat16_convolutions_available(),
+                "Model2d: bfloat16 autocast needs bfloat16 convolutions, which this CPU's oneDNN cannot run (AVX-512 needed)");
   }
-  TORCH_CHECK(images.scalar_type() == torch::kFloat, "Model2d: bfloat16 autocast needs float32 images, got ",
-              images.scalar_type());
-  TORCH_CHECK(bfloat16_convolutions_available(),
-              "Model2d: bfloat16 autocast needs bfloat16 convolutions, which this CPU's oneDNN cannot run (AVX-512 needed)");
   EncoderFeatures f;
   DepthOutput d;
   {
-    const Bfloat16Autocast autocast(true);
+    const Bfloat16Autocast autocast(bfloat16_autocast);
     f = encoder->forward(to_input(images));
     d = depth->forward(f);
   }
-  return {d.depth.squeeze(1).to(torch::kFloat), d.theta.to(torch::kFloat), f.layer3.to(torch::kFloat)};
+  // Autocast's bfloat16 outputs back to float32; without it the model's own dtype (float64 runs).
+  const auto out = [&](const torch::Tensor& t) { return bfloat16_autocast ? t.to(torch::kFloat) : t; };
+  return {out(d.depth.squeeze(1)), out(d.theta), out(f.layer3)};
 }
 
 LossTerms Model2dImpl::loss_terms(const Batch2d& batch, bool bfloat16_autocast) {
