@@ -24,6 +24,8 @@ pkg_check_modules(OPENEXR REQUIRED IMPORTED_TARGET OpenEXR)
 # pkg-config for libzip too: Debian's libzip-targets.cmake requires the zipcmp/zipmerge/ziptool
 # programs of the separate libzip-tools package and fails the configure without them.
 pkg_check_modules(LIBZIP REQUIRED IMPORTED_TARGET libzip)
+# libexif: the orientation tag of photos (io::read_photo_rgb8)
+pkg_check_modules(LIBEXIF REQUIRED IMPORTED_TARGET libexif)
 
 # The file readers and what they need: the fuzz build compiles only these (no LibTorch).
 file(GLOB P3D_BASE_SOURCES CONFIGURE_DEPENDS
@@ -32,7 +34,7 @@ file(GLOB P3D_BASE_SOURCES CONFIGURE_DEPENDS
 
 function(p3d_base_link target)
   target_include_directories(${target} PUBLIC ${CMAKE_SOURCE_DIR}/src)
-  target_link_libraries(${target} PUBLIC ZLIB::ZLIB PNG::PNG JPEG::JPEG PkgConfig::OPENEXR PkgConfig::LIBZIP
+  target_link_libraries(${target} PUBLIC ZLIB::ZLIB PNG::PNG JPEG::JPEG PkgConfig::OPENEXR PkgConfig::LIBZIP PkgConfig::LIBEXIF
                         tinyobjloader::tinyobjloader)
   target_compile_definitions(${target} PUBLIC P3D_VERSION="${PROJECT_VERSION}")
 endfunction()

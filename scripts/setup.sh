@@ -12,6 +12,8 @@ packages=(
   # Gloo's headers: LibTorch's c10d process groups for data-parallel training (src/train/distributed)
   libgloo-dev
   zlib1g-dev libpng-dev libjpeg-dev libopenexr-dev
+  # the EXIF orientation of photos (phone cameras store portrait photos turned)
+  libexif-dev
   # npz containers (zip, zip64, CRC) and OBJ/MTL furniture models
   libzip-dev libtinyobjloader-dev
   nlohmann-json3-dev libcli11-dev

@@ -394,6 +394,96 @@ TEST(ImageRoundTrip, JpegGray) {
       for (int c = 0; c < 3; ++c) EXPECT_NEAR(back.at(y, x, c), img.at(y, x), 2);
 }
 
+// ------------------------------------------------------------------------------------------
+// EXIF orientation of photos
+// ------------------------------------------------------------------------------------------
+
+std::vector<int> gray_rows(const Image8& img) {
+  std::vector<int> v;
+  for (const uint8_t s : img.data) v.push_back(s);
+  return v;
+}
+
+TEST(ImageExif, EveryOrientationShowsTheStoredPixelsWhereTheTagSaysRowAndColumnZeroGo) {
+  // Stored 3 x 2: 1 2 3 / 4 5 6. Expected by the EXIF definition of where stored row 0 and
+  // column 0 appear (1: top / left, 2: top / right, 3: bottom / right, 4: bottom / left,
+  // 5: left / top, 6: right / top, 7: right / bottom, 8: left / bottom).
+  Image8 img(3, 2, 1);
+  for (int i = 0; i < 6; ++i) img.data[i] = static_cast<uint8_t>(i + 1);
+  const std::vector<std::vector<int>> expected{
+      {1, 2, 3, 4, 5, 6}, {3, 2, 1, 6, 5, 4}, {6, 5, 4, 3, 2, 1}, {4, 5, 6, 1, 2, 3},
+      {1, 4, 2, 5, 3, 6}, {4, 1, 5, 2, 6, 3}, {6, 3, 5, 2, 4, 1}, {3, 6, 2, 5, 1, 4}};
+  for (int o = 1; o <= 8; ++o) {
+    const Image8 out = apply_exif_orientation(img, o);
+    EXPECT_EQ(out.width, o >= 5 ? 2 : 3) << o;
+    EXPECT_EQ(out.height, o >= 5 ? 3 : 2) << o;
+    EXPECT_EQ(gray_rows(out), expected[o - 1]) << "orientation " << o;
+  }
+  // Channels move together.
+  Image8 rgb(2, 1, 3);
+  rgb.data = {10, 11, 12, 20, 21, 22};
+  EXPECT_EQ(apply_exif_orientation(rgb, 6).data, (std::vector<uint8_t>{10, 11, 12, 20, 21, 22}));
+  EXPECT_EQ(apply_exif_orientation(rgb, 2).data, (std::vector<uint8_t>{20, 21, 22, 10, 11, 12}));
+  EXPECT_THROW(apply_exif_orientation(img, 0), std::invalid_argument);
+  EXPECT_THROW(apply_exif_orientation(img, 9), std::invalid_argument);
+}
+
+TEST(ImageExif, APortraitPhoneJpegIsReadUpright) {
+  // 16 x 8 stored: left half red, right half blue; orientation 6 shows it turned clockwise, so
+  // red is on top of an 8 x 16 photo; orientation 8 (counter-clockwise) puts blue on top.
+  Image8 img(16, 8, 3);
+  for (int y = 0; y < 8; ++y)
+    for (int x = 0; x < 16; ++x) {
+      img.at(y, x, 0) = x < 8 ? 220 : 20;
+      img.at(y, x, 2) = x < 8 ? 20 : 220;
+    }
+  const std::vector<uint8_t> plain = encode_jpeg(img, 100);
+  for (const bool big_endian : {false, true}) {
+    for (const int o : {6, 8}) {
+      const std::string path = temp_path("exif_" + std::to_string(o) + (big_endian ? "_mm" : "_ii") + ".jpg");
+      write_file_atomic(path, test::with_exif_orientation(plain, static_cast<uint16_t>(o), big_endian));
+      int orientation = 0;
+      const Image8 photo = read_photo_rgb8(path, &orientation);
+      EXPECT_EQ(orientation, o);
+      ASSERT_EQ(photo.width, 8);
+      ASSERT_EQ(photo.height, 16);
+      const bool red_on_top = o == 6;
+      EXPECT_GT(photo.at(3, 4, red_on_top ? 0 : 2), 150) << o << (red_on_top ? ": red" : ": blue") << " on top expected";
+      EXPECT_EQ(photo.at(3, 4, 0) > photo.at(3, 4, 2), red_on_top);
+      EXPECT_EQ(photo.at(12, 4, 0) > photo.at(12, 4, 2), !red_on_top);
+      // The pixels as stored, for datasets and tools that want them.
+      const Image8 stored = read_image_rgb8(path);
+      EXPECT_EQ(stored.width, 16);
+      EXPECT_EQ(photo.data, apply_exif_orientation(stored, o).data);
+    }
+  }
+}
+
+TEST(ImageExif, NoTagABrokenTagOrAPngIsAsStored) {
+  Image8 img(8, 8, 3, 90);
+  const std::vector<uint8_t> plain = encode_jpeg(img, 90);
+  EXPECT_EQ(exif_orientation(plain.data(), plain.size()), 1);
+  const std::vector<uint8_t> png = encode_png(img);
+  EXPECT_EQ(exif_orientation(png.data(), png.size()), 1);
+  const std::vector<uint8_t> three = test::with_exif_orientation(plain, 3, false);
+  EXPECT_EQ(exif_orientation(three.data(), three.size()), 3);
+  // Out of range, of the wrong type (LONG), or a garbled TIFF header: ignored, as browsers do.
+  const std::vector<uint8_t> nine = test::with_exif_orientation(plain, 9, true);
+  EXPECT_EQ(exif_orientation(nine.data(), nine.size()), 1);
+  const std::vector<uint8_t> as_long = test::with_exif_orientation(plain, 6, false, /*type=*/4);
+  EXPECT_EQ(exif_orientation(as_long.data(), as_long.size()), 1);
+  std::vector<uint8_t> cut = test::with_exif_orientation(plain, 6, false);
+  const size_t app1 = 4 + (size_t{plain[4]} << 8 | plain[5]);
+  std::fill(cut.begin() + static_cast<std::ptrdiff_t>(app1 + 10), cut.begin() + static_cast<std::ptrdiff_t>(app1 + 30), 0xee);
+  EXPECT_EQ(exif_orientation(cut.data(), cut.size()), 1);
+  const std::string path = temp_path("exif_cut.jpg");
+  write_file_atomic(path, cut);
+  int orientation = 0;
+  EXPECT_EQ(read_photo_rgb8(path, &orientation).width, 8);
+  EXPECT_EQ(orientation, 1);
+  EXPECT_EQ(exif_orientation(nullptr, 0), 1);
+}
+
 TEST(ImageWrite, RejectsBadImages) {
   EXPECT_THAT(input_error_of([] { encode_png(Image8()); }), HasSubstr("out of range"));
   Image8 bad(4, 4, 3);

@@ -14,6 +14,7 @@
 
 #include <unistd.h>
 
+#include "core/atomic_file.h"
 #include "core/config.h"
 #include "eval/prediction.h"
 #include "io/image.h"
@@ -226,6 +227,25 @@ TEST(Reconstruct, IntrinsicsOfA640x480PhotoAreScaledToTheModelInput) {
   EXPECT_NE(bad.output.find("panoptic3d: error: --intrinsics: '1,2,3' must be four numbers"), std::string::npos)
       << bad.output;
   EXPECT_FALSE(fs::exists(dir + "/bad/big"));
+}
+
+TEST(Reconstruct, APhotoStoredTurnedIsReconstructedUprightByItsExifOrientation) {
+  // The shipped photo stored turned counter-clockwise, tagged 6 (show it turned clockwise), as
+  // a phone stores a portrait photo: the model sees the photo upright.
+  const io::Image8 upright = io::read_image_rgb8(kPhoto);
+  const std::string dir = fresh_dir("exif");
+  std::vector<uint8_t> jpg = io::encode_jpeg(io::apply_exif_orientation(upright, 8), 95);
+  write_file_atomic(dir + "/turned.jpg", test::with_exif_orientation(jpg, 6, /*big_endian=*/true));
+  const test::RunResult r = test::run_cli("reconstruct " + dir + "/turned.jpg --model " + tiny_model_file() + " --out " + dir + "/out");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("turned.jpg: turned upright by its EXIF orientation 6 (320x240)"), std::string::npos) << r.output;
+  const io::Image8 seen = io::read_image_rgb8(dir + "/out/turned/input.png");
+  ASSERT_EQ(seen.width, upright.width);
+  ASSERT_EQ(seen.height, upright.height);
+  double diff = 0;
+  for (size_t i = 0; i < seen.data.size(); ++i) diff += std::abs(int{seen.data[i]} - int{upright.data[i]});
+  EXPECT_LT(diff / static_cast<double>(seen.data.size()), 3.0) << "mean absolute difference to the upright photo";
+  EXPECT_FALSE(read_json(dir + "/out/turned/summary.json")["crop"]["cropped"].get<bool>());
 }
 
 // "w/o 3D": a 4x4 camera (fx = fy = 4, cx = cy = 1.5) looking at a wall 1.6 m away through an

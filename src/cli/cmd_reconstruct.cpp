@@ -259,7 +259,11 @@ Command add_reconstruct(CLI::App& app) {
       const std::string dir = (fs::path(args->out) / name).string();
       const std::string tmp = dir + ".tmp." + std::to_string(::getpid());
       try {
-        const io::Image8 img = io::read_image_rgb8(photo);
+        int orientation = 1;
+        const io::Image8 img = io::read_photo_rgb8(photo, &orientation);
+        if (orientation != 1)
+          log_info("reconstruct: " + photo + ": turned upright by its EXIF orientation " + std::to_string(orientation) +
+                   " (" + std::to_string(img.width) + "x" + std::to_string(img.height) + ")");
         // The part of the photo with the model's aspect and at most its field of view.
         const geometry::Intrinsics model_camera =
             geometry::Intrinsics::front3d().rescaled(data.image_width, data.image_height);

@@ -17,7 +17,11 @@ namespace F = torch::nn::functional;
 /// The photo as the model's data reader would give it: [H, W, 3] uint8 at the config's image
 /// size (resized with antialiasing when the photo has another size).
 torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height, bool* resized, const char* command) {
-  io::Image8 img = io::read_image_rgb8(path);
+  int orientation = 1;
+  io::Image8 img = io::read_photo_rgb8(path, &orientation);
+  if (orientation != 1)
+    std::cerr << command << ": " << path << ": turned upright by its EXIF orientation " << orientation << " ("
+              << img.width << "x" << img.height << ")\n";
   torch::Tensor rgb = torch::from_blob(img.data.data(), {img.height, img.width, 3}, torch::kUInt8).clone();
   *resized = img.width != width || img.height != height;
   if (!*resized) return rgb;

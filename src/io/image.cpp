@@ -3,6 +3,7 @@
 
 // libjpeg's headers need size_t and FILE declared first.
 #include <jerror.h>
+#include <libexif/exif-data.h>
 #include <jpeglib.h>
 #include <png.h>
 
@@ -12,7 +13,9 @@
 #include <cstdlib>
 #include <cstring>
 #include <iomanip>
+#include <limits>
 #include <sstream>
+#include <stdexcept>
 
 #include "core/atomic_file.h"
 #include "core/error.h"
@@ -565,6 +568,55 @@ Image8 decode_image_rgb8(const uint8_t* data, size_t size, const std::string& na
 Image8 read_image_rgb8(const std::string& path) {
   const std::vector<uint8_t> bytes = read_file_bytes(path);
   return decode_image_rgb8(bytes.data(), bytes.size(), path);
+}
+
+int exif_orientation(const uint8_t* data, size_t size) {
+  if (data == nullptr || !is_jpeg(data, size) || size > std::numeric_limits<unsigned int>::max()) return 1;
+  ExifData* exif = exif_data_new();
+  if (exif == nullptr) return 1;
+  // Read only: libexif's "follow the specification" would add default entries and change values.
+  exif_data_unset_option(exif, EXIF_DATA_OPTION_FOLLOW_SPECIFICATION);
+  exif_data_load_data(exif, data, static_cast<unsigned int>(size));  // finds the APP1 segment itself
+  int orientation = 1;
+  const ExifEntry* e = exif_content_get_entry(exif->ifd[EXIF_IFD_0], EXIF_TAG_ORIENTATION);
+  if (e != nullptr && e->format == EXIF_FORMAT_SHORT && e->components >= 1 && e->size >= 2) {
+    const int v = exif_get_short(e->data, exif_data_get_byte_order(exif));
+    if (v >= 1 && v <= 8) orientation = v;
+  }
+  exif_data_unref(exif);
+  return orientation;
+}
+
+Image8 apply_exif_orientation(const Image8& img, int orientation) {
+  if (orientation < 1 || orientation > 8) throw std::invalid_argument(str_cat("EXIF orientation ", orientation, " is not 1..8"));
+  if (orientation == 1) return img;
+  const int w = img.width, h = img.height, c = img.channels;
+  const bool swap = orientation >= 5;
+  Image8 out(swap ? h : w, swap ? w : h, c);
+  for (int y = 0; y < out.height; ++y) {
+    for (int x = 0; x < out.width; ++x) {
+      int sx = x, sy = y;  // the stored pixel shown at (x, y)
+      switch (orientation) {
+        case 2: sx = w - 1 - x; break;
+        case 3: sx = w - 1 - x; sy = h - 1 - y; break;
+        case 4: sy = h - 1 - y; break;
+        case 5: sx = y; sy = x; break;
+        case 6: sx = y; sy = h - 1 - x; break;
+        case 7: sx = w - 1 - y; sy = h - 1 - x; break;
+        case 8: sx = w - 1 - y; sy = x; break;
+        default: break;
+      }
+      std::memcpy(&out.data[out.index(y, x)], &img.data[img.index(sy, sx)], static_cast<size_t>(c));
+    }
+  }
+  return out;
+}
+
+Image8 read_photo_rgb8(const std::string& path, int* orientation) {
+  const std::vector<uint8_t> bytes = read_file_bytes(path);
+  const int o = exif_orientation(bytes.data(), bytes.size());
+  if (orientation != nullptr) *orientation = o;
+  return apply_exif_orientation(decode_image_rgb8(bytes.data(), bytes.size(), path), o);
 }
 
 Image16 decode_png_u16(const uint8_t* data, size_t size, const std::string& name) {

@@ -66,6 +66,23 @@ Image8 read_image_rgb8(const std::string& path);
 /// used in error messages.
 Image8 decode_image_rgb8(const uint8_t* data, size_t size, const std::string& name);
 
+/// The EXIF orientation (1..8, TIFF tag 0x0112 of IFD0) of a JPEG's APP1 Exif segment, read
+/// with libexif: 1 (as stored) for a PNG, a JPEG without Exif data, or a tag that is absent,
+/// unreadable or out of range (browsers too ignore a broken one).
+int exif_orientation(const uint8_t* data, size_t size);
+
+/// The image as it is meant to be shown, for an EXIF orientation: 1 unchanged, 2 mirrored left to
+/// right, 3 turned 180 degrees, 4 mirrored top to bottom, 5 transposed (rows become columns),
+/// 6 turned 90 degrees clockwise, 7 transversed, 8 turned 90 degrees counter-clockwise; 5..8 swap
+/// width and height. Any other value is an invalid_argument.
+Image8 apply_exif_orientation(const Image8& img, int orientation);
+
+/// A photo as viewers show it: read_image_rgb8, then turned upright by the JPEG's EXIF orientation
+/// (what browsers, MeshLab's texture view and OpenCV's imread do; phone cameras store portrait
+/// photos as landscape pixels with orientation 6 or 8). Intrinsics given for the photo refer to
+/// this upright image. `orientation`, when not null, receives the tag applied (1 when none).
+Image8 read_photo_rgb8(const std::string& path, int* orientation = nullptr);
+
 /// Reads a single-channel PNG (gray of any bit depth, or palette) without changing values:
 /// returns an [H, W, 1] uint16 image. 16-bit gray samples are returned as stored (e.g.
 /// Matterport depth in 1/4000 m or millimetre depth: the caller scales); 8-bit and 1/2/4-bit
