@@ -261,6 +261,7 @@ Command add_reconstruct(CLI::App& app) {
       try {
         int orientation = 1;
         const io::Image8 img = io::read_photo_rgb8(photo, &orientation);
+        check_photo_part(photo, img.width, img.height, "photo");
         if (orientation != 1)
           log_info("reconstruct: " + photo + ": turned upright by its EXIF orientation " + std::to_string(orientation) +
                    " (" + std::to_string(img.width) + "x" + std::to_string(img.height) + ")");
@@ -277,6 +278,7 @@ Command add_reconstruct(CLI::App& app) {
         g.width = img.width;
         g.height = img.height;
         const PhotoCrop crop = crop_to_model_view(g, data.image_width, data.image_height, model_camera);
+        if (crop.cropped) check_photo_part(photo, crop.width, crop.height, "part in the model's view");
         torch::Tensor rgb = torch::from_blob(const_cast<uint8_t*>(img.data.data()), {img.height, img.width, 3}, torch::kUInt8)
                                 .narrow(0, crop.y0, crop.height)
                                 .narrow(1, crop.x0, crop.width)

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <iostream>
 
+#include "core/error.h"
 #include "core/labels.h"
 #include "io/image.h"
 
@@ -19,6 +20,7 @@ namespace F = torch::nn::functional;
 torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height, bool* resized, const char* command) {
   int orientation = 1;
   io::Image8 img = io::read_photo_rgb8(path, &orientation);
+  check_photo_part(path, img.width, img.height, "photo");
   if (orientation != 1)
     std::cerr << command << ": " << path << ": turned upright by its EXIF orientation " << orientation << " ("
               << img.width << "x" << img.height << ")\n";
@@ -33,6 +35,7 @@ torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height,
     std::cerr << command << ": warning: " << path << " is " << img.width << "x" << img.height
               << ", not of the model's aspect " << width << ":" << height << "; its centred " << cw << "x" << ch
               << " part is used\n";
+    check_photo_part(path, static_cast<int>(cw), static_cast<int>(ch), "centred part of the model's aspect");
     rgb = rgb.narrow(0, (img.height - ch) / 2, ch).narrow(1, (img.width - cw) / 2, cw).contiguous();
   }
   return resize_photo(rgb, width, height);
@@ -100,6 +103,11 @@ io::Image8 overlay(const torch::Tensor& rgb, const torch::Tensor& ids, const tor
   return img;
 }
 
+
+void check_photo_part(const std::string& path, int width, int height, const char* what) {
+  P3D_CHECK_INPUT(width >= kMinPhotoSide && height >= kMinPhotoSide, path, ": the ", what, " is ", width, "x", height,
+                  " pixels, too small for the model (at least ", kMinPhotoSide, " per side)");
+}
 
 PhotoCrop crop_to_model_view(const geometry::Intrinsics& k, int width, int height, const geometry::Intrinsics& model) {
   // Scaled to width x height, a crop of Wc photo pixels has fx * width / Wc, which must not fall

@@ -33,6 +33,14 @@ struct PhotoCrop {
 PhotoCrop crop_to_model_view(const geometry::Intrinsics& k, int width, int height,
                              const geometry::Intrinsics& model_camera);
 
+/// Fewest pixels per side of the part of a photo the model sees: a smaller part, upsampled to the
+/// model's input, holds nothing to reconstruct (and a 0-pixel side nothing at all).
+constexpr int kMinPhotoSide = 8;
+
+/// Throws InputError naming `path` when the part of the photo used (width x height pixels) is
+/// smaller than kMinPhotoSide on a side; `what` says which part ("photo", "crop").
+void check_photo_part(const std::string& path, int width, int height, const char* what);
+
 /// Per pixel the detection of highest score whose mask covers it (probability >= 0.5), 1-based in
 /// the detections' order; 0 where none. masks [D, H, W], scores [D] -> [H, W] int64.
 torch::Tensor instance_map(const torch::Tensor& masks, const torch::Tensor& scores);
