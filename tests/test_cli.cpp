@@ -2,6 +2,7 @@
 // The CLI as a user meets it: exit codes, one-line errors naming the file at fault, and the
 // inspect summary of the shipped sample.
 #include <gtest/gtest.h>
+#include <sched.h>
 
 #include "model2d/autocast.h"
 #include "sparse/ops.h"
@@ -9,9 +10,11 @@
 
 #include <array>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <nlohmann/json.hpp>
+#include <optional>
 #include <sstream>
 
 namespace fs = std::filesystem;
@@ -63,6 +66,34 @@ TEST(Cli, DoctorNamesTheSimdTargetOfTheEnvironment) {
   EXPECT_NE(r.output.find("panoptic3d: error: sparse: P3D_SIMD_TARGET 'avx9' is not a SIMD target"),
             std::string::npos)
       << r.output;
+}
+
+TEST(Cli, DoctorSaysHowManyThreadsTheWaitPolicyGives) {
+  // The variables that choose (core/runtime.h), saved and cleared; restored at the end.
+  std::vector<std::pair<std::string, std::optional<std::string>>> saved;
+  for (const char* v : {"OMP_WAIT_POLICY", "P3D_THREADS", "OMP_NUM_THREADS"}) {
+    const char* value = std::getenv(v);
+    saved.emplace_back(v, value ? std::optional<std::string>(value) : std::nullopt);
+    ::unsetenv(v);
+  }
+  cpu_set_t set;
+  CPU_ZERO(&set);
+  ASSERT_EQ(sched_getaffinity(0, sizeof(set), &set), 0);
+  // libgomp reads the policy when it is loaded, so only the environment the process starts with counts.
+  RunResult r = run_cli("doctor");
+  EXPECT_NE(r.output.find("\ntensor threads: 1 (OpenMP wait policy unset;"), std::string::npos) << r.output;
+  ::setenv("OMP_WAIT_POLICY", "passive", 1);
+  r = run_cli("doctor");
+  EXPECT_NE(r.output.find("\ntensor threads: " + std::to_string(CPU_COUNT(&set)) + " (OpenMP wait policy passive;"),
+            std::string::npos)
+      << r.output;
+  ::setenv("P3D_THREADS", "1", 1);
+  r = run_cli("doctor");
+  EXPECT_NE(r.output.find("\ntensor threads: 1 (OpenMP wait policy passive;"), std::string::npos) << r.output;
+  for (const auto& [name, value] : saved) {
+    if (value) ::setenv(name.c_str(), value->c_str(), 1);
+    else ::unsetenv(name.c_str());
+  }
 }
 
 TEST(Cli, BadUsageIsOneLineAndExitCode2) {

@@ -1,10 +1,12 @@
 // SPDX-License-Identifier: MIT
 #include <cstdio>
+#include <cstdlib>
 #include <iostream>
 
 #include "model2d/autocast.h"
 #include "cli/commands.h"
 #include "core/blas_check.h"
+#include "core/runtime.h"
 #include "core/error.h"
 #include "sparse/ops.h"
 
@@ -33,6 +35,11 @@ Command add_doctor(CLI::App& app) {
     // train2d.bfloat16_autocast needs them (configs/cpu_bf16.json; scripts/ablation_2d.sh reads this line).
     std::cout << "bfloat16 convolutions (LibTorch oneDNN): "
               << (model2d::bfloat16_convolutions_available() ? "yes" : "no") << "\n";
+    const char* policy = std::getenv("OMP_WAIT_POLICY");
+    std::cout << "tensor threads: " << tensor_threads() << " (OpenMP wait policy " << (policy ? policy : "unset")
+              << "; P3D_THREADS=N overrides)\n";
+    if (policy == nullptr && std::getenv("P3D_THREADS") == nullptr && std::getenv("OMP_NUM_THREADS") == nullptr)
+      std::cout << "  (OMP_WAIT_POLICY=PASSIVE in the environment gives every CPU, without spinning workers)\n";
     if (!ok) warn_if_reference_blas();
     return ok ? 0 : 1;
   }};
