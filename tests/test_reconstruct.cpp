@@ -10,6 +10,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <regex>
 #include <set>
 
 #include <unistd.h>
@@ -124,6 +125,11 @@ TEST_F(ReconstructFolder, WritesEveryFileOfThePhoto) {
   EXPECT_EQ(s["grid"]["dims"], nlohmann::json({64, 64, 64}));  // the tiny model's grid_factor 4
   EXPECT_NEAR(s["grid"]["voxel_size"].get<double>(), 0.12, 1e-9);
   EXPECT_FALSE(s["resized"].get<bool>());
+  // The line per photo: what was found, where it went, its time and the process's peak memory.
+  EXPECT_TRUE(std::regex_search(result_.output, std::regex("room\\.png: [0-9]+ objects, [0-9]+ triangles -> .*/room "
+                                                           "\\([0-9]+\\.[0-9]{2} s with the files, peak memory [1-9][0-9]* MB\\)\n")))
+      << result_.output;
+  EXPECT_NE(result_.output.find("tensor threads"), std::string::npos) << result_.output;
 }
 
 // Every object of the summary is an instance of the prediction with the stated voxel count and

@@ -3,9 +3,12 @@
 // results, a summary and a viewer per photo), or on a file list for `evaluate`.
 #include <torch/torch.h>
 
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include <algorithm>
+#include <chrono>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <iostream>
@@ -213,7 +216,11 @@ Command add_reconstruct(CLI::App& app) {
   return {cmd, [args]() {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
+    const auto load_start = std::chrono::steady_clock::now();
     reconstruct::PanopticModel m = reconstruct::load_panoptic_model(args->model);
+    log_info("reconstruct: model " + args->model + " loaded in " +
+             std::to_string(std::chrono::duration<double>(std::chrono::steady_clock::now() - load_start).count()).substr(0, 4) +
+             " s; " + std::to_string(at::get_num_threads()) + " tensor threads");
     const Config config = Config::from_json(m.config, args->model + ":config_json");
     if (!args->precision.empty())
       m.model3d->options.bf16_inference = model3d::parse_inference_precision(args->precision, "--precision");
@@ -258,6 +265,7 @@ Command add_reconstruct(CLI::App& app) {
       const std::string name = fs::path(photo).stem().string();
       const std::string dir = (fs::path(args->out) / name).string();
       const std::string tmp = dir + ".tmp." + std::to_string(::getpid());
+      const auto photo_start = std::chrono::steady_clock::now();
       try {
         int orientation = 1;
         const io::Image8 img = io::read_photo_rgb8(photo, &orientation);
@@ -301,8 +309,14 @@ Command add_reconstruct(CLI::App& app) {
         write_results(tmp, photo, rgb, resized, crop, k, r, config, args->model, precision);
         fs::remove_all(dir);
         fs::rename(tmp, dir);
+        rusage usage{};
+        ::getrusage(RUSAGE_SELF, &usage);  // ru_maxrss: kilobytes on Linux
+        char timing[96];
+        std::snprintf(timing, sizeof(timing), " (%.2f s with the files, peak memory %.0f MB)",
+                      std::chrono::duration<double>(std::chrono::steady_clock::now() - photo_start).count(),
+                      usage.ru_maxrss / 1024.0);
         std::cout << "reconstruct: " << photo << ": " << r.panoptic.instance_classes.size() << " objects, "
-                  << r.mesh.faces.size() << " triangles -> " << dir << "\n";
+                  << r.mesh.faces.size() << " triangles -> " << dir << timing << "\n";
       } catch (const InputError& e) {
         fs::remove_all(tmp);
         const std::string what = e.what();
