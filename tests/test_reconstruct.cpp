@@ -268,6 +268,21 @@ TEST(Reconstruct, APhotoStoredTurnedIsReconstructedUprightByItsExifOrientation) 
   EXPECT_FALSE(read_json(dir + "/out/turned/summary.json")["crop"]["cropped"].get<bool>());
 }
 
+TEST(Reconstruct, PhotosOfOneNameAndTwoFormatsKeepTheirOwnResults) {
+  const std::string dir = fresh_dir("same_name");
+  fs::create_directories(dir + "/photos");
+  fs::copy_file(kPhoto, dir + "/photos/room.png");
+  io::write_jpeg(dir + "/photos/room.jpg", io::read_image_rgb8(kPhoto), 90);
+  fs::copy_file(kPhoto, dir + "/photos/other.png");
+  const test::RunResult r = test::run_cli("reconstruct " + dir + "/photos --model " + tiny_model_file() + " --out " + dir + "/out");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::set<std::string> entries;
+  for (const auto& e : fs::directory_iterator(dir + "/out")) entries.insert(e.path().filename().string());
+  EXPECT_EQ(entries, (std::set<std::string>{"other", "room_jpg", "room_png"}));
+  EXPECT_EQ(read_json(dir + "/out/room_jpg/summary.json")["photo"], dir + "/photos/room.jpg");
+  EXPECT_EQ(read_json(dir + "/out/room_png/summary.json")["photo"], dir + "/photos/room.png");
+}
+
 // "w/o 3D": a 4x4 camera (fx = fy = 4, cx = cy = 1.5) looking at a wall 1.6 m away through an
 // 8^3 grid of 0.25 m voxels (the planar case of test_lifting: pixel columns 0..3 land in voxel
 // x 1, 2, 4, 5, rows likewise in y, all at z 4). One detection of class 3 whose mask covers the

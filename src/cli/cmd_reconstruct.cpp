@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <optional>
 #include <sstream>
 
@@ -119,6 +120,22 @@ std::vector<std::string> list_photos(const std::string& input) {
   std::sort(photos.begin(), photos.end());
   P3D_CHECK_INPUT(!photos.empty(), input, ": no PNG or JPEG photo in the folder");
   return photos;
+}
+
+/// The folder name of each photo's results: its file name without the extension, unless another
+/// photo of the list has the same one (room.png and room.jpg): then with the extension after an
+/// underscore (room_png, room_jpg), so that no photo's results replace another's.
+std::vector<std::string> result_names(const std::vector<std::string>& photos) {
+  std::map<std::string, int> stems;
+  for (const auto& p : photos) ++stems[fs::path(p).stem().string()];
+  std::vector<std::string> names;
+  for (const auto& p : photos) {
+    const fs::path path(p);
+    std::string name = path.stem().string();
+    if (stems[name] > 1) name += "_" + path.extension().string().substr(1);
+    names.push_back(name);
+  }
+  return names;
 }
 
 /// Writes every result of one photo into `dir` (which must not exist yet).
@@ -260,9 +277,11 @@ Command add_reconstruct(CLI::App& app) {
     const std::vector<std::string> photos = list_photos(args->input);
     Progress bar("reconstruct", static_cast<int64_t>(photos.size()));
     int failed = 0;
-    for (const auto& photo : photos) {
+    const std::vector<std::string> names = result_names(photos);
+    for (size_t i = 0; i < photos.size(); ++i) {
+      const std::string& photo = photos[i];
+      const std::string& name = names[i];
       bar.advance();
-      const std::string name = fs::path(photo).stem().string();
       const std::string dir = (fs::path(args->out) / name).string();
       const std::string tmp = dir + ".tmp." + std::to_string(::getpid());
       const auto photo_start = std::chrono::steady_clock::now();
