@@ -272,6 +272,29 @@ TEST_F(DatasetTest, LoadsEveryFieldInTheGridConvention) {
   EXPECT_DOUBLE_EQ(s.camera_to_world[0][3].item<double>(), 2.5);
 }
 
+// The volumes' buffers are reused from sample to sample: alternating two samples of different
+// volumes gives each its own values every time.
+TEST_F(DatasetTest, AlternatingSamplesReadTheirOwnVolumesFromReusedBuffers) {
+  fs::create_directories(root_ + "/s2");
+  write_front3d_sample("s2", "0001");
+  io::write_npz(root_ + "/s2/geometry_0001.npz", {{"data", volume_f32(1.5f)}}, true);
+  io::NdArray segmentation(io::DType::kInt32, {2, D, D, D});
+  std::fill(segmentation.ptr<int32_t>(), segmentation.ptr<int32_t>() + D * D * D, 11);  // floor everywhere
+  io::write_npz(root_ + "/s2/segmentation_0001.mapped.npz", {{"data", segmentation}}, true);
+  const Dataset ds(root_, std::vector<std::string>{"s1/0007", "s2/0001"}, small_options(DatasetKind::kFront3d));
+  const Sample a = ds.load(0), b = ds.load(1);
+  ASSERT_FALSE(torch::equal(a.distance, b.distance));
+  ASSERT_FALSE(torch::equal(a.semantic3d, b.semantic3d));
+  for (int round = 0; round < 2; ++round) {
+    const Sample a2 = ds.load(0), b2 = ds.load(1);
+    for (const auto& [x, y] : {std::pair{a.distance, a2.distance}, {a.semantic3d, a2.semantic3d},
+                               {a.instance3d, a2.instance3d}, {a.weighting3d, a2.weighting3d},
+                               {b.distance, b2.distance}, {b.semantic3d, b2.semantic3d},
+                               {b.instance3d, b2.instance3d}, {b.weighting3d, b2.weighting3d}})
+      EXPECT_TRUE(torch::equal(x, y)) << "round " << round;
+  }
+}
+
 TEST_F(DatasetTest, ReadsTheFrustumMaskFileUnflipped) {
   io::NdArray mask(io::DType::kBool, {D, D, D});
   mask.ptr<bool>()[flat(1, 2, 3)] = true;

@@ -115,6 +115,42 @@ TEST(Npz, ReadsOneArrayByKey) {
   }
 }
 
+TEST(Npz, ReadIntoAReusedBufferFillsItInPlaceAndReadsTheSame) {
+  NdArray a(DType::kFloat32, {64, 64, 65});
+  std::mt19937 rng(3);
+  for (int64_t i = 0; i < a.numel(); ++i) a.ptr<float>()[i] = static_cast<float>(rng() % 1000) / 7.0f;
+  NdArray small(DType::kInt16, {7, 3});
+  for (int64_t i = 0; i < small.numel(); ++i) small.ptr<int16_t>()[i] = static_cast<int16_t>(i * 11 - 50);
+  const std::string path = temp_path("reuse.npz");
+  write_npz(path, {{"a", a}, {"small", small}}, true);
+  // A buffer of exactly the array's bytes (an earlier array's), filled with other bytes.
+  std::vector<uint8_t> storage(a.data.size(), 0xab);
+  const uint8_t* where = storage.data();
+  const NdArray back = read_npz_array(path, "a", std::move(storage));
+  EXPECT_EQ(back.data, a.data);
+  EXPECT_EQ(back.data.data(), where) << "the buffer was not reused";
+  // Larger and smaller buffers than the array still read it exactly.
+  EXPECT_EQ(read_npz_array(path, "small", std::vector<uint8_t>(1000, 0xcd)).data, small.data);
+  EXPECT_EQ(read_npz_array(path, "a", std::vector<uint8_t>(10, 0xcd)).data, a.data);
+  EXPECT_EQ(read_npz_array(path, "small", std::vector<uint8_t>(1000, 0xcd)).shape, (std::vector<int64_t>{7, 3}));
+}
+
+TEST(BufferPoolTest, TakesTheSmallestThatFitsElseTheLargestAndKeepsTheLargest) {
+  BufferPool pool(2);
+  EXPECT_TRUE(pool.take(10).empty());
+  pool.give(std::vector<uint8_t>(100));
+  pool.give(std::vector<uint8_t>(300));
+  pool.give(std::vector<uint8_t>(200));  // a third: the least capacity (100) is freed
+  EXPECT_EQ(pool.kept(), 2u);
+  EXPECT_EQ(pool.take(150).size(), 200u);  // smallest >= 150
+  pool.give(std::vector<uint8_t>(200));
+  EXPECT_EQ(pool.take(1000).size(), 300u);  // none fits: the largest
+  EXPECT_EQ(pool.take(1).size(), 200u);
+  EXPECT_EQ(pool.kept(), 0u);
+  pool.give(std::vector<uint8_t>());  // nothing to keep
+  EXPECT_EQ(pool.kept(), 0u);
+}
+
 TEST(Npz, RoundTripEveryDtypeOrderAndMethodBitExact) {
   std::mt19937 rng(42);
   std::vector<NdArray> arrays;

@@ -284,11 +284,30 @@ torch::Tensor Dataset::frustum_mask(const geometry::FrustumGrid& grid) const {
 
 namespace {
 
-io::NdArray read_volume(const std::string& path, const std::vector<int64_t>& shape, const char* key = "data") {
-  io::NdArray a = io::read_npz_array(path, key);
-  io::check_shape(a, shape, str_cat(path, ": key '", key, "'"));
-  return a;
-}
+// A volume (key `key` of the npz at `path`, of shape `shape`) read into one of the dataset's
+// pooled buffers, handed back to the pool when it goes out of scope (also when the sample proves
+// bad and load throws).
+class PooledVolume {
+ public:
+  PooledVolume(io::BufferPool& pool, const std::string& path, const std::vector<int64_t>& shape,
+               const char* key = "data")
+      : pool_(pool), array_(io::read_npz_array(path, key, pool.take(numel_of(shape) * 4))) {
+    io::check_shape(array_, shape, str_cat(path, ": key '", key, "'"));
+  }
+  ~PooledVolume() { pool_.give(std::move(array_.data)); }
+  PooledVolume(const PooledVolume&) = delete;
+  PooledVolume& operator=(const PooledVolume&) = delete;
+  const io::NdArray& operator*() const { return array_; }
+
+ private:
+  static size_t numel_of(const std::vector<int64_t>& shape) {
+    size_t n = 1;
+    for (const int64_t d : shape) n *= static_cast<size_t>(std::max<int64_t>(d, 0));
+    return n;
+  }
+  io::BufferPool& pool_;
+  io::NdArray array_;
+};
 
 // Calls f(grid_row, stored_row, n) for every z row of a [D0, D1, D2] volume stored in the
 // orientation of `kind` (volumes_stored_flipped): flipped, grid voxel (x, y, z) is stored at
@@ -473,7 +492,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
   const std::array<int64_t, 3> dims{gd[0], gd[1], gd[2]};
   if (fields & kGeometry) {
     // Stored in the orientation of the dataset kind (volumes_stored_flipped).
-    const io::NdArray stored = read_volume(paths.geometry, vol);
+    const PooledVolume stored(*volume_buffers_, paths.geometry, vol);
     const float t = static_cast<float>(options_.stored_truncation);
     const float trunc = static_cast<float>(options_.truncation);
     const float occ = static_cast<float>(options_.occupancy_thresholds[0]);
@@ -484,7 +503,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     float* geo = s.geometry.data_ptr<float>();
     bool* occ256 = s.occupancy_256.data_ptr<bool>();
     std::atomic<int64_t> nan_at{-1};
-    dispatch_dtype(stored, paths.geometry, [&](const auto* src) {
+    dispatch_dtype(*stored, paths.geometry, [&](const auto* src) {
       for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t n) {
         const auto* __restrict in = src + st;
         float* __restrict d = dist + g;
@@ -511,10 +530,10 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     }
     if (options_.kind == DatasetKind::kMatterport) {
       // Matterport volumes carry their own validity mask (true = outside the frustum / unknown).
-      const io::NdArray m = read_volume(paths.geometry, vol, "mask");
+      const PooledVolume m(*volume_buffers_, paths.geometry, vol, "mask");
       s.frustum_mask = empty_volume(vol, torch::kBool);
       bool* fm = s.frustum_mask.data_ptr<bool>();
-      dispatch_dtype(m, paths.geometry, [&](const auto* src) {
+      dispatch_dtype(*m, paths.geometry, [&](const auto* src) {
         for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t n) {
           for (int64_t i = 0; i < n; ++i) fm[g + i] = src[st + i] == 0;
         });
@@ -525,7 +544,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     s.frustum_mask = frustum_mask(grid);
 
   if (fields & kSegmentation3d) {
-    const io::NdArray seg = read_volume(paths.segmentation, {2, gd[0], gd[1], gd[2]});
+    const PooledVolume seg(*volume_buffers_, paths.segmentation, {2, gd[0], gd[1], gd[2]});
     // Stored instance id -> target id (0 for instances that are not 2D targets).
     std::vector<std::pair<int64_t, uint8_t>> id_map;
     for (const Instance2d& inst : s.instances2d)
@@ -541,7 +560,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     const int64_t n = gd[0] * gd[1] * gd[2];
     std::atomic<int64_t> bad_label{-1};
     std::atomic<int64_t> bad_id{-1};
-    dispatch_dtype(seg, paths.segmentation, [&](const auto* src) {
+    dispatch_dtype(*seg, paths.segmentation, [&](const auto* src) {
       for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t count) {
         const auto* __restrict labels = src + st;
         const auto* __restrict ids = src + n + st;
@@ -590,10 +609,10 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
   }
 
   if (fields & kWeighting) {
-    const io::NdArray w = read_volume(paths.weighting, vol);
+    const PooledVolume w(*volume_buffers_, paths.weighting, vol);
     s.weighting3d = empty_volume(vol, torch::kFloat32);
     float* dst = s.weighting3d.data_ptr<float>();
-    dispatch_dtype(w, paths.weighting, [&](const auto* src) {
+    dispatch_dtype(*w, paths.weighting, [&](const auto* src) {
       for_each_stored_row(options_.kind, dims, [&](int64_t g, int64_t st, int64_t n) {
         for (int64_t i = 0; i < n; ++i) dst[g + i] = static_cast<float>(src[st + i]);
       });

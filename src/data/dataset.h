@@ -4,6 +4,7 @@
 #include <torch/types.h>
 
 #include <array>
+#include <memory>
 #include <optional>
 #include <random>
 #include <string>
@@ -12,6 +13,7 @@
 #include "core/config.h"
 #include "geometry/camera.h"
 #include "geometry/frustum_grid.h"
+#include "io/npy.h"
 
 namespace p3d::data {
 
@@ -135,6 +137,9 @@ class Dataset {
   std::vector<std::string> names_;
   DatasetOptions options_;
   mutable torch::Tensor frustum_mask_cache_;
+  // The inflated volumes' buffers, reused from sample to sample (shared by copies; thread-safe):
+  // up to 2 loads at once (the training loop prefetches) of 3 volumes.
+  std::shared_ptr<io::BufferPool> volume_buffers_ = std::make_shared<io::BufferPool>(6);
 };
 
 /// File paths of one sample for a dataset kind.

@@ -354,8 +354,38 @@ const char* npy_descr(DType dtype) {
   return "?";
 }
 
+std::vector<uint8_t> BufferPool::take(size_t bytes) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (free_.empty()) return {};
+  size_t best = 0;
+  for (size_t i = 1; i < free_.size(); ++i) {
+    const size_t b = free_[best].size(), c = free_[i].size();
+    const bool fits = c >= bytes, best_fits = b >= bytes;
+    if ((fits && (!best_fits || c < b)) || (!fits && !best_fits && c > b)) best = i;
+  }
+  std::vector<uint8_t> out = std::move(free_[best]);
+  free_.erase(free_.begin() + static_cast<std::ptrdiff_t>(best));
+  return out;
+}
+
+void BufferPool::give(std::vector<uint8_t>&& buffer) {
+  if (buffer.capacity() == 0 || max_buffers_ == 0) return;
+  std::lock_guard<std::mutex> lock(mutex_);
+  free_.push_back(std::move(buffer));
+  if (free_.size() > max_buffers_) {
+    const auto least = std::min_element(free_.begin(), free_.end(),
+                                        [](const auto& a, const auto& b) { return a.capacity() < b.capacity(); });
+    free_.erase(least);
+  }
+}
+
+size_t BufferPool::kept() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return free_.size();
+}
+
 NdArray decode_npy_stream(const std::function<void(uint8_t* dst, size_t n)>& read_exact,
-                          uint64_t total_size, const std::string& name) {
+                          uint64_t total_size, const std::string& name, std::vector<uint8_t> storage) {
   P3D_CHECK_INPUT(total_size >= 10, name, ": not a .npy file (", total_size,
                   " bytes, too short for the magic and header length)");
   uint8_t pre[12];
@@ -430,6 +460,7 @@ NdArray decode_npy_stream(const std::function<void(uint8_t* dst, size_t n)>& rea
   NdArray arr;
   arr.dtype = info.dtype;
   arr.shape = shape;
+  arr.data = std::move(storage);
   detail::read_into_buffer(arr.data, available, read_exact);
   if (info.big_endian) byteswap(arr.data.data(), static_cast<size_t>(numel), elem);
   if (fortran && shape.size() > 1 && numel > 0) {

@@ -3,6 +3,7 @@
 
 #include <cstdint>
 #include <functional>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -36,9 +37,31 @@ NdArray decode_npy(const uint8_t* data, size_t size, const std::string& name = "
 /// must fill `dst` with the next `n` bytes or throw. It is called a handful of times: for the
 /// magic and version, the header length, the header, then once for the whole data block,
 /// directly into the NdArray's buffer (so a zip member inflates into the array without a
-/// copy). `total_size` bounds every allocation.
+/// copy). `total_size` bounds every allocation. `storage` becomes the array's buffer: a buffer
+/// of an earlier array of the same size (see BufferPool) is filled without allocating, zeroing
+/// or faulting in its pages again.
 NdArray decode_npy_stream(const std::function<void(uint8_t* dst, size_t n)>& read_exact,
-                          uint64_t total_size, const std::string& name);
+                          uint64_t total_size, const std::string& name, std::vector<uint8_t> storage = {});
+
+/// Large byte buffers kept for reuse by readers of arrays of recurring sizes (a dataset's 64-134 MB
+/// volumes: each fresh buffer costs the kernel's zeroing of its pages, the vector's own zero fill
+/// and the page faults). Thread-safe.
+class BufferPool {
+ public:
+  explicit BufferPool(size_t max_buffers) : max_buffers_(max_buffers) {}
+  /// The kept buffer whose size is the smallest >= `bytes`, else the largest kept one, else an
+  /// empty vector; removed from the pool.
+  std::vector<uint8_t> take(size_t bytes);
+  /// Keeps `buffer` (its contents are left as they are); when max_buffers are kept already, the
+  /// one of least capacity among them and `buffer` is freed.
+  void give(std::vector<uint8_t>&& buffer);
+  size_t kept() const;
+
+ private:
+  size_t max_buffers_;
+  mutable std::mutex mutex_;
+  std::vector<std::vector<uint8_t>> free_;
+};
 
 /// The complete .npy image of `arr` (C order, or Fortran order when `fortran_order`).
 std::vector<uint8_t> encode_npy(const NdArray& arr, bool fortran_order = false);
@@ -60,12 +83,12 @@ const std::vector<uint8_t>& npy_data_bytes(const NdArray& arr, bool fortran_orde
 const char* npy_descr(DType dtype);
 
 namespace detail {
-/// Resizes an empty `buf` to `n` bytes (zero-filled). Large buffers are first reserved and
+/// Resizes `buf` to `n` bytes (new bytes zero-filled; a buffer of >= n bytes only shrinks). Large buffers are first reserved and
 /// marked for transparent huge pages (madvise), which makes faulting in a 64 MiB array several
 /// times cheaper than 4 KiB pages on Linux.
 void resize_large_buffer(std::vector<uint8_t>& buf, size_t n);
 
-/// Fills the empty `buf` with `n` bytes delivered by `read_exact`. Up to `eager_limit` bytes are
+/// Fills `buf` (empty, or a reused buffer) with `n` bytes delivered by `read_exact`. Up to `eager_limit` bytes are
 /// allocated at once (and read in one call); beyond that the buffer grows geometrically as data actually
 /// arrives, so a corrupt declared size (a zip member may claim up to 1032x its compressed size)
 /// cannot make the reader allocate much more than the data really present.

@@ -23,11 +23,11 @@ std::string key_of(const std::string& member) {
   return has_suffix(member) ? member.substr(0, member.size() - kSuffixLen) : member;
 }
 
-NdArray decode_member(const ZipReader& zip, const std::string& member) {
+NdArray decode_member(const ZipReader& zip, const std::string& member, std::vector<uint8_t> storage = {}) {
   ZipMemberStream stream = zip.open(member);
   const std::string where = str_cat(zip.archive_name(), ": member '", member, "'");
   NdArray arr = decode_npy_stream([&](uint8_t* dst, size_t n) { stream.read(dst, n); },
-                                  stream.size(), where);
+                                  stream.size(), where, std::move(storage));
   stream.finish();
   return arr;
 }
@@ -84,7 +84,9 @@ std::string NpzReader::member_name(const std::string& key) const {
 
 bool NpzReader::contains(const std::string& key) const { return !member_name(key).empty(); }
 
-NdArray NpzReader::read(const std::string& key) const {
+NdArray NpzReader::read(const std::string& key) const { return read(key, {}); }
+
+NdArray NpzReader::read(const std::string& key, std::vector<uint8_t> storage) const {
   const std::string member = member_name(key);
   if (member.empty()) {
     std::ostringstream list;
@@ -93,7 +95,7 @@ NdArray NpzReader::read(const std::string& key) const {
     throw InputError(str_cat(zip_.archive_name(), ": no array '", key, "' (available keys: ",
                              all.empty() ? std::string("none") : list.str(), ")"));
   }
-  return decode_member(zip_, member);
+  return decode_member(zip_, member, std::move(storage));
 }
 
 std::map<std::string, NdArray> NpzReader::read_all() const {
@@ -113,6 +115,10 @@ std::map<std::string, NdArray> read_npz(const std::string& path) {
 
 NdArray read_npz_array(const std::string& path, const std::string& key) {
   return NpzReader(path).read(key);
+}
+
+NdArray read_npz_array(const std::string& path, const std::string& key, std::vector<uint8_t> storage) {
+  return NpzReader(path).read(key, std::move(storage));
 }
 
 std::map<std::string, NdArray> decode_npz(const uint8_t* data, size_t size,

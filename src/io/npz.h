@@ -31,6 +31,9 @@ class NpzReader {
   /// Decompresses only `key`'s member, straight into the returned array's buffer. Throws
   /// InputError naming the archive and listing the available keys when `key` is missing.
   NdArray read(const std::string& key) const;
+  /// As read, into `storage` (decode_npy_stream: a reused buffer of the array's size is filled
+  /// without a new allocation).
+  NdArray read(const std::string& key, std::vector<uint8_t> storage) const;
   /// Every member, by key.
   std::map<std::string, NdArray> read_all() const;
 
@@ -45,6 +48,8 @@ class NpzReader {
 std::map<std::string, NdArray> read_npz(const std::string& path);
 /// One array of the archive at `path` (only that member is decompressed).
 NdArray read_npz_array(const std::string& path, const std::string& key);
+/// As read_npz_array, into `storage` (NpzReader::read).
+NdArray read_npz_array(const std::string& path, const std::string& key, std::vector<uint8_t> storage);
 /// All arrays of an in-memory archive; `name` is used in error messages.
 std::map<std::string, NdArray> decode_npz(const uint8_t* data, size_t size,
                                           const std::string& name = "<memory>");
