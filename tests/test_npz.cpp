@@ -146,6 +146,13 @@ TEST(BufferPoolTest, TakesTheSmallestThatFitsElseTheLargestAndKeepsTheLargest) {
   pool.give(std::vector<uint8_t>(200));
   EXPECT_EQ(pool.take(1000).size(), 300u);  // none fits: the largest
   EXPECT_EQ(pool.take(1).size(), 200u);
+  // By capacity, not by the size of the array it last held.
+  std::vector<uint8_t> shrunk(500);
+  shrunk.resize(50);
+  pool.give(std::move(shrunk));
+  pool.give(std::vector<uint8_t>(400));
+  EXPECT_EQ(pool.take(450).capacity(), 500u);
+  EXPECT_EQ(pool.take(1).size(), 400u);
   EXPECT_EQ(pool.kept(), 0u);
   pool.give(std::vector<uint8_t>());  // nothing to keep
   EXPECT_EQ(pool.kept(), 0u);

@@ -11,6 +11,7 @@
 
 #include "core/error.h"
 #include "core/runtime.h"
+#include "data/tensor_convert.h"
 #include "test_util.h"
 
 using namespace p3d;
@@ -70,6 +71,23 @@ TEST(TensorRuntime, LargeBuffersAreRecycledHugePageMappings) {
   EXPECT_GE(cached_tensor_bytes(), static_cast<size_t>(9 * n));
   release_cached_tensor_memory();
   EXPECT_EQ(cached_tensor_bytes(), 0u);
+}
+
+// A dataset's volumes: under the caching allocator a freed volume's block is the next sample's
+// (no fresh pages to fault in), 2 MiB aligned either way.
+TEST(TensorRuntime, VolumesReuseTheCachingAllocatorsBlocks) {
+  configure_tensor_runtime(at::get_num_threads());
+  EXPECT_TRUE(caching_tensor_allocator_installed());
+  void* first = nullptr;
+  {
+    const torch::Tensor v = data::empty_volume({256, 256, 256}, torch::kFloat32);
+    first = v.data_ptr();
+    EXPECT_EQ(reinterpret_cast<uintptr_t>(first) % (uintptr_t{2} << 20), 0u);
+  }
+  const torch::Tensor again = data::empty_volume({256, 256, 256}, torch::kFloat32);
+  EXPECT_EQ(again.data_ptr(), first);
+  const torch::Tensor small = data::empty_volume({8, 8, 8}, torch::kInt64);
+  EXPECT_EQ(small.numel(), 512);
 }
 
 TEST(TensorRuntime, ThreadsFromArgumentOrEnvironment) {

@@ -219,6 +219,8 @@ void configure_tensor_runtime(int threads) {
 
 int tensor_threads() { return at::get_num_threads(); }
 
+bool caching_tensor_allocator_installed() { return c10::GetCPUAllocator() == &CachingCpuAllocator::instance(); }
+
 size_t cached_tensor_bytes() { return CachingCpuAllocator::instance().cached_bytes(); }
 
 void release_cached_tensor_memory() { CachingCpuAllocator::instance().release_cached(); }

@@ -24,6 +24,10 @@ namespace p3d {
 ///   cpuinfo, which reports 1 on this VM's 2 CPUs.)
 void configure_tensor_runtime(int threads = 0);
 
+/// Whether configure_tensor_runtime has installed the caching allocator (LibTorch's CPU
+/// allocator is the project's).
+bool caching_tensor_allocator_installed();
+
 /// LibTorch's intra-op thread count.
 int tensor_threads();
 

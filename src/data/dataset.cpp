@@ -289,9 +289,11 @@ namespace {
 // bad and load throws).
 class PooledVolume {
  public:
+  /// `element_bytes`: of the dtype the volume is usually stored in (any is read), to pick a
+  /// buffer of the right size.
   PooledVolume(io::BufferPool& pool, const std::string& path, const std::vector<int64_t>& shape,
-               const char* key = "data")
-      : pool_(pool), array_(io::read_npz_array(path, key, pool.take(numel_of(shape) * 4))) {
+               size_t element_bytes, const char* key = "data")
+      : pool_(pool), array_(io::read_npz_array(path, key, pool.take(numel_of(shape) * element_bytes))) {
     io::check_shape(array_, shape, str_cat(path, ": key '", key, "'"));
   }
   ~PooledVolume() { pool_.give(std::move(array_.data)); }
@@ -492,7 +494,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
   const std::array<int64_t, 3> dims{gd[0], gd[1], gd[2]};
   if (fields & kGeometry) {
     // Stored in the orientation of the dataset kind (volumes_stored_flipped).
-    const PooledVolume stored(*volume_buffers_, paths.geometry, vol);
+    const PooledVolume stored(*volume_buffers_, paths.geometry, vol, sizeof(float));
     const float t = static_cast<float>(options_.stored_truncation);
     const float trunc = static_cast<float>(options_.truncation);
     const float occ = static_cast<float>(options_.occupancy_thresholds[0]);
@@ -530,7 +532,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     }
     if (options_.kind == DatasetKind::kMatterport) {
       // Matterport volumes carry their own validity mask (true = outside the frustum / unknown).
-      const PooledVolume m(*volume_buffers_, paths.geometry, vol, "mask");
+      const PooledVolume m(*volume_buffers_, paths.geometry, vol, sizeof(bool), "mask");
       s.frustum_mask = empty_volume(vol, torch::kBool);
       bool* fm = s.frustum_mask.data_ptr<bool>();
       dispatch_dtype(*m, paths.geometry, [&](const auto* src) {
@@ -544,7 +546,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
     s.frustum_mask = frustum_mask(grid);
 
   if (fields & kSegmentation3d) {
-    const PooledVolume seg(*volume_buffers_, paths.segmentation, {2, gd[0], gd[1], gd[2]});
+    const PooledVolume seg(*volume_buffers_, paths.segmentation, {2, gd[0], gd[1], gd[2]}, sizeof(int32_t));
     // Stored instance id -> target id (0 for instances that are not 2D targets).
     std::vector<std::pair<int64_t, uint8_t>> id_map;
     for (const Instance2d& inst : s.instances2d)
@@ -609,7 +611,7 @@ Sample Dataset::load(size_t i, std::mt19937* rng) const {
   }
 
   if (fields & kWeighting) {
-    const PooledVolume w(*volume_buffers_, paths.weighting, vol);
+    const PooledVolume w(*volume_buffers_, paths.weighting, vol, sizeof(int16_t));
     s.weighting3d = empty_volume(vol, torch::kFloat32);
     float* dst = s.weighting3d.data_ptr<float>();
     dispatch_dtype(*w, paths.weighting, [&](const auto* src) {

@@ -7,6 +7,7 @@
 #include <memory>
 
 #include "core/error.h"
+#include "core/runtime.h"
 
 namespace p3d::data {
 
@@ -41,7 +42,9 @@ torch::Tensor empty_volume(const std::vector<int64_t>& shape, torch::ScalarType 
   int64_t numel = 1;
   for (int64_t s : shape) numel *= s;
   const size_t bytes = static_cast<size_t>(numel) * c10::elementSize(dtype);
-  if (bytes < kHuge) return torch::empty(shape, dtype);
+  // The process's caching allocator keeps freed blocks of this size as huge-page mappings and
+  // hands them to the next sample's volumes without new page faults (the trainers' case).
+  if (bytes < kHuge || caching_tensor_allocator_installed()) return torch::empty(shape, dtype);
   const size_t rounded = (bytes + kHuge - 1) / kHuge * kHuge;
   void* ptr = nullptr;
   TORCH_CHECK(::posix_memalign(&ptr, kHuge, rounded) == 0, "cannot allocate ", rounded, " bytes");

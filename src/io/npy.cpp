@@ -359,7 +359,7 @@ std::vector<uint8_t> BufferPool::take(size_t bytes) {
   if (free_.empty()) return {};
   size_t best = 0;
   for (size_t i = 1; i < free_.size(); ++i) {
-    const size_t b = free_[best].size(), c = free_[i].size();
+    const size_t b = free_[best].capacity(), c = free_[i].capacity();
     const bool fits = c >= bytes, best_fits = b >= bytes;
     if ((fits && (!best_fits || c < b)) || (!fits && !best_fits && c > b)) best = i;
   }

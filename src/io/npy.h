@@ -49,8 +49,9 @@ NdArray decode_npy_stream(const std::function<void(uint8_t* dst, size_t n)>& rea
 class BufferPool {
  public:
   explicit BufferPool(size_t max_buffers) : max_buffers_(max_buffers) {}
-  /// The kept buffer whose size is the smallest >= `bytes`, else the largest kept one, else an
-  /// empty vector; removed from the pool.
+  /// The kept buffer whose capacity is the smallest >= `bytes`, else the largest kept one, else
+  /// an empty vector; removed from the pool. (Its size is that of its last array: refilled with
+  /// an array of that size it is neither zeroed nor reallocated.)
   std::vector<uint8_t> take(size_t bytes);
   /// Keeps `buffer` (its contents are left as they are); when max_buffers are kept already, the
   /// one of least capacity among them and `buffer` is freed.
