@@ -38,7 +38,7 @@ PhotoCrop crop_to_model_view(const geometry::Intrinsics& k, int width, int heigh
 constexpr int kMinPhotoSide = 8;
 
 /// Throws InputError naming `path` when the part of the photo used (width x height pixels) is
-/// smaller than kMinPhotoSide on a side; `what` says which part ("photo", "crop").
+/// smaller than kMinPhotoSide on a side; `what` names the part ("photo", "part in the model's view").
 void check_photo_part(const std::string& path, int width, int height, const char* what);
 
 /// Per pixel the detection of highest score whose mask covers it (probability >= 0.5), 1-based in
