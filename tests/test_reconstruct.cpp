@@ -283,6 +283,26 @@ TEST(Reconstruct, PhotosOfOneNameAndTwoFormatsKeepTheirOwnResults) {
   EXPECT_EQ(read_json(dir + "/out/room_png/summary.json")["photo"], dir + "/photos/room.png");
 }
 
+TEST(Reconstruct, AnOutputPathThatIsAFileAndABinaryIntrinsicsFileAreOneLineErrors) {
+  const std::string dir = fresh_dir("bad_paths");
+  std::ofstream(dir + "/a_file") << "x";
+  test::RunResult r = test::run_cli("reconstruct " + kPhoto + " --model " + tiny_model_file() + " --out " + dir + "/a_file");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("panoptic3d: error: --out " + dir + "/a_file: not a folder\n"), std::string::npos) << r.output;
+  r = test::run_cli("reconstruct " + kPhoto + " --model " + tiny_model_file() + " --out " + dir + "/a_file/below");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("panoptic3d: error: --out " + dir + "/a_file/below: cannot create the folder ("), std::string::npos)
+      << r.output;
+  // A photo given as the intrinsics file: named, without its bytes in the message.
+  r = test::run_cli("reconstruct " + kPhoto + " --model " + tiny_model_file() + " --out " + dir + "/out --intrinsics-file " +
+                    kPhoto);
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("panoptic3d: error: " + kPhoto + ": not JSON (a syntax error at byte 1)"), std::string::npos)
+      << r.output;
+  for (const char c : r.output) EXPECT_TRUE(c == '\n' || (c >= 0x20 && c < 0x7f)) << "byte " << int(c) << " in " << r.output;
+  EXPECT_FALSE(fs::exists(dir + "/out/rgb_0000"));
+}
+
 // "w/o 3D": a 4x4 camera (fx = fy = 4, cx = cy = 1.5) looking at a wall 1.6 m away through an
 // 8^3 grid of 0.25 m voxels (the planar case of test_lifting: pixel columns 0..3 land in voxel
 // x 1, 2, 4, 5, rows likewise in y, all at z 4). One detection of class 3 whose mask covers the

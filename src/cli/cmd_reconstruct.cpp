@@ -76,6 +76,10 @@ geometry::Intrinsics read_intrinsics_file(const std::string& path) {
     nlohmann::json j;
     try {
       j = nlohmann::json::parse(std::ifstream(path));
+    } catch (const nlohmann::json::parse_error& e) {
+      // Not e.what(): it quotes the bytes last read, which for a binary file are not text.
+      throw InputError(str_cat(path, ": not JSON (a syntax error at byte ", e.byte,
+                               "); give a .npy matrix or JSON {fx, fy, cx, cy}, a 3x3 / 4x4 matrix"));
     } catch (const nlohmann::json::exception& e) {
       throw InputError(path + ": not JSON (" + e.what() + ")");
     }
@@ -275,6 +279,12 @@ Command add_reconstruct(CLI::App& app) {
     if (!args->intrinsics_file.empty()) given = read_intrinsics_file(args->intrinsics_file);
     if (!given) log_info("reconstruct: no intrinsics given; using the 3D-Front camera (fx = fy = 277.13 at 320x240: its vertical field of view, square pixels)");
     const std::vector<std::string> photos = list_photos(args->input);
+    {
+      std::error_code ec;
+      fs::create_directories(args->out, ec);
+      P3D_CHECK_INPUT(fs::is_directory(args->out), "--out ", args->out,
+                      fs::exists(args->out) ? ": not a folder" : ": cannot create the folder (" + ec.message() + ")");
+    }
     Progress bar("reconstruct", static_cast<int64_t>(photos.size()));
     int failed = 0;
     const std::vector<std::string> names = result_names(photos);
@@ -337,9 +347,16 @@ Command add_reconstruct(CLI::App& app) {
         std::cout << "reconstruct: " << photo << ": " << r.panoptic.instance_classes.size() << " objects, "
                   << r.mesh.faces.size() << " triangles -> " << dir << timing << "\n";
       } catch (const InputError& e) {
-        fs::remove_all(tmp);
+        std::error_code ec;
+        fs::remove_all(tmp, ec);
         const std::string what = e.what();
         std::cerr << "panoptic3d: error: " << (what.find(photo) == std::string::npos ? photo + ": " : "") << what << "\n";
+        ++failed;
+      } catch (const fs::filesystem_error& e) {  // writing its results failed (a full disk, permissions)
+        std::error_code ec;
+        fs::remove_all(tmp, ec);
+        std::cerr << "panoptic3d: error: " << photo << ": cannot write its results (" << e.code().message() << ": "
+                  << e.path1().string() << ")\n";
         ++failed;
       }
     }
