@@ -87,7 +87,14 @@ TEST_F(CliEvaluate, PredictionFilesAndMissingPredictions) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_DOUBLE_EQ(read_json(dir_ + "/r.json")["prq"].get<double>(), 100.0);
 
+  // A root that does not exist (a mistyped path): one line, not a table of zeros.
+  r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ + "/no_such_root --list test_list_3d.txt");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("panoptic3d: error: --pred-root " + dir_ + "/no_such_root: no such folder"), std::string::npos)
+      << r.output;
+
   // Without a prediction file: every GT segment is a false negative, and the image is named.
+  fs::create_directories(dir_ + "/none");
   r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ + "/none --list test_list_3d.txt --json " +
               dir_ + "/m.json");
   ASSERT_EQ(r.exit_code, 0) << r.output;
@@ -168,6 +175,7 @@ TEST_F(CliEvaluate, MeshProtocolErrorsAndMissingFiles) {
   EXPECT_EQ(r.output.find('\n', at), r.output.size() - 1) << r.output;
 
   // No PLY for a listed image: an empty prediction, named (as for npz files).
+  fs::create_directories(dir_ + "/none");
   r = run_cli("evaluate --gt-root " + kSampleRoot + " --pred-root " + dir_ +
               "/none --pred-format ply --voxel-size 0.06 --list test_list_3d.txt --json " + dir_ + "/m.json");
   ASSERT_EQ(r.exit_code, 0) << r.output;

@@ -26,6 +26,17 @@ std::string slurp(const std::string& path) {
 }
 }  // namespace
 
+TEST(Error, PrintableLineEscapesBinaryBytesAndKeepsUtf8) {
+  EXPECT_EQ(p3d::printable_line("a.png: bad\nsecond line"), "a.png: bad");
+  EXPECT_EQ(p3d::printable_line("Wohnzimmer_\xc3\xa4.jpg \xe2\x82\xac \xf0\x9f\x98\x80"),
+            "Wohnzimmer_\xc3\xa4.jpg \xe2\x82\xac \xf0\x9f\x98\x80");
+  EXPECT_EQ(p3d::printable_line("last read: '\x89PNG\x1a'"), "last read: '\\x89PNG\\x1a'");
+  EXPECT_EQ(p3d::printable_line("tab\there \x7f"), "tab\\x09here \\x7f");
+  EXPECT_EQ(p3d::printable_line("cut \xc3"), "cut \\xc3");                // a sequence cut short
+  EXPECT_EQ(p3d::printable_line("overlong \xc0\xaf"), "overlong \\xc0\\xaf");
+  EXPECT_EQ(p3d::printable_line(""), "");
+}
+
 TEST(AtomicFile, ReplacesOnlyOnSuccessAndLeavesNoTemporary) {
   const std::string path = temp_path("atomic.txt");
   write_file_atomic(path, std::string("first"));

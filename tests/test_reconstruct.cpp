@@ -297,8 +297,8 @@ TEST(Reconstruct, AnOutputPathThatIsAFileAndABinaryIntrinsicsFileAreOneLineError
   r = test::run_cli("reconstruct " + kPhoto + " --model " + tiny_model_file() + " --out " + dir + "/out --intrinsics-file " +
                     kPhoto);
   EXPECT_EQ(r.exit_code, 2) << r.output;
-  EXPECT_NE(r.output.find("panoptic3d: error: " + kPhoto + ": not JSON (a syntax error at byte 1)"), std::string::npos)
-      << r.output;
+  EXPECT_NE(r.output.find("panoptic3d: error: " + kPhoto + ": not JSON ("), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("\\x89"), std::string::npos) << "the PNG's first byte, escaped: " << r.output;
   for (const char c : r.output) EXPECT_TRUE(c == '\n' || (c >= 0x20 && c < 0x7f)) << "byte " << int(c) << " in " << r.output;
   EXPECT_FALSE(fs::exists(dir + "/out/rgb_0000"));
 }

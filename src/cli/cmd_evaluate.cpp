@@ -52,6 +52,9 @@ Command add_evaluate(CLI::App& app) {
                 "Dilate with the reference script's shifted offsets {0,1,2}^3 instead of {-1,0,1}^3");
   return {cmd, [args]() {
     P3D_CHECK_INPUT(args->oracle != !args->pred_root.empty(), "evaluate: give exactly one of --pred-root and --oracle");
+    // A mistyped root would score every image as an empty prediction: 0 everywhere, and a warning per image.
+    P3D_CHECK_INPUT(args->oracle || std::filesystem::is_directory(args->pred_root), "--pred-root ", args->pred_root,
+                    ": no such folder");
     const Config config = Config::load(args->config);
     const data::DatasetKind kind = data::parse_dataset_kind(args->dataset);
     data::DatasetOptions options = data::DatasetOptions::from_config(config, kind);

@@ -76,12 +76,8 @@ geometry::Intrinsics read_intrinsics_file(const std::string& path) {
     nlohmann::json j;
     try {
       j = nlohmann::json::parse(std::ifstream(path));
-    } catch (const nlohmann::json::parse_error& e) {
-      // Not e.what(): it quotes the bytes last read, which for a binary file are not text.
-      throw InputError(str_cat(path, ": not JSON (a syntax error at byte ", e.byte,
-                               "); give a .npy matrix or JSON {fx, fy, cx, cy}, a 3x3 / 4x4 matrix"));
     } catch (const nlohmann::json::exception& e) {
-      throw InputError(path + ": not JSON (" + e.what() + ")");
+      throw InputError(path + ": not JSON (" + e.what() + "); give a K.npy matrix or JSON {fx, fy, cx, cy} or a matrix");
     }
     if (j.is_object() && j.contains("fx")) {
       try {
@@ -350,7 +346,8 @@ Command add_reconstruct(CLI::App& app) {
         std::error_code ec;
         fs::remove_all(tmp, ec);
         const std::string what = e.what();
-        std::cerr << "panoptic3d: error: " << (what.find(photo) == std::string::npos ? photo + ": " : "") << what << "\n";
+        std::cerr << "panoptic3d: error: " << printable_line((what.find(photo) == std::string::npos ? photo + ": " : "") + what)
+                  << "\n";
         ++failed;
       } catch (const fs::filesystem_error& e) {  // writing its results failed (a full disk, permissions)
         std::error_code ec;

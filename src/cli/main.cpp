@@ -12,7 +12,7 @@
 #include "core/runtime.h"
 
 namespace {
-std::string first_line(const std::string& s) { return s.substr(0, s.find('\n')); }
+std::string first_line(const std::string& s) { return p3d::printable_line(s); }
 
 std::string g_command_line;
 
