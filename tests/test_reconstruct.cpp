@@ -345,3 +345,52 @@ TEST(Reconstruct, BackprojectionBaselineLabelsTheHandComputedSurface) {
   EXPECT_EQ(none.volume.instance.count_nonzero().item<int64_t>(), 0);
   EXPECT_EQ(none.volume.distance.eq(0).sum().item<int64_t>(), 16);
 }
+
+// A coarse model grid (grid_factor 2) keeps labels only where the ground truth brought to it has
+// them (distance < 1 / 2 model voxels, eval::downsample_volume); the data grid (factor 1) keeps
+// the fusion's band. Four voxels: an object's at distance 0.2 and 0.7, a wall's at 0.3 and 0.6.
+TEST(Reconstruct, OnACoarseModelGridOnlyTheGroundTruthsLabelBandIsLabelled) {
+  model3d::Model3dOptions o;
+  o.levels = 1;
+  o.max_instances = 15;
+  o.truncation = 3.0;
+  const torch::Tensor coords = torch::tensor({0, 1, 1, 1, 0, 1, 1, 2, 0, 2, 2, 2, 0, 2, 2, 3}, torch::kInt).view({4, 4});
+  const std::vector<float> distance{0.2f, 0.7f, 0.3f, 0.6f};
+  const std::vector<int64_t> classes{3, 3, 10, 10}, channels{1, 1, 0, 0};
+  torch::Tensor semantic = torch::zeros({4, o.num_classes}), instance = torch::zeros({4, o.instance_channels()});
+  for (int64_t i = 0; i < 4; ++i) {
+    semantic[i][classes[static_cast<size_t>(i)]] = 5.0f;
+    instance[i][channels[static_cast<size_t>(i)]] = 5.0f;
+  }
+  model3d::Output3d out;
+  model3d::LevelOutput lo;
+  lo.distance = sparse::SparseTensor::from_coordinates(coords, torch::tensor(distance).view({4, 1}));
+  lo.semantic = sparse::SparseTensor::from_coordinates(coords, semantic);
+  lo.instance = sparse::SparseTensor::from_coordinates(coords, instance);
+  out.levels.push_back(lo);
+  const torch::Tensor frustum = torch::ones({4, 4, 4}, torch::kBool);
+  for (const int64_t factor : {1, 2}) {
+    o.grid_factor = factor;
+    const reconstruct::PanopticPrediction p =
+        reconstruct::panoptic_from_output(out, o, frustum, {1}, torch::tensor({int64_t{3}}));
+    const bool band = factor == 1;  // the voxels at 0.7 and 0.6 keep their labels
+    EXPECT_EQ(p.volume.semantic[1][1][1].item<int32_t>(), 3) << factor;
+    EXPECT_EQ(p.volume.instance[1][1][1].item<int32_t>(), 1) << factor;
+    EXPECT_EQ(p.volume.semantic[1][1][2].item<int32_t>(), band ? 3 : 0) << factor;
+    EXPECT_EQ(p.volume.instance[1][1][2].item<int32_t>(), band ? 1 : 0) << factor;
+    EXPECT_EQ(p.volume.semantic[2][2][2].item<int32_t>(), 10) << factor;
+    EXPECT_EQ(p.volume.semantic[2][2][3].item<int32_t>(), band ? 10 : 0) << factor;
+    EXPECT_EQ(p.volume.semantic.count_nonzero().item<int64_t>(), band ? 4 : 2) << factor;
+    EXPECT_EQ(p.instance_voxels, (std::map<int32_t, int64_t>{{1, band ? 2 : 1}})) << factor;
+    EXPECT_FLOAT_EQ(p.volume.distance[1][1][2].item<float>(), 0.7f) << factor;  // the geometry is untouched
+  }
+  // An instance whose every voxel lies beyond the band is no object of the prediction.
+  model3d::Output3d far = out;
+  far.levels[0].distance = sparse::SparseTensor::from_coordinates(coords, torch::full({4, 1}, 0.8f));
+  o.grid_factor = 2;
+  const reconstruct::PanopticPrediction none =
+      reconstruct::panoptic_from_output(far, o, frustum, {1}, torch::tensor({int64_t{3}}));
+  EXPECT_TRUE(none.instance_classes.empty());
+  EXPECT_TRUE(none.instance_voxels.empty());
+  EXPECT_EQ(none.volume.semantic.count_nonzero().item<int64_t>(), 0);
+}

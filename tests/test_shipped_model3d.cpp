@@ -42,21 +42,23 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   // Measured when committed (`panoptic3d paper-tables --data-root data/samples/front3d-furniture
   // --list train_list_3d.txt`, row "full"; `make demo`'s `evaluate` prints the same), instances
   // classed by their detections (model3d.instance_class absent = "detection"):
-  // PRQ 6.06, RSQ 9.21, RRQ 18.37; stuff 16.80 / 16.80 / 50.00 (the floor matched, IoU > 0.25,
-  // the wall not); things 1.76 / 6.17 / 5.71 (one object matched). With the semantic head's
-  // majority class ("majority") the same view scored PRQ 4.80, things 0. The bounds leave room
-  // for rounding on other CPUs only. An untrained 3D stage matches nothing: PRQ 0.
-  EXPECT_NEAR(q["prq"].get<double>(), 6.06, 0.5) << q.dump();
+  // PRQ 5.72, RSQ 8.97, RRQ 18.37; stuff 15.49 / 15.49 / 50.00 (the floor matched, IoU > 0.25,
+  // the wall not); things 1.82 / 6.37 / 5.71 (one object matched). With the semantic head's
+  // majority class ("majority") the same view scored PRQ 4.42, things 0. (Before labels were
+  // kept to the ground truth's band at 6 cm, reconstruct.h: 6.06, stuff 16.80, things 1.76,
+  // majority 4.80.) The bounds leave room for rounding on other CPUs only. An untrained 3D stage
+  // matches nothing: PRQ 0.
+  EXPECT_NEAR(q["prq"].get<double>(), 5.72, 0.5) << q.dump();
   EXPECT_NEAR(q["rrq"].get<double>(), 18.37, 0.01) << q.dump();
-  EXPECT_NEAR(q["prq_stuff"].get<double>(), 16.80, 1.5) << q.dump();
+  EXPECT_NEAR(q["prq_stuff"].get<double>(), 15.49, 1.5) << q.dump();
   EXPECT_NEAR(q["rrq_stuff"].get<double>(), 50.0, 0.01) << q.dump();
-  EXPECT_NEAR(q["prq_things"].get<double>(), 1.76, 0.5) << q.dump();
+  EXPECT_NEAR(q["prq_things"].get<double>(), 1.82, 0.5) << q.dump();
   EXPECT_NEAR(q["rrq_things"].get<double>(), 5.71, 0.01) << q.dump();
   // The reference code's fusion on the same model: the semantic head's majority class.
   m.model3d->options.instance_class_from_detection = false;
   reconstruct::Reconstructor majority(m.model2d, m.model3d, config);
   const nlohmann::json qm = reconstruct::summary_json(reconstruct::evaluate_on_dataset(majority, ds, {0}, {}));
-  EXPECT_NEAR(qm["prq"].get<double>(), 4.80, 0.5) << qm.dump();
+  EXPECT_NEAR(qm["prq"].get<double>(), 4.42, 0.5) << qm.dump();
   EXPECT_EQ(qm["prq_things"].get<double>(), 0.0) << qm.dump();
   m.model3d->options.instance_class_from_detection = true;
   // Deterministic: the same photo twice gives the same volumes.

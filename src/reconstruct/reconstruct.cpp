@@ -82,14 +82,30 @@ PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const m
     for (size_t d = 0; d < lifted_channels.size(); ++d)
       if (lifted_channels[d] > 0) given[static_cast<int32_t>(lifted_channels[d])] = static_cast<int32_t>(labels[static_cast<int64_t>(d)].item<int64_t>());
   }
-  const panoptic::FusionResult fused =
+  panoptic::FusionResult fused =
       panoptic::panoptic_fusion(distance, semantic, instance, kept, frustum, panoptic::FusionOptions(), given);
+  if (options.grid_factor > 1) {
+    // The ground truth at the model grid labels a voxel when its block of data voxels holds a
+    // labelled surface voxel (eval::downsample_volume), i.e. when its distance, in model voxels,
+    // is below 1 / grid_factor; the distance head is trained on exactly that distance. Labels out
+    // to the fusion's band would make every predicted segment about one voxel layer thicker than
+    // its ground truth (the shipped cpu model with ground-truth depth and 2D instances on 28 views:
+    // PRQ 29.1 with them, 33.8 without).
+    const torch::Tensor beyond = distance.ge(1.0 / static_cast<double>(options.grid_factor));
+    fused.semantic.masked_fill_(beyond, 0);
+    fused.instance.masked_fill_(beyond, 0);
+  }
   PanopticPrediction p;
   p.volume = {distance, fused.semantic, fused.instance};
   p.instance_classes = fused.instance_classes;
   const std::vector<int64_t> counts = instance_voxel_counts(fused.instance);
-  for (const auto& [id, cls] : fused.instance_classes)
-    p.instance_voxels[id] = static_cast<size_t>(id) < counts.size() ? counts[static_cast<size_t>(id)] : 0;
+  for (const auto& [id, cls] : fused.instance_classes) {
+    const int64_t n = static_cast<size_t>(id) < counts.size() ? counts[static_cast<size_t>(id)] : 0;
+    if (n > 0)
+      p.instance_voxels[id] = n;
+    else
+      p.instance_classes.erase(id);  // every voxel of it lay beyond the label band
+  }
   return p;
 }
 

@@ -47,7 +47,9 @@ struct PanopticPrediction {
 
 /// The finest level densified (distance clamped to [0, truncation], default truncation;
 /// semantic / instance argmax, default 0) and fused (panoptic/fusion: stuff precedence, instances
-/// whose channel is in `lifted_channels`, nearest-label fill, nothing outside `frustum`).
+/// whose channel is in `lifted_channels`, nearest-label fill, nothing outside `frustum`). On a
+/// model grid coarser than the data's (grid_factor f > 1) only voxels of distance < 1 / f keep
+/// their labels: the rule the ground truth is brought to that grid by (eval::downsample_volume).
 /// Without instance propagation (use_instances = false) instances come from
 /// panoptic/clustering of the thing labels. An output that never reached the finest level gives
 /// an empty prediction (free space everywhere). `frustum`: [X, Y, Z] bool of the model grid.
