@@ -226,27 +226,23 @@ TEST(Reconstruct, IntrinsicsOfA640x480PhotoAreScaledToTheModelInput) {
   EXPECT_EQ(ps["crop"], nlohmann::json({{"x0", 80}, {"y0", 0}, {"width", 480}, {"height", 360}, {"cropped", true}}));
   EXPECT_NEAR(ps["intrinsics"]["fx"].get<double>(), 277.1281435, 1e-4);
   EXPECT_NEAR(ps["intrinsics"]["fy"].get<double>(), 277.1281435, 1e-4);
+  // Refused photos and intrinsics: exit 2, one line saying why, nothing written for the photo.
+  auto expect_refused = [&](const std::string& photo, const std::string& out, const std::string& flags,
+                            const std::string& message) {
+    const test::RunResult r = test::run_cli("reconstruct " + dir + "/" + photo + ".png --model " + tiny_model_file() +
+                                            " --out " + dir + "/" + out + flags);
+    EXPECT_EQ(r.exit_code, 2) << r.output;
+    EXPECT_NE(r.output.find(message), std::string::npos) << r.output;
+    EXPECT_FALSE(fs::exists(dir + "/" + out + "/" + photo)) << photo << " -> " << out;
+  };
   // A photo or a part in the model's view too small to hold anything (here a 2-pixel-wide view
-  // of a focal length of 2 pixels): one line naming it, nothing written.
+  // of a focal length of 2 pixels).
   io::write_png(dir + "/dot.png", io::Image8(1, 1, 3, 50));
-  const test::RunResult dot = test::run_cli("reconstruct " + dir + "/dot.png --model " + tiny_model_file() + " --out " + dir + "/dot");
-  EXPECT_EQ(dot.exit_code, 2) << dot.output;
-  EXPECT_NE(dot.output.find("dot.png: the photo is 1x1 pixels, too small for the model (at least 8 per side)"),
-            std::string::npos) << dot.output;
-  EXPECT_FALSE(fs::exists(dir + "/dot/dot"));
-  const test::RunResult narrow = test::run_cli("reconstruct " + dir + "/big.png --model " + tiny_model_file() +
-                                               " --out " + dir + "/narrow --intrinsics 2,2,319.5,239.5");
-  EXPECT_EQ(narrow.exit_code, 2) << narrow.output;
-  EXPECT_NE(narrow.output.find("big.png: the part in the model's view is 2x1 pixels, too small for the model"),
-            std::string::npos) << narrow.output;
-  EXPECT_FALSE(fs::exists(dir + "/narrow/big"));
-  // Malformed intrinsics: one line, nothing written.
-  const test::RunResult bad = test::run_cli("reconstruct " + dir + "/big.png --model " + tiny_model_file() +
-                                            " --out " + dir + "/bad --intrinsics 1,2,3");
-  EXPECT_EQ(bad.exit_code, 2) << bad.output;
-  EXPECT_NE(bad.output.find("panoptic3d: error: --intrinsics: '1,2,3' must be four numbers"), std::string::npos)
-      << bad.output;
-  EXPECT_FALSE(fs::exists(dir + "/bad/big"));
+  expect_refused("dot", "dot", "", "dot.png: the photo is 1x1 pixels, too small for the model (at least 8 per side)");
+  expect_refused("big", "narrow", " --intrinsics 2,2,319.5,239.5",
+                 "big.png: the part in the model's view is 2x1 pixels, too small for the model");
+  // Malformed intrinsics.
+  expect_refused("big", "bad", " --intrinsics 1,2,3", "panoptic3d: error: --intrinsics: '1,2,3' must be four numbers");
 }
 
 TEST(Reconstruct, APhotoStoredTurnedIsReconstructedUprightByItsExifOrientation) {

@@ -12,8 +12,6 @@
 #include "core/runtime.h"
 
 namespace {
-std::string first_line(const std::string& s) { return p3d::printable_line(s); }
-
 std::string g_command_line;
 
 std::string shell_quoted(const std::string& a) {
@@ -54,7 +52,7 @@ int main(int argc, char** argv) {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     if (e.get_exit_code() == 0) return app.exit(e);  // --help, --version
-    std::cerr << "panoptic3d: error: " << first_line(e.what()) << " (see --help)\n";
+    std::cerr << "panoptic3d: error: " << p3d::printable_line(e.what()) << " (see --help)\n";
     return 2;
   }
   try {
@@ -63,16 +61,16 @@ int main(int argc, char** argv) {
       if (command.app->parsed()) return command.run();
     return 2;
   } catch (const p3d::InputError& e) {
-    std::cerr << "panoptic3d: error: " << first_line(e.what()) << "\n";
+    std::cerr << "panoptic3d: error: " << p3d::printable_line(e.what()) << "\n";
     return 2;
   } catch (const p3d::UsageError& e) {
-    std::cerr << "panoptic3d: error: " << first_line(e.what()) << " (see --help)\n";
+    std::cerr << "panoptic3d: error: " << p3d::printable_line(e.what()) << " (see --help)\n";
     return 2;
   } catch (const c10::Error& e) {
-    std::cerr << "panoptic3d: internal error: " << first_line(e.what_without_backtrace()) << "\n";
+    std::cerr << "panoptic3d: internal error: " << p3d::printable_line(e.what_without_backtrace()) << "\n";
     return 1;
   } catch (const std::exception& e) {
-    std::cerr << "panoptic3d: internal error: " << first_line(e.what()) << "\n";
+    std::cerr << "panoptic3d: internal error: " << p3d::printable_line(e.what()) << "\n";
     return 1;
   }
 }

@@ -84,8 +84,6 @@ std::string NpzReader::member_name(const std::string& key) const {
 
 bool NpzReader::contains(const std::string& key) const { return !member_name(key).empty(); }
 
-NdArray NpzReader::read(const std::string& key) const { return read(key, {}); }
-
 NdArray NpzReader::read(const std::string& key, std::vector<uint8_t> storage) const {
   const std::string member = member_name(key);
   if (member.empty()) {
@@ -111,10 +109,6 @@ std::map<std::string, NdArray> NpzReader::read_all() const {
 
 std::map<std::string, NdArray> read_npz(const std::string& path) {
   return NpzReader(path).read_all();
-}
-
-NdArray read_npz_array(const std::string& path, const std::string& key) {
-  return NpzReader(path).read(key);
 }
 
 NdArray read_npz_array(const std::string& path, const std::string& key, std::vector<uint8_t> storage) {

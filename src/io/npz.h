@@ -28,12 +28,11 @@ class NpzReader {
   /// Keys in archive order.
   std::vector<std::string> keys() const;
   bool contains(const std::string& key) const;
-  /// Decompresses only `key`'s member, straight into the returned array's buffer. Throws
-  /// InputError naming the archive and listing the available keys when `key` is missing.
-  NdArray read(const std::string& key) const;
-  /// As read, into `storage` (decode_npy_stream: a reused buffer of the array's size is filled
-  /// without a new allocation).
-  NdArray read(const std::string& key, std::vector<uint8_t> storage) const;
+  /// Decompresses only `key`'s member, straight into the returned array's buffer: `storage`
+  /// when given (decode_npy_stream: a reused buffer of the array's size is filled without a new
+  /// allocation). Throws InputError naming the archive and listing the available keys when `key`
+  /// is missing.
+  NdArray read(const std::string& key, std::vector<uint8_t> storage = {}) const;
   /// Every member, by key.
   std::map<std::string, NdArray> read_all() const;
 
@@ -46,10 +45,9 @@ class NpzReader {
 
 /// All arrays of the archive at `path`.
 std::map<std::string, NdArray> read_npz(const std::string& path);
-/// One array of the archive at `path` (only that member is decompressed).
-NdArray read_npz_array(const std::string& path, const std::string& key);
-/// As read_npz_array, into `storage` (NpzReader::read).
-NdArray read_npz_array(const std::string& path, const std::string& key, std::vector<uint8_t> storage);
+/// One array of the archive at `path` (only that member is decompressed, into `storage` when
+/// given: NpzReader::read).
+NdArray read_npz_array(const std::string& path, const std::string& key, std::vector<uint8_t> storage = {});
 /// All arrays of an in-memory archive; `name` is used in error messages.
 std::map<std::string, NdArray> decode_npz(const uint8_t* data, size_t size,
                                           const std::string& name = "<memory>");
