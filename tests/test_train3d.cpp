@@ -30,11 +30,18 @@ std::string temp_dir(const std::string& name) {
   return d;
 }
 
-double max_difference(const model3d::Model3d& a, const model3d::Model3d& b) {
+// Largest parameter difference of two modules of one architecture, over the parameters whose
+// name starts with `prefix`.
+double module_difference(const torch::nn::Module& a, const torch::nn::Module& b, const std::string& prefix) {
   double m = 0;
-  const auto pb = b->named_parameters();
-  for (const auto& p : a->named_parameters()) m = std::max(m, (p.value() - pb[p.key()]).abs().max().item<double>());
+  const auto pb = b.named_parameters();
+  for (const auto& p : a.named_parameters())
+    if (p.key().rfind(prefix, 0) == 0) m = std::max(m, (p.value() - pb[p.key()]).abs().max().item<double>());
   return m;
+}
+template <class M>
+double max_difference(const M& a, const M& b, const std::string& prefix = "") {
+  return module_difference(*a, *b, prefix);
 }
 
 }  // namespace
@@ -104,6 +111,9 @@ TEST(Train3d, ResumedTrainingEqualsStraightTraining) {
   nlohmann::json reweighted = tiny_config();
   for (auto& w : reweighted["model3d"]["semantic_class_weights"]) w = 2.0 * w.get<double>();
   reweighted["model3d"]["loss_weights"]["distance"] = 1.0 + reweighted["model3d"]["loss_weights"]["distance"].get<double>();
+  // The inference settings are no part of the network either (a model file older than them has none).
+  reweighted["model3d"]["instance_class"] = "majority";
+  reweighted["model3d"]["inference_precision"] = "float32";
   const std::string init2 = temp_dir("init_reweighted");
   train::train_3d(Config::from_json(reweighted, "reweighted"), "", kRoot, init2, false, 3, init + "/mid.pt");
   std::ifstream init2_csv(init2 + "/losses.csv");
@@ -115,9 +125,14 @@ TEST(Train3d, ResumedTrainingEqualsStraightTraining) {
   std::ifstream run_config(init2 + "/config.json");
   const nlohmann::json recorded = nlohmann::json::parse(run_config);
   EXPECT_EQ(recorded["model3d"]["semantic_class_weights"], reweighted["model3d"]["semantic_class_weights"]);
+  EXPECT_EQ(recorded["model3d"]["instance_class"], "majority");
+  const auto reweighted_model = reconstruct::load_panoptic_model(init2 + "/checkpoint.pt");
+  EXPECT_FALSE(reweighted_model.model3d->options.instance_class_from_detection);
+  EXPECT_FALSE(reweighted_model.model3d->options.bf16_inference);
   EXPECT_NE(test::input_error_of([&] {
               train::train_3d(Config::from_json(reweighted, "reweighted"), kModel2d, kRoot, resumed, true, 5);
-            }).find("trained with another model3d config (differs in: loss_weights, semantic_class_weights)"),
+            }).find("trained with another model3d config (differs in: inference_precision, instance_class, loss_weights, "
+                  "semantic_class_weights)"),
             std::string::npos);
   fs::remove_all(init2);
   fs::remove_all(init);
@@ -153,4 +168,53 @@ TEST(Train3d, ModelFileRoundTripsInFloat16AndNamesWrongFiles) {
   EXPECT_NE(test::input_error_of([&] { reconstruct::load_panoptic_model(dir + "/bad.pt"); }).find("not a LibTorch archive"),
             std::string::npos);
   fs::remove_all(dir);
+}
+
+// Joint fine-tuning (train --stage joint): from a panoptic model file, N iterations + resume M
+// equal N + M straight for both stages; only the named 2D submodule ("depth") changes, and it
+// changes through the 3D losses alone (depth_loss_weight 0) as well; the CSV has the depth
+// columns; a prefix that names no parameter is refused.
+TEST(Train3d, JointFineTuningResumesExactlyAndTrainsOnlyTheNamed2dLayers) {
+  const Config config3d = Config::from_json(tiny_config(), "tiny");
+  const std::string base = temp_dir("joint_base"), straight = temp_dir("joint_straight"),
+                    resumed = temp_dir("joint_resumed"), only3d = temp_dir("joint_only3d");
+  train::train_3d(config3d, kModel2d, kRoot, base, false, 3);
+  const std::string init = base + "/init.pt";
+  const auto start = reconstruct::load_panoptic_model(base + "/checkpoint.pt");
+  reconstruct::save_panoptic_model(start, init, torch::kFloat);
+  nlohmann::json j = tiny_config();
+  j["train_joint"]["model2d_trainable"] = {"depth"};
+  const Config config = Config::from_json(j, "tiny-joint");
+  EXPECT_EQ(train::train_joint(config, init, kRoot, straight, false, 4).iterations_done, 4);
+  train::train_joint(config, init, kRoot, resumed, false, 2);
+  EXPECT_EQ(train::train_joint(config, "", kRoot, resumed, true, 4).iterations_done, 4);
+  const auto a = reconstruct::load_panoptic_model(straight + "/checkpoint.pt");
+  const auto b = reconstruct::load_panoptic_model(resumed + "/checkpoint.pt");
+  EXPECT_LT(max_difference(a.model3d, b.model3d), 1e-6);
+  EXPECT_LT(max_difference(a.model2d, b.model2d), 1e-6);
+  EXPECT_EQ(a.trained_iterations, 4);
+  EXPECT_GT(max_difference(a.model3d, start.model3d), 1e-5);
+  EXPECT_GT(max_difference(a.model2d, start.model2d, "depth."), 1e-7);
+  EXPECT_EQ(max_difference(a.model2d, start.model2d, "encoder."), 0.0);
+  EXPECT_EQ(max_difference(a.model2d, start.model2d, "detection."), 0.0);
+  std::ifstream csv(straight + "/losses.csv");
+  std::string header;
+  std::getline(csv, header);
+  for (const char* k : {"distance_64", ",depth,", "depth_gradient", "depth_normal"})
+    EXPECT_NE(header.find(k), std::string::npos) << header;
+  // The 3D losses alone reach the depth decoder through the lifted θ.
+  j["train_joint"]["depth_loss_weight"] = 0.0;
+  train::train_joint(Config::from_json(j, "tiny-joint-3d-only"), init, kRoot, only3d, false, 1);
+  const auto c = reconstruct::load_panoptic_model(only3d + "/checkpoint.pt");
+  EXPECT_GT(max_difference(c.model2d, start.model2d, "depth."), 1e-7);
+  EXPECT_EQ(max_difference(c.model2d, start.model2d, "encoder."), 0.0);
+  // Refusals: a prefix naming nothing; no model to start from.
+  j["train_joint"]["model2d_trainable"] = {"depth", "decoder"};
+  const std::string e = test::input_error_of(
+      [&] { train::train_joint(Config::from_json(j, "tiny-joint-bad"), init, kRoot, temp_dir("joint_bad"), false, 1); });
+  EXPECT_NE(e.find("train_joint.model2d_trainable: 'decoder' names no parameter of the 2D stage"), std::string::npos) << e;
+  EXPECT_NE(test::input_error_of([&] { train::train_joint(config, "", kRoot, temp_dir("joint_none"), false, 1); })
+                .find("joint training starts from a panoptic model (--init FILE)"),
+            std::string::npos);
+  for (const auto& d : {base, straight, resumed, only3d}) fs::remove_all(d);
 }

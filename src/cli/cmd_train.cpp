@@ -15,7 +15,7 @@ namespace p3d::cli {
 namespace {
 
 Command add_train(CLI::App& app) {
-  auto* cmd = app.add_subcommand("train", "Train a stage of the model (2d: ResNet-18 + depth + Mask R-CNN; 3d: lifting + sparse 3D network on a frozen 2D model)");
+  auto* cmd = app.add_subcommand("train", "Train a stage of the model (2d: ResNet-18 + depth + Mask R-CNN; 3d: lifting + sparse 3D network on a frozen 2D model; joint: both fine-tuned together)");
   struct Args {
     std::string stage, config = "paper", data_root, out_dir, model2d = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt",
                 init;
@@ -26,7 +26,7 @@ Command add_train(CLI::App& app) {
     double timeout_s = 1800;
   };
   auto args = std::make_shared<Args>();
-  cmd->add_option("--stage", args->stage, "Stage to train")->required()->check(CLI::IsMember({"2d", "3d"}));
+  cmd->add_option("--stage", args->stage, "Stage to train")->required()->check(CLI::IsMember({"2d", "3d", "joint"}));
   cmd->add_option("--config", args->config, "Config name (configs/<name>.json) or path")->capture_default_str();
   cmd->add_option("--data-root", args->data_root, "Dataset root holding <scene_id>/ folders and the file lists")->required();
   cmd->add_option("--out", args->out_dir, "Run folder: checkpoint.pt, losses.csv, validation.jsonl")->required();
@@ -35,7 +35,8 @@ Command add_train(CLI::App& app) {
   auto* resume = cmd->add_flag("--resume", args->resume, "Continue from RUN_DIR/checkpoint.pt");
   cmd->add_option("--init", args->init,
                   "3d: start from a panoptic model file (both stages) and continue the schedule at the iterations "
-                  "it was trained for, with a new optimizer state (e.g. the shipped model on new data)")
+                  "it was trained for, with a new optimizer state (e.g. the shipped model on new data); joint: the "
+                  "panoptic model fine-tuned (default: the shipped one) from iteration 0 of train_joint")
       ->check(CLI::ExistingFile)
       ->excludes(resume)
       ->excludes(model2d);
@@ -51,7 +52,7 @@ Command add_train(CLI::App& app) {
                   "Seconds a rank waits for the others before it fails (longer than rank 0's validation)")
       ->capture_default_str()
       ->check(CLI::PositiveNumber);
-  return {cmd, [args]() {
+  return {cmd, [args, model2d]() {
     warn_if_reference_blas();
     train::DistributedOptions dist = train::DistributedOptions::from_environment();
     if (args->world_size > 0) dist.world_size = args->world_size;
@@ -60,7 +61,9 @@ Command add_train(CLI::App& app) {
     dist.check();
     dist.timeout = std::chrono::milliseconds(static_cast<int64_t>(args->timeout_s * 1000));
     const Config config = Config::load(args->config);
-    P3D_CHECK_INPUT(args->init.empty() || args->stage == "3d", "train: --init is for --stage 3d");
+    P3D_CHECK_INPUT(args->init.empty() || args->stage != "2d", "train: --init is for --stage 3d and joint");
+    P3D_CHECK_INPUT(args->stage != "joint" || model2d->count() == 0,
+                    "train --stage joint: both stages come from the panoptic model (--init); --model2d is for --stage 3d");
     train::set_run_command(command_line());  // written to command.txt when the loop starts
     // One line for the run: iterations, where the checkpoint is (rank 0) and what a rank of a
     // data-parallel job sent to the others.
@@ -78,6 +81,13 @@ Command add_train(CLI::App& app) {
       const auto r = train::train_3d(config, args->model2d, args->data_root, args->out_dir, args->resume, args->iterations,
                                      args->init, dist);
       return report("3d", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds, r.stopped_by_signal);
+    }
+    if (args->stage == "joint") {
+      const std::string init =
+          args->resume || !args->init.empty() ? args->init : std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt";
+      const auto r = train::train_joint(config, init, args->data_root, args->out_dir, args->resume, args->iterations, dist);
+      return report("joint", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds,
+                    r.stopped_by_signal);
     }
     const auto r = train::train_2d(config, args->data_root, args->out_dir, args->resume, args->iterations, dist);
     return report("2d", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds, r.stopped_by_signal);

@@ -8,6 +8,7 @@
 
 #include <cmath>
 #include <filesystem>
+#include <optional>
 
 #include "core/atomic_file.h"
 #include "core/error.h"
@@ -189,25 +190,10 @@ Model2dOutput Model2dImpl::forward(const torch::Tensor& images, bool bfloat16_au
 
 LossTerms Model2dImpl::loss_terms(const Batch2d& batch, bool bfloat16_autocast) {
   const Model2dOutput out = forward(batch.images, bfloat16_autocast);
-  const double alpha = options.depth_alpha;
   TORCH_CHECK(batch.depth.dim() == 3 && batch.depth.size(0) == out.depth.size(0), "Model2d::losses: GT depth ",
               batch.depth.sizes(), " vs prediction ", out.depth.sizes());
-  // GT depth at another size than the model's output is resampled (nearest: no mixing of valid
-  // and invalid pixels).
-  const torch::Tensor gt_depth =
-      batch.depth.sizes() == out.depth.sizes()
-          ? batch.depth
-          : F::interpolate(batch.depth.unsqueeze(1), F::InterpolateFuncOptions()
-                                                         .size(std::vector<int64_t>{out.depth.size(1), out.depth.size(2)})
-                                                         .mode(torch::kNearest))
-                .squeeze(1);
   const auto& w = options.weights;
-  LossTerms l;
-  const auto depth_pixels = static_cast<double>((gt_depth > 0).sum().item<int64_t>());
-  const auto gradient_pixels = static_cast<double>(gradient_valid(gt_depth).sum().item<int64_t>());
-  l.add("depth", depth_log_l1_loss(out.depth, gt_depth, alpha), depth_pixels, w.depth);
-  l.add("depth_gradient", depth_gradient_loss(out.depth, gt_depth, alpha), gradient_pixels, w.depth_gradient);
-  l.add("depth_normal", depth_normal_loss(out.depth, gt_depth), gradient_pixels, w.depth_normal);
+  LossTerms l = depth_loss_terms(out.depth, batch.depth);
   // Boxes to model-input pixels; masks stay at image resolution (mask_scale maps back).
   const double sx = static_cast<double>(options.input_width) / batch.images.size(3);
   const double sy = static_cast<double>(options.input_height) / batch.images.size(2);
@@ -226,26 +212,53 @@ LossTerms Model2dImpl::loss_terms(const Batch2d& batch, bool bfloat16_autocast) 
   return l;
 }
 
+LossTerms Model2dImpl::depth_loss_terms(const torch::Tensor& depth, const torch::Tensor& gt_depth) const {
+  TORCH_CHECK(depth.dim() == 3 && gt_depth.dim() == 3 && gt_depth.size(0) == depth.size(0),
+              "Model2d::depth_loss_terms: GT depth ", gt_depth.sizes(), " vs prediction ", depth.sizes());
+  // GT depth at another size than the model's output is resampled (nearest: no mixing of valid
+  // and invalid pixels).
+  const torch::Tensor gt =
+      gt_depth.sizes() == depth.sizes()
+          ? gt_depth
+          : F::interpolate(gt_depth.unsqueeze(1), F::InterpolateFuncOptions()
+                                                      .size(std::vector<int64_t>{depth.size(1), depth.size(2)})
+                                                      .mode(torch::kNearest))
+                .squeeze(1);
+  const auto& w = options.weights;
+  const double alpha = options.depth_alpha;
+  LossTerms l;
+  const auto depth_pixels = static_cast<double>((gt > 0).sum().item<int64_t>());
+  const auto gradient_pixels = static_cast<double>(gradient_valid(gt).sum().item<int64_t>());
+  l.add("depth", depth_log_l1_loss(depth, gt, alpha), depth_pixels, w.depth);
+  l.add("depth_gradient", depth_gradient_loss(depth, gt, alpha), gradient_pixels, w.depth_gradient);
+  l.add("depth_normal", depth_normal_loss(depth, gt), gradient_pixels, w.depth_normal);
+  return l;
+}
+
 std::map<std::string, torch::Tensor> Model2dImpl::losses(const Batch2d& batch, bool bfloat16_autocast) {
   return loss_terms(batch, bfloat16_autocast).means();
 }
 
-std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images) {
-  torch::NoGradGuard no_grad;
+std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images, bool keep_graph) {
+  std::optional<torch::NoGradGuard> no_grad;
+  if (!keep_graph) no_grad.emplace();
   const Model2dOutput out = forward(images);
-  std::vector<Detections> dets = detection->detect(out.c4, {options.input_height, options.input_width});
   const double s = static_cast<double>(images.size(3)) / options.input_width;
   const double sy = static_cast<double>(images.size(2)) / options.input_height;
-  const torch::Tensor scale = torch::tensor({s, sy, s, sy}, torch::kFloat);
-  std::vector<Prediction2d> preds;
+  std::vector<Prediction2d> preds(static_cast<size_t>(images.size(0)));
   for (int64_t b = 0; b < images.size(0); ++b) {
-    Prediction2d p;
-    p.depth = out.depth[b];
-    p.theta = out.theta[b].contiguous();
+    preds[static_cast<size_t>(b)].depth = out.depth[b];
+    preds[static_cast<size_t>(b)].theta = out.theta[b].contiguous();
+  }
+  // Detections and masks are choices, never differentiated.
+  const torch::NoGradGuard no_grad_detection;
+  std::vector<Detections> dets = detection->detect(out.c4.detach(), {options.input_height, options.input_width});
+  const torch::Tensor scale = torch::tensor({s, sy, s, sy}, torch::kFloat);
+  for (int64_t b = 0; b < images.size(0); ++b) {
+    Prediction2d& p = preds[static_cast<size_t>(b)];
     p.detections = dets[static_cast<size_t>(b)];
     p.masks = paste_masks(p.detections.mask_probs, p.detections.boxes, images.size(2), images.size(3), s);
     p.detections.boxes = p.detections.boxes * scale;
-    preds.push_back(std::move(p));
   }
   return preds;
 }

@@ -96,8 +96,14 @@ class Model2dImpl : public torch::nn::Cloneable<Model2dImpl> {
   /// RoIs, positive RoIs' mask pixels) and their weights: a batch split across processes sums
   /// to these losses.
   LossTerms loss_terms(const Batch2d& batch, bool bfloat16_autocast = false);
-  /// Inference (no grad), one Prediction2d per image; masks pasted at the images' resolution.
-  std::vector<Prediction2d> predict(const torch::Tensor& images);
+  /// The three depth terms (depth, depth_gradient, depth_normal; model2d.loss_weights) of a
+  /// predicted depth [B, h, w] against ground truth [B, h', w'] (metres, 0 = invalid; resampled
+  /// nearest to h x w when of another size).
+  LossTerms depth_loss_terms(const torch::Tensor& depth, const torch::Tensor& gt_depth) const;
+  /// Inference, one Prediction2d per image; masks pasted at the images' resolution. No grad,
+  /// unless `keep_graph` (joint training): then depth and theta keep their autograd graph to the
+  /// encoder and the depth decoder; detections and masks are computed without grad either way.
+  std::vector<Prediction2d> predict(const torch::Tensor& images, bool keep_graph = false);
 
   Model2dOptions options;
   ResNet18 encoder = nullptr;
