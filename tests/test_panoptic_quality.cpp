@@ -325,3 +325,49 @@ TEST(DepthMetrics, HandComputedValues) {
   EXPECT_NEAR(m.delta1(), 4.0 / 6, 1e-12);
   EXPECT_NEAR(m.abs_rel(), (0.1 + 0.25 + 0.3) / 6, 1e-6);
 }
+
+// Class-agnostic geometry on a hand-made case: a ground-truth plane z = 3 of 32 x 32 voxels, the
+// prediction the same plane one voxel off (z = 4, within the one-voxel box) plus a 2 x 2 patch far
+// from any ground truth (z = 10). Precision 1024 / 1028, recall 1. Ground-truth ceiling voxels
+// (front3d ignores the ceiling) and voxels outside the frustum mask count on neither side;
+// unlabelled surface voxels count.
+TEST_F(PanopticQuality, GeometryCountsSurfaceVoxelsNearTheOtherSide) {
+  Vol gt, pred;
+  gt.box(0, 0, 3, D, D, 1, 10, 0);
+  pred.box(0, 0, 4, D, D, 1, 0, 0);  // unlabelled
+  pred.box(0, 0, 10, 2, 2, 1, 3, 7);
+  const PanopticQualityOptions o = PanopticQualityOptions::for_dataset("front3d");
+  ImageResult r = run(gt, pred, o);
+  EXPECT_EQ(r.geometry.gt, D * D);
+  EXPECT_EQ(r.geometry.pred, D * D + 4);
+  EXPECT_EQ(r.geometry.gt_covered, D * D);
+  EXPECT_EQ(r.geometry.pred_correct, D * D);
+  EXPECT_DOUBLE_EQ(r.geometry.precision(), 1024.0 / 1028.0);
+  EXPECT_DOUBLE_EQ(r.geometry.recall(), 1.0);
+  EXPECT_NEAR(r.geometry.f1(), 2 * (1024.0 / 1028.0) / (1 + 1024.0 / 1028.0), 1e-12);
+  // Two voxels off is outside the box: nothing near on either side.
+  Vol far;
+  far.box(0, 0, 5, D, D, 1, 10, 0);
+  EXPECT_EQ(run(gt, far, o).geometry.pred_correct, 0);
+  EXPECT_EQ(run(gt, far, o).geometry.gt_covered, 0);
+  // A ceiling row of the ground truth and a half outside the frustum are left out.
+  Vol ceiling = gt.clone();
+  ceiling.box(0, 0, 3, 1, D, 1, kCeiling, 0);
+  torch::Tensor mask = full_mask();
+  mask.narrow(1, 0, D / 2).fill_(false);
+  const PanopticVolume pv = pred.view();
+  const ImageResult half = evaluate_image(ceiling.view(), &pv, mask, o, "half");
+  EXPECT_EQ(half.geometry.gt, (D - 1) * (D / 2));
+  EXPECT_EQ(half.geometry.pred, D * (D / 2));  // the patch at y < 2 is outside
+  // Accumulated over images as counts; an empty prediction covers nothing.
+  PanopticAccumulator acc(o);
+  acc.add(r);
+  acc.add(evaluate_image(gt.view(), nullptr, full_mask(), o, "none"));
+  EXPECT_EQ(acc.geometry_totals().gt, 2 * D * D);
+  EXPECT_DOUBLE_EQ(acc.geometry_totals().recall(), 0.5);
+  EXPECT_DOUBLE_EQ(acc.geometry_totals().precision(), 1024.0 / 1028.0);
+  const nlohmann::json j = results_json(acc);
+  EXPECT_DOUBLE_EQ(j["geometry"]["recall"].get<double>(), 50.0);
+  EXPECT_EQ(j["per_image"][1]["geometry"]["pred_voxels"], 0);
+  EXPECT_NE(results_text(acc).find("Geometry (class-agnostic"), std::string::npos);
+}

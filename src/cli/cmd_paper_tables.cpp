@@ -114,6 +114,16 @@ Command add_paper_tables(CLI::App& app) {
         md << " | " << (it == results.end() ? std::string("n/a") : cell(it->second, k));
       md << " |\n";
     }
+    // Not in the paper: the class-agnostic geometry of each row (eval::GeometryCounts).
+    md << "\nGeometry (class-agnostic surface voxels within one voxel of the other side; not part of PRQ)\n\n"
+       << "| method | precision | recall | F1 |\n| --- | ---: | ---: | ---: |\n";
+    for (const Row& row : rows) {
+      const auto it = results.find(row.key);
+      if (it == results.end()) continue;
+      const nlohmann::json& g = it->second["geometry"];
+      md << "| " << row.label << " | " << cell(g, "precision") << " | " << cell(g, "recall") << " | " << cell(g, "f1")
+         << " |\n";
+    }
     // The appendix's per-class tables: one per quality, methods as rows, classes as columns.
     for (const char* q : {"prq", "rsq", "rrq"}) {
       std::string upper(q);

@@ -4,10 +4,12 @@
 #include <ATen/Parallel.h>
 
 #include <algorithm>
+#include <array>
 #include <atomic>
 #include <cmath>
 #include <cstring>
 #include <unordered_map>
+#include <vector>
 
 #include "core/error.h"
 
@@ -459,6 +461,107 @@ std::vector<SegmentMatch> match_segments(const std::vector<Segment>& gt, const s
   return matches;
 }
 
+double GeometryCounts::precision() const { return pred > 0 ? static_cast<double>(pred_correct) / pred : 0.0; }
+double GeometryCounts::recall() const { return gt > 0 ? static_cast<double>(gt_covered) / gt : 0.0; }
+double GeometryCounts::f1() const {
+  const double p = precision(), r = recall();
+  return p + r > 0 ? 2 * p * r / (p + r) : 0.0;
+}
+GeometryCounts& GeometryCounts::operator+=(const GeometryCounts& o) {
+  gt += o.gt;
+  pred += o.pred;
+  gt_covered += o.gt_covered;
+  pred_correct += o.pred_correct;
+  return *this;
+}
+
+namespace {
+
+// The surface voxels of a volume for GeometryCounts, one byte per voxel (one pass, no
+// temporaries: a 256^3 volume is 16.7M voxels).
+std::vector<uint8_t> geometry_surface(const PanopticVolume& v, const torch::Tensor& frustum_mask,
+                                      const PanopticQualityOptions& o) {
+  const torch::Tensor d = v.distance.contiguous();
+  const torch::Tensor sem = v.semantic.contiguous();
+  const torch::Tensor fm = frustum_mask.defined() ? frustum_mask.contiguous() : frustum_mask;
+  const int64_t n = d.numel();
+  const float* dist = d.data_ptr<float>();
+  const bool* mask = fm.defined() ? fm.data_ptr<bool>() : nullptr;
+  std::array<uint8_t, kNumClasses> excluded{};
+  for (int32_t c : o.ignored_classes())
+    if (c != kFreeSpace && c >= 0 && c < kNumClasses) excluded[static_cast<size_t>(c)] = 1;
+  const auto thr = static_cast<float>(o.surface_threshold());
+  std::vector<uint8_t> out(static_cast<size_t>(n));
+  auto fill = [&](const auto* labels) {
+    at::parallel_for(0, n, 1 << 16, [&](int64_t b, int64_t e) {
+      for (int64_t i = b; i < e; ++i) {
+        const auto c = static_cast<int64_t>(labels[i]);
+        const bool ignored = c >= 0 && c < kNumClasses && excluded[static_cast<size_t>(c)];
+        out[static_cast<size_t>(i)] = std::abs(dist[i]) < thr && (!mask || mask[i]) && !ignored;
+      }
+    });
+  };
+  if (sem.scalar_type() == torch::kUInt8)
+    fill(sem.data_ptr<uint8_t>());
+  else
+    fill(sem.to(torch::kInt32).data_ptr<int32_t>());
+  return out;
+}
+
+// `m` ([D0, D1, D2], one byte per voxel) dilated in place by the (2r+1)^3 box: r one-voxel steps
+// along each axis in turn. Along an axis of stride s the volume is rows of s contiguous bytes, each
+// ORed with its two neighbour rows of a copy.
+void dilate_box(std::vector<uint8_t>& m, const std::array<int64_t, 3>& dims, int64_t r) {
+  std::vector<uint8_t> copy(m.size());
+  const std::array<int64_t, 3> stride{dims[1] * dims[2], dims[2], 1};
+  for (size_t a = 0; a < 3; ++a) {
+    const int64_t len = dims[a], s = stride[a];
+    const auto rows = static_cast<int64_t>(m.size()) / s;  // (outer block, position along the axis)
+    for (int64_t k = 0; k < r; ++k) {
+      std::memcpy(copy.data(), m.data(), m.size());
+      at::parallel_for(0, rows, std::max<int64_t>(1, (1 << 16) / s), [&](int64_t b, int64_t e) {
+        for (int64_t row = b; row < e; ++row) {
+          const int64_t j = row % len;
+          uint8_t* __restrict out = m.data() + row * s;
+          if (j > 0) {
+            const uint8_t* __restrict prev = copy.data() + (row - 1) * s;
+            for (int64_t t = 0; t < s; ++t) out[t] |= prev[t];
+          }
+          if (j + 1 < len) {
+            const uint8_t* __restrict next = copy.data() + (row + 1) * s;
+            for (int64_t t = 0; t < s; ++t) out[t] |= next[t];
+          }
+        }
+      });
+    }
+  }
+}
+
+int64_t count_both(const std::vector<uint8_t>& a, const std::vector<uint8_t>& b) {
+  int64_t n = 0;
+  for (size_t i = 0; i < a.size(); ++i) n += a[i] & b[i];
+  return n;
+}
+
+}  // namespace
+
+GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
+                               const PanopticQualityOptions& options) {
+  GeometryCounts g;
+  const std::vector<uint8_t> gs = geometry_surface(gt, frustum_mask, options);
+  g.gt = std::count(gs.begin(), gs.end(), uint8_t{1});
+  if (!pred) return g;
+  std::vector<uint8_t> ps = geometry_surface(*pred, frustum_mask, options);
+  g.pred = std::count(ps.begin(), ps.end(), uint8_t{1});
+  const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
+  std::vector<uint8_t> near_gt = gs;
+  dilate_box(near_gt, dims, options.dilation());
+  g.pred_correct = count_both(ps, near_gt);
+  dilate_box(ps, dims, options.dilation());
+  g.gt_covered = count_both(gs, ps);
+  return g;
+}
+
 ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
                            const PanopticQualityOptions& options, const std::string& name) {
   ImageResult r;
@@ -478,11 +581,13 @@ ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred,
   r.num_pred_segments = static_cast<int64_t>(pred_segments.size());
   const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
   r.matches = match_segments(gt_segments, pred_segments, dims, options, r.stats);
+  r.geometry = geometry_counts(gt, pred, frustum_mask, options);
   return r;
 }
 
 void PanopticAccumulator::add(ImageResult result) {
   totals_ += result.stats;
+  geometry_ += result.geometry;
   images_.push_back(std::move(result));
 }
 

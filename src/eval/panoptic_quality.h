@@ -119,6 +119,26 @@ std::vector<SegmentMatch> match_segments(const std::vector<Segment>& gt, const s
 /// Voxel IoU of two segments of a grid of `dims`.
 double segment_iou(const Segment& a, const Segment& b, const std::array<int64_t, 3>& dims);
 
+/// Class-agnostic geometry (not part of the paper's metric; it tells the geometry apart from the
+/// labels): the surface voxels of each side (|distance| < surface_threshold, inside the frustum
+/// mask, not labelled with an ignored class other than free space: unlabelled surface counts,
+/// 3D-Front's ceiling does not) and how many lie within `dilation` voxels (the (2r+1)^3 box of the
+/// PRQ's dilation) of a surface voxel of the other side.
+struct GeometryCounts {
+  int64_t gt = 0, pred = 0;  ///< surface voxels of each side
+  int64_t gt_covered = 0;    ///< ground-truth surface voxels near a predicted one
+  int64_t pred_correct = 0;  ///< predicted surface voxels near a ground-truth one
+  /// pred_correct / pred, gt_covered / gt (0 for an empty side), their harmonic mean.
+  double precision() const;
+  double recall() const;
+  double f1() const;
+  GeometryCounts& operator+=(const GeometryCounts& o);
+};
+
+/// The geometry counts of one image (`pred` null: an empty prediction).
+GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
+                               const PanopticQualityOptions& options);
+
 /// Everything for one image: segments of both sides, matches and statistics.
 struct ImageResult {
   std::string name;
@@ -126,6 +146,7 @@ struct ImageResult {
   int64_t num_gt_segments = 0, num_pred_segments = 0;
   std::vector<SegmentMatch> matches;
   PanopticStats stats;
+  GeometryCounts geometry;
 };
 
 /// Evaluates one image. `pred` may be null: an empty prediction (every GT segment is a FN).
@@ -138,6 +159,7 @@ class PanopticAccumulator {
   explicit PanopticAccumulator(PanopticQualityOptions options) : options_(std::move(options)) {}
   void add(ImageResult result);
   const PanopticStats& totals() const { return totals_; }
+  const GeometryCounts& geometry_totals() const { return geometry_; }
   const std::vector<ImageResult>& images() const { return images_; }
   PanopticSummary summary() const { return summarize(totals_, options_); }
   const PanopticQualityOptions& options() const { return options_; }
@@ -145,6 +167,7 @@ class PanopticAccumulator {
  private:
   PanopticQualityOptions options_;
   PanopticStats totals_;
+  GeometryCounts geometry_;
   std::vector<ImageResult> images_;
 };
 

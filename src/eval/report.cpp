@@ -55,6 +55,11 @@ std::string cell(const ClassStats& cs, double v) { return cs.num_gt > 0 ? fmt(v)
 
 }  // namespace
 
+nlohmann::json geometry_json(const GeometryCounts& g) {
+  return {{"precision", 100 * g.precision()}, {"recall", 100 * g.recall()}, {"f1", 100 * g.f1()},
+          {"gt_voxels", g.gt},           {"pred_voxels", g.pred}};
+}
+
 nlohmann::json results_json(const PanopticAccumulator& acc) {
   const PanopticQualityOptions& o = acc.options();
   nlohmann::json j = summary_json(acc.summary());
@@ -69,6 +74,7 @@ nlohmann::json results_json(const PanopticAccumulator& acc) {
     im["num_gt_segments"] = r.num_gt_segments;
     im["num_pred_segments"] = r.num_pred_segments;
     im["per_class"] = per_class_json(r.stats, o);
+    im["geometry"] = geometry_json(r.geometry);
     images.push_back(im);
   }
   j["missing_predictions"] = missing;
@@ -78,6 +84,7 @@ nlohmann::json results_json(const PanopticAccumulator& acc) {
                   {"reference_dilation", o.reference_dilation()},
                   {"iou_threshold", o.iou_threshold()},
                   {"ignored_classes", o.ignored_classes()}};
+  j["geometry"] = geometry_json(acc.geometry_totals());
   return j;
 }
 
@@ -127,6 +134,13 @@ std::string results_text(const PanopticAccumulator& acc) {
     }
     os << "\n";
   }
+  const GeometryCounts& g = acc.geometry_totals();
+  std::snprintf(line, sizeof(line),
+                "\nGeometry (class-agnostic, not part of PRQ): of %lld predicted surface voxels %s%% lie within %lld "
+                "voxel(s) of the ground truth's %lld, which are %s%% covered; F1 %s%%\n",
+                static_cast<long long>(g.pred), fmt(g.precision()).c_str(), static_cast<long long>(acc.options().dilation()),
+                static_cast<long long>(g.gt), fmt(g.recall()).c_str(), fmt(g.f1()).c_str());
+  os << line;
   int missing = 0;
   for (const ImageResult& r : acc.images()) missing += r.missing_prediction;
   if (missing > 0) os << missing << " image(s) had no prediction file and were evaluated as empty predictions\n";
@@ -141,7 +155,11 @@ std::string results_markdown(const PanopticAccumulator& acc) {
   os << "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
   os << "| result | " << fmt(s.prq) << " | " << fmt(s.rsq) << " | " << fmt(s.rrq) << " | " << fmt(s.prq_things) << " | "
      << fmt(s.rsq_things) << " | " << fmt(s.rrq_things) << " | " << fmt(s.prq_stuff) << " | " << fmt(s.rsq_stuff)
-     << " | " << fmt(s.rrq_stuff) << " |\n\n## Per class\n\n|";
+     << " | " << fmt(s.rrq_stuff) << " |\n\n";
+  const GeometryCounts& g = acc.geometry_totals();
+  os << "Geometry (class-agnostic surface voxels within " << acc.options().dilation()
+     << " voxel(s) of the other side; not part of PRQ): precision " << fmt(g.precision()) << ", recall "
+     << fmt(g.recall()) << ", F1 " << fmt(g.f1()) << ".\n\n## Per class\n\n|";
   const std::vector<int> classes = table_classes(acc.options());
   for (int c : classes) os << " | " << class_name(c);
   os << " |\n| ---";

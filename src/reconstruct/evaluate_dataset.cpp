@@ -56,6 +56,10 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Da
 nlohmann::json summary_json(const eval::PanopticAccumulator& acc) {
   nlohmann::json j = eval::summary_json(acc.summary());
   j["num_images"] = acc.images().size();
+  const eval::GeometryCounts& g = acc.geometry_totals();
+  j["geometry_precision"] = 100 * g.precision();
+  j["geometry_recall"] = 100 * g.recall();
+  j["geometry_f1"] = 100 * g.f1();
   return j;
 }
 

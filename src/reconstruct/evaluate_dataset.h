@@ -36,7 +36,8 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& reconstructor, cons
                                               const std::vector<size_t>& picks, const EvaluationMethod& method,
                                               const std::string& progress = "");
 
-/// PRQ / RSQ / RRQ (all, things, stuff; percent; eval::summary_json), num_images.
+/// PRQ / RSQ / RRQ (all, things, stuff; percent; eval::summary_json), num_images, and the
+/// class-agnostic geometry_precision / geometry_recall / geometry_f1 (percent; eval::GeometryCounts).
 nlohmann::json summary_json(const eval::PanopticAccumulator& acc);
 
 }  // namespace p3d::reconstruct
