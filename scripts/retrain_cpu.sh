@@ -18,7 +18,7 @@
 #     `evaluate-2d` on the val, test and test_unseen_models lists (COCO setting 0.05 / 100; the
 #     test list also at the model's settings);
 #  5. (only once configs/cpu.json's semantic_class_weights are those of step 1) the 3D stage on that 2D model (configs/cpu.json into train3d, exported to
-#     train3d/panoptic_cpu.pt), then the "w/o instance propagation + IC" baseline
+#     train3d/panoptic_cpu.pt) and, at the same time, the "w/o instance propagation + IC" baseline
 #     (configs/cpu_ic.json into train3d_ic, train3d_ic/panoptic_cpu_ic.pt);
 #  6. the paper's tables (`panoptic3d paper-tables`, with the oracle-instance row) on the test list
 #     into paper_tables.
@@ -108,8 +108,18 @@ if [[ $want != "$have" ]]; then
       "($class_weights): put them in the config, commit, rerun"
   exit 3
 fi
-train_3d cpu "$out/train3d" "$out/train3d/panoptic_cpu.pt"
-train_3d cpu_ic "$out/train3d_ic" "$out/train3d_ic/panoptic_cpu_ic.pt"
+# The two 3D runs side by side, one LibTorch thread each: on 2 cores that is ~20 % more iterations
+# per second than one after the other on 2 threads (25 iterations of the trainer on the new data,
+# generator paused: 0.72 s per iteration alone on 2 threads, 1.15 s each of two on 1 thread).
+# Their lines are prefixed with the config's name.
+P3D_THREADS=1 train_3d cpu "$out/train3d" "$out/train3d/panoptic_cpu.pt" 2>&1 | sed -u 's/^/[cpu] /' &
+cpu_job=$!
+P3D_THREADS=1 train_3d cpu_ic "$out/train3d_ic" "$out/train3d_ic/panoptic_cpu_ic.pt" 2>&1 | sed -u 's/^/[cpu_ic] /' &
+ic_job=$!
+status=0
+wait "$cpu_job" || status=$?
+wait "$ic_job" || status=$?
+[[ $status == 0 ]] || { say "5. a 3D run failed (exit $status)"; exit "$status"; }
 
 say "6. paper tables"
 if [[ ! -f $out/paper_tables/paper_tables.md ]]; then
