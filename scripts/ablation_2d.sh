@@ -10,6 +10,8 @@
 # from it (`train --resume`). Writes OUT_ROOT/table.md (one row per variant) at the end.
 # VAL_IMAGES (default 0: all) limits the evaluation to that many views spread over the list.
 set -euo pipefail
+here=${P3D_HERE:-$(cd "$(dirname "$0")/.." && pwd)}
+source "$here/scripts/run_from_copy.sh" ABLATION "$@"
 bin=${1:?panoptic3d binary}
 data=${2:?data root}
 out=${3:?output root}
@@ -21,7 +23,6 @@ if ! "$bin" doctor 2>/dev/null | grep -q '^bfloat16 convolutions (LibTorch oneDN
   echo "ablation-2d: this CPU has no bfloat16 convolutions: cpu_bf16 left out"
   configs=(cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay)
 fi
-here=$(cd "$(dirname "$0")/.." && pwd)
 mkdir -p "$out"
 for c in "${configs[@]}"; do
   run="$out/$c"

@@ -24,11 +24,12 @@
 #     into paper_tables.
 # Nothing is copied to models/: shipping is a reviewed commit.
 set -euo pipefail
+here=${P3D_HERE:-$(cd "$(dirname "$0")/.." && pwd)}
+source "$here/scripts/run_from_copy.sh" RETRAIN "$@"
 bin=${1:?panoptic3d binary}
 data=${2:?data root}
 out=${3:?output root}
 ablation_iterations=${4:-3000}
-here=$(cd "$(dirname "$0")/.." && pwd)
 export OMP_WAIT_POLICY=PASSIVE
 # malloc's large blocks (the 64-134 MB volumes each 3D sample inflates) on transparent huge pages:
 # 25 iterations of the 3D trainer with every level, alternating runs: 20.5-20.7 s -> 19.0-19.4 s.
