@@ -4,6 +4,8 @@
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 
+#include <cmath>
+
 #include "core/labels.h"
 #include "eval/resolution.h"
 #include "test_util.h"
@@ -124,4 +126,44 @@ TEST_F(EvalResolution, FactorOfAVoxelSize) {
   const PanopticVolume odd{torch::zeros({5, 4, 4}), torch::zeros({5, 4, 4}, torch::kInt32),
                            torch::zeros({5, 4, 4}, torch::kInt32)};
   EXPECT_NE(test::input_error_of([&] { downsample_volume(odd, 2); }).find("dim 5"), std::string::npos);
+}
+
+// The observed region on the hand-made grid of the back-projection baseline's test (4 x 4 pixels,
+// fx = fy = 4, 0.25 m voxels; voxel z index k has its centre at (k + 2) / 4 m): with every pixel
+// at 1.6 m, the voxels projecting into the image with k <= 5 (centre 1.75 m, at most one voxel
+// behind 1.6 m) are observed, k = 6 (2.0 m) and beyond are not, nor voxels projecting outside the
+// image; a pixel without depth observes nothing; a depth map of another size is an input error.
+TEST(ObservedRegion, IsTheFreeSpaceAndSurfaceInFrontOfTheDepth) {
+  geometry::FrustumGridOptions go;
+  go.intrinsics = {4.0, 4.0, 1.5, 1.5, 4, 4};
+  go.voxel_size = 0.25;
+  go.depth_min = 1.0;
+  go.depth_max = 2.0;
+  go.grid_dims = {8, 8, 8};
+  go.index_offset = {0, 0, 0};
+  const geometry::FrustumGrid grid(go);
+  torch::Tensor depth = torch::full({4, 4}, 1.6f);
+  // The pixel a voxel's centre projects to, from the pinhole model (centre x = (i - 3) / 4 m,
+  // y = (j - 3) / 4 m: min corner -3, no padding on x and y for this frustum).
+  auto pixel = [](int i, int k) { return static_cast<int>(std::floor(4.0 * ((i - 3) / 4.0) / ((k + 2) / 4.0) + 1.5 + 0.5)); };
+  auto expect_region = [&](const torch::Tensor& r, int blind_u, int blind_v) {
+    for (int x = 0; x < 8; ++x)
+      for (int y = 0; y < 8; ++y)
+        for (int z = 0; z < 8; ++z) {
+          const int u = pixel(x, z), v = pixel(y, z);
+          const bool seen = u >= 0 && u < 4 && v >= 0 && v < 4 && !(u == blind_u && v == blind_v) && z <= 5;
+          EXPECT_EQ(r[x][y][z].item<bool>(), seen) << x << " " << y << " " << z;
+        }
+  };
+  const torch::Tensor r = eval::observed_region(grid, depth);
+  expect_region(r, -1, -1);
+  EXPECT_TRUE(r[1][1][4].item<bool>());   // the surface voxel of pixel (0, 0)
+  EXPECT_TRUE(r[1][1][5].item<bool>());   // one voxel behind it
+  EXPECT_FALSE(r[1][1][6].item<bool>());  // two
+  EXPECT_FALSE(r[7][7][0].item<bool>());  // outside the image at 0.5 m
+  depth[0][0] = 0.0f;
+  expect_region(eval::observed_region(grid, depth), 0, 0);
+  EXPECT_NE(test::input_error_of([&] { eval::observed_region(grid, torch::full({3, 4}, 1.6f)); })
+                .find("observed region: depth must be float32 [4, 4]"),
+            std::string::npos);
 }

@@ -370,4 +370,24 @@ TEST_F(PanopticQuality, GeometryCountsSurfaceVoxelsNearTheOtherSide) {
   EXPECT_DOUBLE_EQ(j["geometry"]["recall"].get<double>(), 50.0);
   EXPECT_EQ(j["per_image"][1]["geometry"]["pred_voxels"], 0);
   EXPECT_NE(results_text(acc).find("Geometry (class-agnostic"), std::string::npos);
+  EXPECT_FALSE(j["geometry"].contains("observed"));
+  // Split by the region the camera observed: here x <= 16 at z <= 4 (a region is given, not
+  // computed: eval::observed_region has its own test).
+  torch::Tensor observed = torch::zeros({D, D, D}, torch::kBool);
+  observed.narrow(0, 0, 17).narrow(2, 0, 5).fill_(true);
+  const ImageResult split = evaluate_image(gt.view(), &pv, full_mask(), o, "split", observed);
+  ASSERT_TRUE(split.geometry.split);
+  EXPECT_EQ(split.geometry.observed.gt, 17 * D);
+  EXPECT_EQ(split.geometry.observed.pred, 17 * D);
+  EXPECT_EQ(split.geometry.observed.pred_correct, 17 * D);
+  EXPECT_EQ(split.geometry.observed.gt_covered, 17 * D);
+  EXPECT_EQ(split.geometry.occluded().gt, D * D - 17 * D);
+  EXPECT_EQ(split.geometry.occluded().pred, D * D + 4 - 17 * D);  // the far patch is occluded
+  EXPECT_EQ(split.geometry.occluded().pred_correct, D * D - 17 * D);
+  PanopticAccumulator both(o);
+  both.add(split);
+  EXPECT_TRUE(both.geometry_totals().split);
+  EXPECT_NEAR(results_json(both)["geometry"]["occluded"]["precision"].get<double>(), 100.0 * 480 / 484, 1e-9);
+  both.add(r);  // an image without the split: the sum has none
+  EXPECT_FALSE(both.geometry_totals().split);
 }

@@ -60,8 +60,19 @@ Command add_evaluate(CLI::App& app) {
     data::DatasetOptions options = data::DatasetOptions::from_config(config, kind);
     options.fields = data::kGeometry | data::kSegmentation3d;
     options.keep_all_instances3d = true;  // every GT instance, not only the 2D targets
-    const data::Dataset dataset(args->gt_root, args->list, options);
+    data::Dataset dataset(args->gt_root, args->list, options);
     P3D_CHECK_INPUT(dataset.size() > 0, args->list, ": the file list is empty");
+    // With the ground-truth depth (the dataset ships it) the geometry is split into what the
+    // camera observed and the occluded rest (eval::GeometryCounts); without it, not.
+    const std::string& first = dataset.name(0);
+    const bool with_depth =
+        std::filesystem::exists(data::sample_paths(kind, args->gt_root, first.substr(0, first.find('/')),
+                                                   first.substr(first.find('/') + 1))
+                                    .depth);
+    if (with_depth) {
+      options.fields |= data::kDepth;
+      dataset = data::Dataset(args->gt_root, args->list, options);
+    }
     const auto& gd = options.grid.grid_dims;
     const std::array<int64_t, 3> dims{gd[0], gd[1], gd[2]};
 
@@ -79,19 +90,20 @@ Command add_evaluate(CLI::App& app) {
       const data::Sample s = dataset.load(i);
       const eval::PanopticVolume gt = eval::downsample_volume({s.distance, s.semantic3d, s.instance3d}, factor);
       const torch::Tensor mask = eval::downsample_mask(s.frustum_mask, factor);
+      geometry::FrustumGridOptions go = options.grid;
+      go.intrinsics = s.depth_intrinsics;
+      const geometry::FrustumGrid grid(go);
+      const torch::Tensor observed = with_depth ? eval::observed_region(grid.downsampled(factor), s.depth) : torch::Tensor();
       if (args->oracle) {
-        acc.add(eval::evaluate_image(gt, &gt, mask, quality, s.name));
+        acc.add(eval::evaluate_image(gt, &gt, mask, quality, s.name, observed));
       } else {
         const std::string path = eval::prediction_path(args->pred_root, s.name, format);
         if (std::filesystem::exists(path)) {
-          geometry::FrustumGridOptions go = options.grid;
-          go.intrinsics = s.depth_intrinsics;
-          const eval::PanopticVolume pred =
-              eval::read_prediction_for_evaluation(path, format, geometry::FrustumGrid(go), factor);
-          acc.add(eval::evaluate_image(gt, &pred, mask, quality, s.name));
+          const eval::PanopticVolume pred = eval::read_prediction_for_evaluation(path, format, grid, factor);
+          acc.add(eval::evaluate_image(gt, &pred, mask, quality, s.name, observed));
         } else {
           log_warning(str_cat(s.name, ": no prediction at ", path, ": evaluated as an empty prediction"));
-          acc.add(eval::evaluate_image(gt, nullptr, mask, quality, s.name));
+          acc.add(eval::evaluate_image(gt, nullptr, mask, quality, s.name, observed));
         }
       }
       progress.advance();

@@ -115,14 +115,22 @@ Command add_paper_tables(CLI::App& app) {
       md << " |\n";
     }
     // Not in the paper: the class-agnostic geometry of each row (eval::GeometryCounts).
-    md << "\nGeometry (class-agnostic surface voxels within one voxel of the other side; not part of PRQ)\n\n"
-       << "| method | precision | recall | F1 |\n| --- | ---: | ---: | ---: |\n";
+    // Observed: the region the ground-truth depth shows (eval::observed_region); occluded: the
+    // rest, which had to be completed.
+    md << "\nGeometry (class-agnostic surface voxels within one voxel of the other side; not part of PRQ; observed ="
+          " the visible surface and the free space in front of it, by the ground-truth depth; occluded = the rest)\n\n"
+       << "| method | precision | recall | F1 | observed precision | observed recall | occluded precision | occluded recall "
+          "| occluded F1 |\n| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |\n";
     for (const Row& row : rows) {
       const auto it = results.find(row.key);
       if (it == results.end()) continue;
       const nlohmann::json& g = it->second["geometry"];
+      const nlohmann::json none = nlohmann::json::object();
+      const nlohmann::json& ob = g.contains("observed") ? g["observed"] : none;
+      const nlohmann::json& oc = g.contains("occluded") ? g["occluded"] : none;
       md << "| " << row.label << " | " << cell(g, "precision") << " | " << cell(g, "recall") << " | " << cell(g, "f1")
-         << " |\n";
+         << " | " << cell(ob, "precision") << " | " << cell(ob, "recall") << " | " << cell(oc, "precision") << " | "
+         << cell(oc, "recall") << " | " << cell(oc, "f1") << " |\n";
     }
     // The appendix's per-class tables: one per quality, methods as rows, classes as columns.
     for (const char* q : {"prq", "rsq", "rrq"}) {

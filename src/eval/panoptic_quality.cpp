@@ -461,17 +461,27 @@ std::vector<SegmentMatch> match_segments(const std::vector<Segment>& gt, const s
   return matches;
 }
 
-double GeometryCounts::precision() const { return pred > 0 ? static_cast<double>(pred_correct) / pred : 0.0; }
-double GeometryCounts::recall() const { return gt > 0 ? static_cast<double>(gt_covered) / gt : 0.0; }
-double GeometryCounts::f1() const {
+double SurfaceCounts::precision() const { return pred > 0 ? static_cast<double>(pred_correct) / pred : 0.0; }
+double SurfaceCounts::recall() const { return gt > 0 ? static_cast<double>(gt_covered) / gt : 0.0; }
+double SurfaceCounts::f1() const {
   const double p = precision(), r = recall();
   return p + r > 0 ? 2 * p * r / (p + r) : 0.0;
 }
-GeometryCounts& GeometryCounts::operator+=(const GeometryCounts& o) {
+SurfaceCounts& SurfaceCounts::operator+=(const SurfaceCounts& o) {
   gt += o.gt;
   pred += o.pred;
   gt_covered += o.gt_covered;
   pred_correct += o.pred_correct;
+  return *this;
+}
+SurfaceCounts SurfaceCounts::operator-(const SurfaceCounts& o) const {
+  return {gt - o.gt, pred - o.pred, gt_covered - o.gt_covered, pred_correct - o.pred_correct};
+}
+GeometryCounts& GeometryCounts::operator+=(const GeometryCounts& o) {
+  SurfaceCounts::operator+=(o);
+  observed += o.observed;
+  split = images == 0 ? o.split : split && o.split;  // a sum is split when every image is
+  images += o.images;
   return *this;
 }
 
@@ -537,33 +547,56 @@ void dilate_box(std::vector<uint8_t>& m, const std::array<int64_t, 3>& dims, int
   }
 }
 
-int64_t count_both(const std::vector<uint8_t>& a, const std::vector<uint8_t>& b) {
+// Voxels set in a and b (and in `region` when given).
+int64_t count_both(const std::vector<uint8_t>& a, const std::vector<uint8_t>& b,
+                   const std::vector<uint8_t>* region = nullptr) {
   int64_t n = 0;
-  for (size_t i = 0; i < a.size(); ++i) n += a[i] & b[i];
+  if (region)
+    for (size_t i = 0; i < a.size(); ++i) n += a[i] & b[i] & (*region)[i];
+  else
+    for (size_t i = 0; i < a.size(); ++i) n += a[i] & b[i];
   return n;
 }
 
 }  // namespace
 
 GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
-                               const PanopticQualityOptions& options) {
+                               const PanopticQualityOptions& options, const torch::Tensor& observed) {
   GeometryCounts g;
+  g.images = 1;
+  const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
+  std::vector<uint8_t> region;
+  if (observed.defined()) {
+    P3D_CHECK_INPUT(observed.sizes() == gt.distance.sizes() && observed.scalar_type() == torch::kBool,
+                    "geometry: the observed region must be bool of the volume's shape ", gt.distance.sizes());
+    const torch::Tensor oc = observed.contiguous();
+    region.assign(oc.data_ptr<bool>(), oc.data_ptr<bool>() + oc.numel());
+    g.split = true;
+  }
+  const std::vector<uint8_t>* in_region = g.split ? &region : nullptr;
   const std::vector<uint8_t> gs = geometry_surface(gt, frustum_mask, options);
   g.gt = std::count(gs.begin(), gs.end(), uint8_t{1});
+  if (in_region) g.observed.gt = count_both(gs, gs, in_region);
   if (!pred) return g;
   std::vector<uint8_t> ps = geometry_surface(*pred, frustum_mask, options);
   g.pred = std::count(ps.begin(), ps.end(), uint8_t{1});
-  const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
   std::vector<uint8_t> near_gt = gs;
   dilate_box(near_gt, dims, options.dilation());
   g.pred_correct = count_both(ps, near_gt);
-  dilate_box(ps, dims, options.dilation());
-  g.gt_covered = count_both(gs, ps);
+  if (in_region) {
+    g.observed.pred = count_both(ps, ps, in_region);
+    g.observed.pred_correct = count_both(ps, near_gt, in_region);
+  }
+  std::vector<uint8_t>& near_pred = ps;
+  dilate_box(near_pred, dims, options.dilation());
+  g.gt_covered = count_both(gs, near_pred);
+  if (in_region) g.observed.gt_covered = count_both(gs, near_pred, in_region);
   return g;
 }
 
 ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
-                           const PanopticQualityOptions& options, const std::string& name) {
+                           const PanopticQualityOptions& options, const std::string& name,
+                           const torch::Tensor& observed) {
   ImageResult r;
   r.name = name;
   const std::vector<Segment> gt_segments =
@@ -581,7 +614,7 @@ ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred,
   r.num_pred_segments = static_cast<int64_t>(pred_segments.size());
   const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
   r.matches = match_segments(gt_segments, pred_segments, dims, options, r.stats);
-  r.geometry = geometry_counts(gt, pred, frustum_mask, options);
+  r.geometry = geometry_counts(gt, pred, frustum_mask, options, observed);
   return r;
 }
 

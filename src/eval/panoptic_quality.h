@@ -123,8 +123,11 @@ double segment_iou(const Segment& a, const Segment& b, const std::array<int64_t,
 /// labels): the surface voxels of each side (|distance| < surface_threshold, inside the frustum
 /// mask, not labelled with an ignored class other than free space: unlabelled surface counts,
 /// 3D-Front's ceiling does not) and how many lie within `dilation` voxels (the (2r+1)^3 box of the
-/// PRQ's dilation) of a surface voxel of the other side.
-struct GeometryCounts {
+/// PRQ's dilation) of a surface voxel of the other side. With the region the camera observed
+/// (eval::observed_region of the ground-truth depth: the visible surface and the free space in
+/// front of it), the same counts of the voxels inside it; the occluded rest is what a method had
+/// to complete.
+struct SurfaceCounts {
   int64_t gt = 0, pred = 0;  ///< surface voxels of each side
   int64_t gt_covered = 0;    ///< ground-truth surface voxels near a predicted one
   int64_t pred_correct = 0;  ///< predicted surface voxels near a ground-truth one
@@ -132,12 +135,21 @@ struct GeometryCounts {
   double precision() const;
   double recall() const;
   double f1() const;
+  SurfaceCounts& operator+=(const SurfaceCounts& o);
+  SurfaceCounts operator-(const SurfaceCounts& o) const;
+};
+struct GeometryCounts : SurfaceCounts {
+  int64_t images = 0;      ///< images summed
+  bool split = false;      ///< observed is filled (every image of a sum had its depth)
+  SurfaceCounts observed;  ///< the part in the observed region; the occluded part is occluded()
+  SurfaceCounts occluded() const { return *this - observed; }
   GeometryCounts& operator+=(const GeometryCounts& o);
 };
 
-/// The geometry counts of one image (`pred` null: an empty prediction).
+/// The geometry counts of one image (`pred` null: an empty prediction; `observed`: the observed
+/// region, [D0, D1, D2] bool, or undefined: no split).
 GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
-                               const PanopticQualityOptions& options);
+                               const PanopticQualityOptions& options, const torch::Tensor& observed = {});
 
 /// Everything for one image: segments of both sides, matches and statistics.
 struct ImageResult {
@@ -150,8 +162,10 @@ struct ImageResult {
 };
 
 /// Evaluates one image. `pred` may be null: an empty prediction (every GT segment is a FN).
+/// `observed` (optional): the region the camera observed, for the geometry's split.
 ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
-                           const PanopticQualityOptions& options, const std::string& name = "");
+                           const PanopticQualityOptions& options, const std::string& name = "",
+                           const torch::Tensor& observed = {});
 
 /// Statistics summed per class over a whole dataset (as the paper), with the per-image results.
 class PanopticAccumulator {

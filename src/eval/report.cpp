@@ -55,9 +55,36 @@ std::string cell(const ClassStats& cs, double v) { return cs.num_gt > 0 ? fmt(v)
 
 }  // namespace
 
-nlohmann::json geometry_json(const GeometryCounts& g) {
+namespace {
+nlohmann::json surface_json(const SurfaceCounts& g) {
   return {{"precision", 100 * g.precision()}, {"recall", 100 * g.recall()}, {"f1", 100 * g.f1()},
           {"gt_voxels", g.gt},           {"pred_voxels", g.pred}};
+}
+// "P / R / F1" in percent.
+std::string surface_text(const SurfaceCounts& g) {
+  char buf[96];
+  std::snprintf(buf, sizeof(buf), "precision %.2f, recall %.2f, F1 %.2f", 100 * g.precision(), 100 * g.recall(),
+                100 * g.f1());
+  return buf;
+}
+}  // namespace
+
+nlohmann::json geometry_json(const GeometryCounts& g) {
+  nlohmann::json j = surface_json(g);
+  if (g.split) {
+    j["observed"] = surface_json(g.observed);
+    j["occluded"] = surface_json(g.occluded());
+  }
+  return j;
+}
+
+std::string geometry_text(const GeometryCounts& g, int64_t dilation) {
+  std::string t = "Geometry (class-agnostic surface voxels within " + std::to_string(dilation) +
+                  " voxel(s) of the other side; not part of PRQ): " + surface_text(g) + " (" + std::to_string(g.pred) +
+                  " predicted, " + std::to_string(g.gt) + " ground-truth voxels)";
+  if (g.split)
+    t += "; observed region: " + surface_text(g.observed) + "; occluded: " + surface_text(g.occluded());
+  return t;
 }
 
 nlohmann::json results_json(const PanopticAccumulator& acc) {
@@ -134,13 +161,7 @@ std::string results_text(const PanopticAccumulator& acc) {
     }
     os << "\n";
   }
-  const GeometryCounts& g = acc.geometry_totals();
-  std::snprintf(line, sizeof(line),
-                "\nGeometry (class-agnostic, not part of PRQ): of %lld predicted surface voxels %s%% lie within %lld "
-                "voxel(s) of the ground truth's %lld, which are %s%% covered; F1 %s%%\n",
-                static_cast<long long>(g.pred), fmt(g.precision()).c_str(), static_cast<long long>(acc.options().dilation()),
-                static_cast<long long>(g.gt), fmt(g.recall()).c_str(), fmt(g.f1()).c_str());
-  os << line;
+  os << "\n" << geometry_text(acc.geometry_totals(), acc.options().dilation()) << "\n";
   int missing = 0;
   for (const ImageResult& r : acc.images()) missing += r.missing_prediction;
   if (missing > 0) os << missing << " image(s) had no prediction file and were evaluated as empty predictions\n";
@@ -156,10 +177,7 @@ std::string results_markdown(const PanopticAccumulator& acc) {
   os << "| result | " << fmt(s.prq) << " | " << fmt(s.rsq) << " | " << fmt(s.rrq) << " | " << fmt(s.prq_things) << " | "
      << fmt(s.rsq_things) << " | " << fmt(s.rrq_things) << " | " << fmt(s.prq_stuff) << " | " << fmt(s.rsq_stuff)
      << " | " << fmt(s.rrq_stuff) << " |\n\n";
-  const GeometryCounts& g = acc.geometry_totals();
-  os << "Geometry (class-agnostic surface voxels within " << acc.options().dilation()
-     << " voxel(s) of the other side; not part of PRQ): precision " << fmt(g.precision()) << ", recall "
-     << fmt(g.recall()) << ", F1 " << fmt(g.f1()) << ".\n\n## Per class\n\n|";
+  os << geometry_text(acc.geometry_totals(), acc.options().dilation()) << ".\n\n## Per class\n\n|";
   const std::vector<int> classes = table_classes(acc.options());
   for (int c : classes) os << " | " << class_name(c);
   os << " |\n| ---";

@@ -12,8 +12,11 @@ namespace p3d::eval {
 /// prq, rsq, rrq, prq_things, ..., rrq_stuff (percent) and num_classes of a summary.
 nlohmann::json summary_json(const PanopticSummary& summary);
 
-/// {precision, recall, f1 (percent), gt_voxels, pred_voxels} of geometry counts.
+/// {precision, recall, f1 (percent), gt_voxels, pred_voxels} of geometry counts, with
+/// `observed` and `occluded` objects of the same keys when they are split.
 nlohmann::json geometry_json(const GeometryCounts& counts);
+/// The same as one line of text.
+std::string geometry_text(const GeometryCounts& counts, int64_t dilation);
 
 /// The results of a dataset as JSON (all quality values in percent):
 ///   prq, rsq, rrq, prq_things, rsq_things, rrq_things, prq_stuff, rsq_stuff, rrq_stuff,

@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: MIT
 #include "eval/resolution.h"
 
+#include <ATen/Parallel.h>
+
 #include <cmath>
 
 #include "core/error.h"
@@ -78,6 +80,35 @@ PanopticVolume downsample_volume(const PanopticVolume& volume, int factor, doubl
   });
   with_label_type(ins, "instance", [&](const auto* i) {
     gather_labels(i, best.data_ptr<int64_t>(), dist.data_ptr<float>(), n, thr, out.instance.data_ptr<int32_t>());
+  });
+  return out;
+}
+
+torch::Tensor observed_region(const geometry::FrustumGrid& grid, const torch::Tensor& depth) {
+  const auto& k = grid.options().intrinsics;
+  P3D_CHECK_INPUT(depth.defined() && depth.dim() == 2 && depth.scalar_type() == torch::kFloat32 &&
+                      depth.size(0) == k.height && depth.size(1) == k.width,
+                  "observed region: depth must be float32 [", k.height, ", ", k.width, "] (the grid's intrinsics), got ",
+                  depth.defined() ? depth.sizes() : torch::IntArrayRef{});
+  const auto& d = grid.grid_dims();
+  torch::Tensor out = torch::zeros({d[0], d[1], d[2]}, torch::kBool);
+  bool* o = out.data_ptr<bool>();
+  const torch::Tensor dc = depth.contiguous();
+  const float* dm = dc.data_ptr<float>();
+  const double behind = grid.voxel_size();
+  at::parallel_for(0, d[0], 1, [&](int64_t x0, int64_t x1) {
+    for (int64_t x = x0; x < x1; ++x)
+      for (int64_t y = 0; y < d[1]; ++y)
+        for (int64_t z = 0; z < d[2]; ++z) {
+          const geometry::Vec3 p = grid.grid_to_camera({static_cast<double>(x), static_cast<double>(y), static_cast<double>(z)});
+          if (p[2] <= 0) continue;
+          // Pixel centres sit at integer coordinates (geometry::backproject_depth).
+          const double u = std::floor(k.fx * p[0] / p[2] + k.cx + 0.5), v = std::floor(k.fy * p[1] / p[2] + k.cy + 0.5);
+          if (u < 0 || v < 0 || u >= static_cast<double>(k.width) || v >= static_cast<double>(k.height)) continue;
+          const float seen = dm[static_cast<int64_t>(v) * k.width + static_cast<int64_t>(u)];
+          if (std::isfinite(seen) && seen > 0 && p[2] <= static_cast<double>(seen) + behind)
+            o[(x * d[1] + y) * d[2] + z] = true;
+        }
   });
   return out;
 }

@@ -8,6 +8,7 @@
 #include <string>
 
 #include "eval/panoptic_quality.h"
+#include "geometry/frustum_grid.h"
 
 namespace p3d::eval {
 
@@ -38,6 +39,14 @@ double default_evaluation_voxel_size(const std::string& dataset);
 /// Di divisible by factor (InputError otherwise). Output: float32 / int32 / int32 of
 /// [D0/f, D1/f, D2/f]. factor 1 returns the volume unchanged (labels as int32).
 PanopticVolume downsample_volume(const PanopticVolume& volume, int factor, double surface_threshold = 1.0);
+
+/// What a camera with depth map `depth` ([H, W] float32 metres, z-depth, at the size of
+/// grid.options().intrinsics; 0 or non-finite = no depth) observed of `grid`, as [D0, D1, D2] bool:
+/// the voxels whose centre projects (nearest pixel) onto a pixel with depth and lies at most one
+/// voxel behind that depth, i.e. the visible surface and the free space in front of it. The rest
+/// (behind the visible surface, or seen by no pixel) is occluded: the part of the geometry a
+/// method has to complete.
+torch::Tensor observed_region(const geometry::FrustumGrid& grid, const torch::Tensor& depth);
 
 /// A coarse voxel lies inside the frustum when any voxel of its block does (max-pool with kernel
 /// and stride `factor`). [D0, D1, D2] bool -> [D0/f, D1/f, D2/f] bool.

@@ -46,8 +46,9 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Da
     const Reconstruction r =
         rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i, depth, method.method, given);
     const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);
+    const torch::Tensor observed = eval::observed_region(model_grid(rec.config(), s->depth_intrinsics), s->depth);
     acc.add(eval::evaluate_image(gt, &r.panoptic.volume, eval::downsample_mask(s->frustum_mask, factor), acc.options(),
-                                 s->name));
+                                 s->name, observed));
   }
   if (bar) bar->finish();
   return acc;
@@ -60,6 +61,10 @@ nlohmann::json summary_json(const eval::PanopticAccumulator& acc) {
   j["geometry_precision"] = 100 * g.precision();
   j["geometry_recall"] = 100 * g.recall();
   j["geometry_f1"] = 100 * g.f1();
+  if (g.split) {
+    j["geometry_observed_f1"] = 100 * g.observed.f1();
+    j["geometry_occluded_f1"] = 100 * g.occluded().f1();
+  }
   return j;
 }
 

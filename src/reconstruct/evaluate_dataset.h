@@ -37,7 +37,8 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& reconstructor, cons
                                               const std::string& progress = "");
 
 /// PRQ / RSQ / RRQ (all, things, stuff; percent; eval::summary_json), num_images, and the
-/// class-agnostic geometry_precision / geometry_recall / geometry_f1 (percent; eval::GeometryCounts).
+/// class-agnostic geometry_precision / geometry_recall / geometry_f1 and geometry_observed_f1 /
+/// geometry_occluded_f1 (percent; eval::GeometryCounts, split by the ground-truth depth).
 nlohmann::json summary_json(const eval::PanopticAccumulator& acc);
 
 }  // namespace p3d::reconstruct
