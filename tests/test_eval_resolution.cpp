@@ -8,6 +8,7 @@
 
 #include "core/labels.h"
 #include "eval/resolution.h"
+#include "test_grids.h"
 #include "test_util.h"
 
 using namespace p3d;
@@ -128,20 +129,13 @@ TEST_F(EvalResolution, FactorOfAVoxelSize) {
   EXPECT_NE(test::input_error_of([&] { downsample_volume(odd, 2); }).find("dim 5"), std::string::npos);
 }
 
-// The observed region on the hand-made grid of the back-projection baseline's test (4 x 4 pixels,
-// fx = fy = 4, 0.25 m voxels; voxel z index k has its centre at (k + 2) / 4 m): with every pixel
+// The observed region on test::small_grid (4 x 4 pixels, fx = fy = 4, 0.25 m voxels; voxel z
+// index k has its centre at (k + 2) / 4 m): with every pixel
 // at 1.6 m, the voxels projecting into the image with k <= 5 (centre 1.75 m, at most one voxel
 // behind 1.6 m) are observed, k = 6 (2.0 m) and beyond are not, nor voxels projecting outside the
 // image; a pixel without depth observes nothing; a depth map of another size is an input error.
 TEST(ObservedRegion, IsTheFreeSpaceAndSurfaceInFrontOfTheDepth) {
-  geometry::FrustumGridOptions go;
-  go.intrinsics = {4.0, 4.0, 1.5, 1.5, 4, 4};
-  go.voxel_size = 0.25;
-  go.depth_min = 1.0;
-  go.depth_max = 2.0;
-  go.grid_dims = {8, 8, 8};
-  go.index_offset = {0, 0, 0};
-  const geometry::FrustumGrid grid(go);
+  const geometry::FrustumGrid grid = test::small_grid();
   torch::Tensor depth = torch::full({4, 4}, 1.6f);
   // The pixel a voxel's centre projects to, from the pinhole model (centre x = (i - 3) / 4 m,
   // y = (j - 3) / 4 m: min corner -3, no padding on x and y for this frustum).

@@ -24,6 +24,7 @@
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
 #include "test_models.h"
+#include "test_grids.h"
 #include "test_util.h"
 
 using namespace p3d;
@@ -305,14 +306,7 @@ TEST(Reconstruct, AnOutputPathThatIsAFileAndABinaryIntrinsicsFileAreOneLineError
 // two left columns, lifted as channel 1: those 8 voxels are instance 1 / class 3, the other 8
 // surface voxels unlabelled, every voxel off the surface at the truncation.
 TEST(Reconstruct, BackprojectionBaselineLabelsTheHandComputedSurface) {
-  geometry::FrustumGridOptions go;
-  go.intrinsics = {4.0, 4.0, 1.5, 1.5, 4, 4};
-  go.voxel_size = 0.25;
-  go.depth_min = 1.0;
-  go.depth_max = 2.0;
-  go.grid_dims = {8, 8, 8};
-  go.index_offset = {0, 0, 0};
-  const geometry::FrustumGrid grid(go);
+  const geometry::FrustumGrid grid = test::small_grid();
   model2d::Prediction2d p;
   p.depth = torch::full({4, 4}, 1.6f);
   p.masks = torch::zeros({1, 4, 4});

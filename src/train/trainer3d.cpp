@@ -92,6 +92,20 @@ LiftedSample lift_sample(model2d::Model2d& model2d, const model3d::Model3dOption
   return r;
 }
 
+// Draws the sample of one batch item from its stream `rng`: up to 4 draws, each a sample index,
+// the sample's own random choices and a lifting seed; a sample that cannot be loaded, or that
+// `take(sample, lift_seed)` refuses, is replaced by the next draw.
+template <class Take>
+void draw_item(const data::Dataset& dataset, std::uniform_int_distribution<size_t>& pick, std::mt19937& rng,
+               const Take& take) {
+  for (int tries = 0; tries < 4; ++tries) {
+    std::optional<data::Sample> s = dataset.try_load(pick(rng), &rng);
+    if (!s) continue;
+    const uint64_t lift_seed = rng();
+    if (take(*s, lift_seed)) return;
+  }
+}
+
 }  // namespace
 
 int64_t Train3dOptions::active_levels(int64_t iteration) const {
@@ -112,22 +126,19 @@ Batch3d make_batch_3d(model2d::Model2d& model2d, const model3d::Model3dOptions& 
     // Each item from (seed, iteration, item) alone: the batch does not depend on how many ranks
     // share it, and a resumed run replays it.
     std::mt19937 rng = batch_item_rng(seed, iteration, slot);
-    for (int tries = 0; tries < 4; ++tries) {
-      std::optional<data::Sample> s = dataset.try_load(pick(rng), &rng);
-      if (!s) continue;
-      const uint64_t lift_seed = rng();
+    draw_item(dataset, pick, rng, [&](const data::Sample& s, uint64_t lift_seed) {
       LiftedSample item;
       {
         torch::NoGradGuard no_grad;
-        item = lift_sample(model2d, o, config, *s, lift_seed, false);
+        item = lift_sample(model2d, o, config, s, lift_seed, false);
       }
-      if (item.volume.coords.size(0) == 0) continue;  // no depth inside the frustum: nothing to learn from
+      if (item.volume.coords.size(0) == 0) return false;  // no depth inside the frustum: nothing to learn from
       lifted.push_back(std::move(item.volume));
       pyramids.push_back(std::move(item.pyramid));
       batch.targets.push_back(std::move(item.targets));
-      batch.names.push_back(s->name);
-      break;
-    }
+      batch.names.push_back(s.name);
+      return true;
+    });
   }
   P3D_CHECK_INPUT(!lifted.empty(), dataset.root(), ": no training sample could be loaded and lifted");
   batch.input = lifting::to_sparse(lifted);
@@ -173,14 +184,12 @@ Batch3d load_joint_batch(const data::Dataset& dataset, const std::vector<int64_t
   Batch3d batch;
   for (const int64_t slot : slots) {
     std::mt19937 rng = batch_item_rng(seed, iteration, slot);
-    for (int tries = 0; tries < 4; ++tries) {
-      std::optional<data::Sample> s = dataset.try_load(pick(rng), &rng);
-      if (!s) continue;
-      batch.lift_seeds.push_back(rng());
-      batch.names.push_back(s->name);
-      batch.samples.push_back(std::move(*s));
-      break;
-    }
+    draw_item(dataset, pick, rng, [&](data::Sample& s, uint64_t lift_seed) {
+      batch.lift_seeds.push_back(lift_seed);
+      batch.names.push_back(s.name);
+      batch.samples.push_back(std::move(s));
+      return true;
+    });
   }
   P3D_CHECK_INPUT(!batch.samples.empty(), dataset.root(), ": no training sample could be loaded");
   return batch;
