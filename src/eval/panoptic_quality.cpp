@@ -518,33 +518,15 @@ std::vector<uint8_t> geometry_surface(const PanopticVolume& v, const torch::Tens
   return out;
 }
 
-// `m` ([D0, D1, D2], one byte per voxel) dilated in place by the (2r+1)^3 box: r one-voxel steps
-// along each axis in turn. Along an axis of stride s the volume is rows of s contiguous bytes, each
-// ORed with its two neighbour rows of a copy.
-void dilate_box(std::vector<uint8_t>& m, const std::array<int64_t, 3>& dims, int64_t r) {
-  std::vector<uint8_t> copy(m.size());
-  const std::array<int64_t, 3> stride{dims[1] * dims[2], dims[2], 1};
-  for (size_t a = 0; a < 3; ++a) {
-    const int64_t len = dims[a], s = stride[a];
-    const auto rows = static_cast<int64_t>(m.size()) / s;  // (outer block, position along the axis)
-    for (int64_t k = 0; k < r; ++k) {
-      std::memcpy(copy.data(), m.data(), m.size());
-      at::parallel_for(0, rows, std::max<int64_t>(1, (1 << 16) / s), [&](int64_t b, int64_t e) {
-        for (int64_t row = b; row < e; ++row) {
-          const int64_t j = row % len;
-          uint8_t* __restrict out = m.data() + row * s;
-          if (j > 0) {
-            const uint8_t* __restrict prev = copy.data() + (row - 1) * s;
-            for (int64_t t = 0; t < s; ++t) out[t] |= prev[t];
-          }
-          if (j + 1 < len) {
-            const uint8_t* __restrict next = copy.data() + (row + 1) * s;
-            for (int64_t t = 0; t < s; ++t) out[t] |= next[t];
-          }
-        }
-      });
-    }
-  }
+// `m` ([D0, D1, D2], one byte per voxel) dilated by the symmetric (2r+1)^3 box, with the
+// segments' separable passes.
+void dilate_box(std::vector<uint8_t>& m, const std::array<int64_t, 3>& d, int64_t r) {
+  std::vector<uint8_t> t(m.size());
+  const int lo = -static_cast<int>(r), hi = static_cast<int>(r);
+  dilate_last_axis(m.data(), t.data(), d[0] * d[1], d[2], lo, hi);
+  dilate_axis(t.data(), m.data(), d[0], d[1], d[2], lo, hi);
+  dilate_axis(m.data(), t.data(), 1, d[0], d[1] * d[2], lo, hi);
+  m.swap(t);
 }
 
 // Voxels set in a and b (and in `region` when given).
