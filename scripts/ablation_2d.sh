@@ -4,7 +4,8 @@
 # variants (configs/cpu_blur_noise.json, cpu_weight_decay.json, cpu_blur_noise_weight_decay.json,
 # cpu_bf16.json) trained
 # from scratch for the same number of iterations on the same training list (same seed), then
-# scored by `evaluate-2d` on the validation list (COCO setting: score 0.05, 100 detections).
+# scored by `evaluate-2d` on the validation list (COCO setting: score 0.05, 100 detections). Two
+# variants run at a time on one LibTorch thread each (see below).
 #   scripts/ablation_2d.sh PANOPTIC3D DATA_ROOT OUT_ROOT ITERATIONS [VAL_IMAGES]
 # Resumable: a variant with OUT_ROOT/<config>/val.json is done; one with a checkpoint continues
 # from it (`train --resume`). Writes OUT_ROOT/table.md (one row per variant) at the end.
@@ -24,12 +25,9 @@ if ! "$bin" doctor 2>/dev/null | grep -q '^bfloat16 convolutions (LibTorch oneDN
   configs=(cpu cpu_blur_noise cpu_weight_decay cpu_blur_noise_weight_decay)
 fi
 mkdir -p "$out"
-for c in "${configs[@]}"; do
-  run="$out/$c"
-  [[ -f "$run/val.json" ]] && continue
-  config=$c
+train_and_score() {  # config
+  local c=$1 run="$out/$1" config=$1 resume=()
   [[ $c != cpu ]] && config="$here/configs/$c.json"
-  resume=()
   [[ -f "$run/checkpoint.pt" ]] && resume=(--resume)
   echo "ablation-2d: $c: training to $iterations iterations -> $run"
   OMP_WAIT_POLICY=PASSIVE "$bin" train --stage 2d --config "$config" --data-root "$data" --out "$run" \
@@ -39,6 +37,28 @@ for c in "${configs[@]}"; do
     --list val_list_3d.txt --score-threshold 0.05 --max-detections 100 --max-images "$val_images" \
     --json "$run/val.json.tmp"
   mv "$run/val.json.tmp" "$run/val.json"
+}
+todo=()
+for c in "${configs[@]}"; do
+  [[ -f "$out/$c/val.json" ]] || todo+=("$c")
+done
+# Two variants at a time, one LibTorch thread each (lines prefixed with the config's name): on 2
+# cores the 2D trainer makes ~17 % more iterations per second that way than one run on 2 threads
+# (40 iterations on the new data: 0.505 s per iteration alone, 0.84 s each of two). An odd last
+# one runs alone on every thread.
+for (( i = 0; i < ${#todo[@]}; i += 2 )); do
+  if (( i + 1 == ${#todo[@]} )); then
+    train_and_score "${todo[i]}"
+    continue
+  fi
+  P3D_THREADS=1 train_and_score "${todo[i]}" 2>&1 | sed -u "s/^/[${todo[i]}] /" &
+  first=$!
+  P3D_THREADS=1 train_and_score "${todo[i + 1]}" 2>&1 | sed -u "s/^/[${todo[i + 1]}] /" &
+  second=$!
+  status=0
+  wait "$first" || status=$?
+  wait "$second" || status=$?
+  [[ $status == 0 ]] || { echo "ablation-2d: ${todo[i]} or ${todo[i + 1]} failed (exit $status)"; exit "$status"; }
 done
 {
   echo "| config | val views | depth abs-rel | RMSE (m) | δ1 | box AP | box AP50 | mask AP | mask AP50 |"
