@@ -32,8 +32,10 @@ file(GLOB P3D_BASE_SOURCES CONFIGURE_DEPENDS
   ${CMAKE_SOURCE_DIR}/src/core/atomic_file.cpp
   ${CMAKE_SOURCE_DIR}/src/io/*.cpp)
 
+include(GNUInstallDirs)
 function(p3d_base_link target)
-  target_include_directories(${target} PUBLIC ${CMAKE_SOURCE_DIR}/src)
+  target_include_directories(${target} PUBLIC $<BUILD_INTERFACE:${CMAKE_SOURCE_DIR}/src>
+                                              $<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}/panoptic3d>)
   target_link_libraries(${target} PUBLIC ZLIB::ZLIB PNG::PNG JPEG::JPEG PkgConfig::OPENEXR PkgConfig::LIBZIP PkgConfig::LIBEXIF
                         tinyobjloader::tinyobjloader)
   target_compile_definitions(${target} PUBLIC P3D_VERSION="${PROJECT_VERSION}")
@@ -129,15 +131,40 @@ find_package(embree 3 REQUIRED)
 
 add_library(panoptic3d_lib STATIC ${P3D_SOURCES} ${P3D_VIEWER_ASSETS} ${P3D_REPORT_ASSETS} $<TARGET_OBJECTS:p3d_conv_kernels>)
 p3d_base_link(panoptic3d_lib)
-target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json CLI11::CLI11 ${CMAKE_DL_LIBS}
+target_link_libraries(panoptic3d_lib PUBLIC ${TORCH_LIBRARIES} nlohmann_json::nlohmann_json ${CMAKE_DL_LIBS}
                       PRIVATE ${P3D_GLOO_LIBRARY} embree)
 # Link-only: libhwy for whoever links the library, none of its compile flags on the sources.
 target_link_libraries(panoptic3d_lib INTERFACE $<LINK_ONLY:hwy::hwy>)
 target_compile_options(panoptic3d_lib PRIVATE -Wall -Wextra)
-target_compile_definitions(panoptic3d_lib PUBLIC P3D_SOURCE_DIR="${CMAKE_SOURCE_DIR}")
+# The source tree's configs/ and models/ (core/resources.h: an installed program reads
+# <prefix>/share/panoptic3d instead); programs built against an installation do not see it.
+target_compile_definitions(panoptic3d_lib PUBLIC $<BUILD_INTERFACE:P3D_SOURCE_DIR="${CMAKE_SOURCE_DIR}">)
+set_target_properties(panoptic3d_lib PROPERTIES EXPORT_NAME panoptic3d)
 
 add_executable(panoptic3d ${P3D_CLI_SOURCES})
-target_link_libraries(panoptic3d PRIVATE panoptic3d_lib)
+target_link_libraries(panoptic3d PRIVATE panoptic3d_lib CLI11::CLI11)
+
+# `cmake --install build --prefix P`: the program, the library with its headers and a CMake
+# package (find_package(Panoptic3D) -> Panoptic3D::panoptic3d, see examples/embed), and the
+# configs and shipped models under P/share/panoptic3d, where the installed program finds them.
+include(CMakePackageConfigHelpers)
+set(P3D_INSTALL_CMAKEDIR ${CMAKE_INSTALL_LIBDIR}/cmake/Panoptic3D)
+set(P3D_INSTALL_DATADIR ${CMAKE_INSTALL_DATADIR}/panoptic3d)
+install(TARGETS panoptic3d RUNTIME DESTINATION ${CMAKE_INSTALL_BINDIR})
+install(TARGETS panoptic3d_lib EXPORT Panoptic3DTargets ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR})
+install(DIRECTORY ${CMAKE_SOURCE_DIR}/src/ DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/panoptic3d
+        FILES_MATCHING PATTERN "*.h" PATTERN "cli" EXCLUDE)
+install(DIRECTORY ${CMAKE_SOURCE_DIR}/configs DESTINATION ${P3D_INSTALL_DATADIR})
+install(FILES ${CMAKE_SOURCE_DIR}/models/model2d_cpu.pt ${CMAKE_SOURCE_DIR}/models/panoptic_cpu.pt
+              ${CMAKE_SOURCE_DIR}/models/panoptic_cpu_ic.pt
+        DESTINATION ${P3D_INSTALL_DATADIR}/models OPTIONAL)
+install(EXPORT Panoptic3DTargets NAMESPACE Panoptic3D:: DESTINATION ${P3D_INSTALL_CMAKEDIR})
+configure_package_config_file(${CMAKE_SOURCE_DIR}/cmake/Panoptic3DConfig.cmake.in
+  ${CMAKE_BINARY_DIR}/Panoptic3DConfig.cmake INSTALL_DESTINATION ${P3D_INSTALL_CMAKEDIR}
+  PATH_VARS P3D_INSTALL_DATADIR)
+write_basic_package_version_file(${CMAKE_BINARY_DIR}/Panoptic3DConfigVersion.cmake COMPATIBILITY SameMinorVersion)
+install(FILES ${CMAKE_BINARY_DIR}/Panoptic3DConfig.cmake ${CMAKE_BINARY_DIR}/Panoptic3DConfigVersion.cmake
+        DESTINATION ${P3D_INSTALL_CMAKEDIR})
 
 # The generic reference BLAS makes every GEMM ~30x slower: say so at configure time.
 get_filename_component(P3D_BLAS_REAL /usr/lib/x86_64-linux-gnu/libblas.so.3 REALPATH)
@@ -167,6 +194,10 @@ if(P3D_BUILD_TESTS)
   add_test(NAME report.browser
            COMMAND bash ${CMAKE_SOURCE_DIR}/tests/report/run.sh $<TARGET_FILE:panoptic3d>)
   set_tests_properties(report.browser PROPERTIES TIMEOUT 300)
+  # The installed package and a program built against it (examples/embed).
+  add_test(NAME install.embed
+           COMMAND bash ${CMAKE_SOURCE_DIR}/tests/install/run.sh ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
+  set_tests_properties(install.embed PROPERTIES TIMEOUT 900)
 endif()
 
 if(P3D_BUILD_BENCH)

@@ -16,7 +16,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo test bench fuzz sample sample-furniture dataset ablation-2d retrain train-3d train-3d-ic paper-tables readme-picture clean
+.PHONY: all setup configure build demo install test bench fuzz sample sample-furniture dataset ablation-2d retrain train-3d train-3d-ic paper-tables readme-picture clean
 
 all: build
 
@@ -71,6 +71,12 @@ paper-tables: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d paper-tables --data-root $(DATASET_ROOT) --list test_list_3d.txt \
 	  --model $(PANOPTIC_MODEL) $$([ -f $(PANOPTIC_MODEL_IC) ] && echo --model-ic $(PANOPTIC_MODEL_IC)) --out $(PAPER_TABLES_OUT)
+
+# The program, library + headers + CMake package, configs and models under PREFIX (README
+# "In a program of your own").
+PREFIX ?= /usr/local
+install: build
+	cmake --install $(BUILD) --prefix $(PREFIX)
 
 test: build
 	cd $(BUILD) && ctest --output-on-failure -j$(JOBS)

@@ -12,6 +12,7 @@
 #include <map>
 #include <regex>
 #include <set>
+#include <sstream>
 
 #include <unistd.h>
 
@@ -22,6 +23,7 @@
 #include "io/ply.h"
 #include "model2d/model2d.h"
 #include "reconstruct/model_file.h"
+#include "reconstruct/photo.h"
 #include "reconstruct/reconstruct.h"
 #include "test_models.h"
 #include "test_grids.h"
@@ -126,6 +128,11 @@ TEST_F(ReconstructFolder, WritesEveryFileOfThePhoto) {
   EXPECT_EQ(s["grid"]["dims"], nlohmann::json({64, 64, 64}));  // the tiny model's grid_factor 4
   EXPECT_NEAR(s["grid"]["voxel_size"].get<double>(), 0.12, 1e-9);
   EXPECT_FALSE(s["resized"].get<bool>());
+  // The viewer is titled by the result's name, not by the temporary folder it was written in.
+  std::stringstream html;
+  html << std::ifstream(out_ + "/room/viewer.html").rdbuf();
+  EXPECT_NE(html.str().find("<title>room — panoptic3d viewer</title>"), std::string::npos);
+  EXPECT_EQ(html.str().find(".tmp."), std::string::npos);
   // The line per photo: what was found, where it went, its time and the process's peak memory.
   EXPECT_TRUE(std::regex_search(result_.output, std::regex("room\\.png: [0-9]+ objects, [0-9]+ triangles -> .*/room "
                                                            "\\([0-9]+\\.[0-9]{2} s with the files, peak memory [1-9][0-9]* MB\\)\n")))
@@ -167,6 +174,39 @@ TEST_F(ReconstructFolder, SummaryObjectsAreThePredictionsAndTheMeshesInstances) 
       EXPECT_EQ(m.semantic[i], objects[m.instance[i]]) << mesh << ": vertex " << i;
     }
   }
+}
+
+// The library's photo API (what a program embedding the method calls) gives what the command
+// wrote: the same objects, boxes and mesh.
+TEST_F(ReconstructFolder, ThePhotoApiGivesTheObjectsAndMeshTheCommandWrote) {
+  const nlohmann::json s = read_json(out_ + "/room/summary.json");
+  reconstruct::PhotoReconstructor engine = reconstruct::PhotoReconstructor::from_file(tiny_model_file());
+  const auto result = engine.run(io::read_photo_rgb8(kPhoto), std::nullopt, "room.png");
+  EXPECT_EQ(result.photo.rgb.sizes(), (std::vector<int64_t>{240, 320, 3}));
+  EXPECT_FALSE(result.photo.crop.cropped);
+  EXPECT_NEAR(result.photo.intrinsics.fx, 277.1281435, 1e-6);
+  EXPECT_EQ(result.grid.grid_dims(), (std::array<int64_t, 3>{64, 64, 64}));
+  EXPECT_EQ(result.reconstruction.mesh.faces.size(), s["triangles"].get<size_t>());
+  ASSERT_EQ(result.objects.size(), s["objects"].size());
+  ASSERT_FALSE(result.objects.empty());
+  for (size_t i = 0; i < result.objects.size(); ++i) {
+    const reconstruct::Object3d& o = result.objects[i];
+    const nlohmann::json& j = s["objects"][i];
+    EXPECT_EQ(o.id, j["id"].get<int32_t>());
+    EXPECT_EQ(o.semantic_class, j["class"].get<int32_t>());
+    EXPECT_EQ(o.name, j["name"].get<std::string>());
+    EXPECT_EQ(o.voxels, j["voxels"].get<int64_t>());
+    EXPECT_EQ(o.detection, j.value("detection", int64_t{-1}));
+    ASSERT_TRUE(o.has_box);
+    for (int a = 0; a < 3; ++a) {
+      EXPECT_NEAR(o.box_min[static_cast<size_t>(a)], j["box_min"][a].get<double>(), 1e-9);
+      EXPECT_NEAR(o.box_max[static_cast<size_t>(a)], j["box_max"][a].get<double>(), 1e-9);
+    }
+  }
+  // A photo too small for the model is refused with its name.
+  EXPECT_NE(test::input_error_of([&] { engine.run(io::Image8(6, 40, 3), std::nullopt, "tiny.png"); })
+                .find("tiny.png: the photo is 6x40 pixels, too small"),
+            std::string::npos);
 }
 
 TEST_F(ReconstructFolder, EvaluateReadsThePrediction) {

@@ -6,6 +6,7 @@
 #include "core/blas_check.h"
 #include "core/config.h"
 #include "core/error.h"
+#include "core/resources.h"
 #include "data/dataset.h"
 #include "eval/metrics_2d.h"
 #include "model2d/model2d.h"
@@ -17,7 +18,7 @@ namespace {
 Command add_evaluate_2d(CLI::App& app) {
   auto* cmd = app.add_subcommand("evaluate-2d", "Depth and detection metrics (COCO-style AP) of a 2D model on a file list");
   struct Args {
-    std::string model = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt", data_root, list, json_path;
+    std::string model = resource_path("models/model2d_cpu.pt"), data_root, list, json_path;
     int64_t max_images = 0, max_detections = 0;
     double score_threshold = -1;
   };

@@ -13,6 +13,7 @@
 #include "core/atomic_file.h"
 #include "core/blas_check.h"
 #include "core/labels.h"
+#include "core/resources.h"
 #include "eval/metrics_2d.h"
 #include "eval/report.h"
 #include "reconstruct/evaluate_dataset.h"
@@ -41,7 +42,7 @@ Command add_paper_tables(CLI::App& app) {
   auto* cmd = app.add_subcommand(
       "paper-tables", "The paper's results tables (PRQ/RSQ/RRQ, per class) for the model, its baselines and GT depth");
   struct Args {
-    std::string data_root, list = "test_list_3d.txt", model = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt";
+    std::string data_root, list = "test_list_3d.txt", model = resource_path("models/panoptic_cpu.pt");
     std::string model_ic, out;
     int64_t max_images = 0;
     int threads = 0;

@@ -12,6 +12,7 @@
 #include "core/config.h"
 #include "core/error.h"
 #include "core/labels.h"
+#include "core/resources.h"
 #include "data/dataset.h"
 #include "data/tensor_convert.h"
 #include "io/exr.h"
@@ -26,7 +27,7 @@ namespace {
 Command add_predict_2d(CLI::App& app) {
   auto* cmd = app.add_subcommand("predict-2d", "Run the 2D stage on one photo: depth, instances and θ as files");
   struct Args {
-    std::string image, model = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt", out;
+    std::string image, model = resource_path("models/model2d_cpu.pt"), out;
     int64_t max_detections = 0;
     double score_threshold = -1;
     bool theta = false;

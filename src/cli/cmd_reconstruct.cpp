@@ -24,6 +24,7 @@
 #include "core/error.h"
 #include "core/labels.h"
 #include "core/log.h"
+#include "core/resources.h"
 #include "data/dataset.h"
 #include "data/tensor_convert.h"
 #include "eval/prediction.h"
@@ -139,12 +140,15 @@ std::vector<std::string> result_names(const std::vector<std::string>& photos) {
 }
 
 /// Writes every result of one photo into `dir` (which must not exist yet).
-void write_results(const std::string& dir, const std::string& photo, const torch::Tensor& rgb, bool resized,
-                   const PhotoCrop& crop,
-                   const geometry::Intrinsics& k, const reconstruct::Reconstruction& r, const Config& config,
-                   const std::string& model_path, const std::string& precision) {
+void write_results(const std::string& dir, const std::string& final_dir, const std::string& photo,
+                   const reconstruct::PhotoReconstructor::Result& result,
+                   const Config& config, const std::string& model_path, const std::string& precision) {
   const fs::path out(dir);
   fs::create_directories(out);
+  const reconstruct::Reconstruction& r = result.reconstruction;
+  const torch::Tensor& rgb = result.photo.rgb;
+  const geometry::Intrinsics& k = result.photo.intrinsics;
+  const reconstruct::PhotoCrop& crop = result.photo.crop;
   const auto& p2 = r.prediction2d;
   const torch::Tensor depth = p2.depth.contiguous();
   io::ImageF depth_img(static_cast<int>(depth.size(1)), static_cast<int>(depth.size(0)), 1);
@@ -166,24 +170,17 @@ void write_results(const std::string& dir, const std::string& photo, const torch
   geometry::write_panoptic_meshes((out / "mesh").string(), r.mesh);
 
   // Objects: each kept instance with its 2D detection, voxel count and box (metres, camera space).
-  const auto grid = reconstruct::model_grid(config, k.rescaled(static_cast<int>(depth.size(1)), static_cast<int>(depth.size(0))));
   nlohmann::json objects = nlohmann::json::array();
-  const torch::Tensor inst = r.panoptic.volume.instance;
-  for (const auto& [id, cls] : r.panoptic.instance_classes) {
-    nlohmann::json o{{"id", id}, {"class", cls}, {"name", class_name(cls)}, {"voxels", r.panoptic.instance_voxels.at(id)}};
-    for (int64_t d = 0; d < D; ++d)
-      if (r.channels[static_cast<size_t>(d)] == id) {
-        o["detection"] = d;
-        o["score"] = det.scores[d].item<double>();
-        o["detected_class"] = det.labels[d].item<int64_t>();
-      }
-    const torch::Tensor vox = inst.eq(id).nonzero().to(torch::kDouble);
-    if (vox.size(0) > 0) {
-      const torch::Tensor lo = std::get<0>(vox.min(0)) - 0.5, hi = std::get<0>(vox.max(0)) + 0.5;
-      const auto a = grid.grid_to_camera({lo[0].item<double>(), lo[1].item<double>(), lo[2].item<double>()});
-      const auto b = grid.grid_to_camera({hi[0].item<double>(), hi[1].item<double>(), hi[2].item<double>()});
-      o["box_min"] = {a[0], a[1], a[2]};
-      o["box_max"] = {b[0], b[1], b[2]};
+  for (const reconstruct::Object3d& obj : result.objects) {
+    nlohmann::json o{{"id", obj.id}, {"class", obj.semantic_class}, {"name", obj.name}, {"voxels", obj.voxels}};
+    if (obj.detection >= 0) {
+      o["detection"] = obj.detection;
+      o["score"] = obj.score;
+      o["detected_class"] = obj.detected_class;
+    }
+    if (obj.has_box) {
+      o["box_min"] = obj.box_min;
+      o["box_max"] = obj.box_max;
     }
     objects.push_back(o);
   }
@@ -194,27 +191,29 @@ void write_results(const std::string& dir, const std::string& photo, const torch
                           {"score", det.scores[d].item<double>()},
                           {"channel", r.channels[static_cast<size_t>(d)]}});
   const nlohmann::json summary{{"photo", photo},
-                               {"resized", resized},
+                               {"resized", result.photo.resized},
                                {"crop", {{"x0", crop.x0}, {"y0", crop.y0}, {"width", crop.width}, {"height", crop.height},
                                          {"cropped", crop.cropped}}},
                                {"intrinsics", {{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy}, {"width", k.width}, {"height", k.height}}},
                                {"model", model_path},
                                {"config", config.json().value("name", "")},
                                {"precision", precision},
-                               {"grid", {{"dims", grid.grid_dims()}, {"voxel_size", grid.voxel_size()}}},
+                               {"grid", {{"dims", result.grid.grid_dims()}, {"voxel_size", result.grid.voxel_size()}}},
                                {"lifted_voxels", r.lifted_voxels},
                                {"triangles", r.mesh.faces.size()},
                                {"objects", objects},
                                {"detections", detections},
                                {"seconds", r.seconds}};
   write_file_atomic((out / "summary.json").string(), summary.dump(2) + "\n");
-  if (viewer::viewer_available()) write_file_atomic((out / "viewer.html").string(), viewer::build_viewer_html(dir));
+  // Titled by the result's name: `dir` is the temporary folder renamed into place afterwards.
+  if (viewer::viewer_available())
+    write_file_atomic((out / "viewer.html").string(), viewer::build_viewer_html(dir, fs::path(final_dir).filename().string()));
 }
 
 Command add_reconstruct(CLI::App& app) {
   auto* cmd = app.add_subcommand("reconstruct", "Panoptic 3D reconstruction of photos: labelled meshes, the evaluable volume, 2D results");
   struct Args {
-    std::string input, intrinsics, intrinsics_file, model = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt", out;
+    std::string input, intrinsics, intrinsics_file, model = resource_path("models/panoptic_cpu.pt"), out;
     std::string pred_root, list, data_root, precision;
     int threads = 0;
   };
@@ -234,20 +233,12 @@ Command add_reconstruct(CLI::App& app) {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
     const auto load_start = std::chrono::steady_clock::now();
-    reconstruct::PanopticModel m = reconstruct::load_panoptic_model(args->model);
+    reconstruct::PhotoReconstructor engine = reconstruct::PhotoReconstructor::from_file(args->model, args->precision);
     log_info("reconstruct: model " + args->model + " loaded in " +
              std::to_string(std::chrono::duration<double>(std::chrono::steady_clock::now() - load_start).count()).substr(0, 4) +
              " s; " + std::to_string(at::get_num_threads()) + " tensor threads");
-    const Config config = Config::from_json(m.config, args->model + ":config_json");
-    if (!args->precision.empty())
-      m.model3d->options.bf16_inference = model3d::parse_inference_precision(args->precision, "--precision");
-    // What the 3D stage's convolutions really run in (summary.json "precision").
-    const bool bf16 = m.model3d->options.bf16_inference && sparse::bf16_inference_available();
-    const std::string precision = bf16 ? "bfloat16" : "float32";
-    if (m.model3d->options.bf16_inference)
-      log_info(bf16 ? "reconstruct: 3D convolutions with bfloat16 products (AVX512_BF16), float accumulation"
-                    : "reconstruct: bfloat16 asked for, but this CPU has no AVX512_BF16: float32");
-    reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+    const Config& config = engine.config();
+    reconstruct::Reconstructor& rec = engine.reconstructor();
     const data::DatasetOptions data = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
 
     if (!args->pred_root.empty()) {
@@ -294,44 +285,13 @@ Command add_reconstruct(CLI::App& app) {
       try {
         int orientation = 1;
         const io::Image8 img = io::read_photo_rgb8(photo, &orientation);
-        check_photo_part(photo, img.width, img.height, "photo");
         if (orientation != 1)
           log_info("reconstruct: " + photo + ": turned upright by its EXIF orientation " + std::to_string(orientation) +
                    " (" + std::to_string(img.width) + "x" + std::to_string(img.height) + ")");
-        // The part of the photo with the model's aspect and at most its field of view.
-        const geometry::Intrinsics model_camera =
-            geometry::Intrinsics::front3d().rescaled(data.image_width, data.image_height);
-        geometry::Intrinsics g;
-        if (given) {
-          g = *given;
-        } else {  // the model's camera: its vertical field of view, square pixels, centred
-          const double f = model_camera.fy * img.height / model_camera.height;
-          g = {f, f, (img.width - 1) / 2.0, (img.height - 1) / 2.0, 0, 0};
-        }
-        g.width = img.width;
-        g.height = img.height;
-        const PhotoCrop crop = crop_to_model_view(g, data.image_width, data.image_height, model_camera);
-        if (crop.cropped) check_photo_part(photo, crop.width, crop.height, "part in the model's view");
-        torch::Tensor rgb = torch::from_blob(const_cast<uint8_t*>(img.data.data()), {img.height, img.width, 3}, torch::kUInt8)
-                                .narrow(0, crop.y0, crop.height)
-                                .narrow(1, crop.x0, crop.width)
-                                .contiguous();
-        if (crop.cropped) {
-          g.cx -= crop.x0;
-          g.cy -= crop.y0;
-          g.width = crop.width;
-          g.height = crop.height;
-          log_info("reconstruct: " + photo + ": " + std::to_string(img.width) + "x" + std::to_string(img.height) +
-                   " cropped to " + std::to_string(crop.width) + "x" + std::to_string(crop.height) + " at (" +
-                   std::to_string(crop.x0) + ", " + std::to_string(crop.y0) +
-                   "): the model's aspect and at most its field of view");
-        }
-        const bool resized = rgb.size(0) != data.image_height || rgb.size(1) != data.image_width;
-        if (resized) rgb = resize_photo(rgb, data.image_width, data.image_height);
-        const geometry::Intrinsics k = g.rescaled(data.image_width, data.image_height);
-        const auto r = rec.run(data::normalize_rgb(rgb), k);
+        const auto result = engine.run(img, given, photo);
+        const auto& r = result.reconstruction;
         fs::remove_all(tmp);
-        write_results(tmp, photo, rgb, resized, crop, k, r, config, args->model, precision);
+        write_results(tmp, dir, photo, result, config, args->model, engine.precision());
         fs::remove_all(dir);
         fs::rename(tmp, dir);
         rusage usage{};

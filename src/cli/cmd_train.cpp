@@ -6,6 +6,7 @@
 #include "core/blas_check.h"
 #include "core/config.h"
 #include "core/error.h"
+#include "core/resources.h"
 #include "train/trainer2d.h"
 #include "train/report.h"
 #include "train/trainer3d.h"
@@ -17,7 +18,7 @@ namespace {
 Command add_train(CLI::App& app) {
   auto* cmd = app.add_subcommand("train", "Train a stage of the model (2d: ResNet-18 + depth + Mask R-CNN; 3d: lifting + sparse 3D network on a frozen 2D model; joint: both fine-tuned together)");
   struct Args {
-    std::string stage, config = "paper", data_root, out_dir, model2d = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt",
+    std::string stage, config = "paper", data_root, out_dir, model2d = resource_path("models/model2d_cpu.pt"),
                 init;
     bool resume = false;
     int64_t iterations = 0;
@@ -84,7 +85,7 @@ Command add_train(CLI::App& app) {
     }
     if (args->stage == "joint") {
       const std::string init =
-          args->resume || !args->init.empty() ? args->init : std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt";
+          args->resume || !args->init.empty() ? args->init : resource_path("models/panoptic_cpu.pt");
       const auto r = train::train_joint(config, init, args->data_root, args->out_dir, args->resume, args->iterations, dist);
       return report("joint", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds,
                     r.stopped_by_signal);

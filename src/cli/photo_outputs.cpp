@@ -1,8 +1,6 @@
 // SPDX-License-Identifier: MIT
 #include "cli/photo_outputs.h"
 
-#include <torch/nn/functional/upsampling.h>
-
 #include <algorithm>
 #include <cmath>
 #include <iostream>
@@ -13,7 +11,7 @@
 
 namespace p3d::cli {
 
-namespace F = torch::nn::functional;
+using reconstruct::check_photo_part;
 
 /// The photo as the model's data reader would give it: [H, W, 3] uint8 at the config's image
 /// size (resized with antialiasing when the photo has another size).
@@ -38,17 +36,7 @@ torch::Tensor load_photo(const std::string& path, int64_t width, int64_t height,
     check_photo_part(path, static_cast<int>(cw), static_cast<int>(ch), "centred part of the model's aspect");
     rgb = rgb.narrow(0, (img.height - ch) / 2, ch).narrow(1, (img.width - cw) / 2, cw).contiguous();
   }
-  return resize_photo(rgb, width, height);
-}
-
-torch::Tensor resize_photo(const torch::Tensor& rgb, int64_t width, int64_t height) {
-  const torch::Tensor f = rgb.permute({2, 0, 1}).unsqueeze(0).to(torch::kFloat);
-  const torch::Tensor r = F::interpolate(f, F::InterpolateFuncOptions()
-                                                .size(std::vector<int64_t>{height, width})
-                                                .mode(torch::kBilinear)
-                                                .align_corners(false)
-                                                .antialias(true));
-  return r.squeeze(0).permute({1, 2, 0}).round().clamp(0, 255).to(torch::kUInt8).contiguous();
+  return reconstruct::resize_photo(rgb, width, height);
 }
 
 /// Per pixel the detection of highest score whose mask covers it (probability >= 0.5), 1-based
@@ -103,27 +91,5 @@ io::Image8 overlay(const torch::Tensor& rgb, const torch::Tensor& ids, const tor
   return img;
 }
 
-
-void check_photo_part(const std::string& path, int width, int height, const char* what) {
-  P3D_CHECK_INPUT(width >= kMinPhotoSide && height >= kMinPhotoSide, path, ": the ", what, " is ", width, "x", height,
-                  " pixels, too small for the model (at least ", kMinPhotoSide, " per side)");
-}
-
-PhotoCrop crop_to_model_view(const geometry::Intrinsics& k, int width, int height, const geometry::Intrinsics& model) {
-  // Scaled to width x height, a crop of Wc photo pixels has fx * width / Wc, which must not fall
-  // below the model camera's fx (likewise for y); the crop keeps the model's aspect.
-  const double aspect = static_cast<double>(width) / height;
-  double wc = std::min({static_cast<double>(k.width), static_cast<double>(k.height) * aspect,
-                        k.fx * width / model.fx, k.fy * height / model.fy * aspect});
-  PhotoCrop c;
-  c.width = std::min(k.width, static_cast<int>(std::floor(wc + 1e-6)));
-  c.height = std::min(k.height, static_cast<int>(std::floor(wc / aspect + 1e-6)));
-  c.cropped = c.width < k.width || c.height < k.height;
-  if (!c.cropped) return {0, 0, k.width, k.height, false};
-  // Centred on the principal point, inside the photo.
-  c.x0 = std::clamp(static_cast<int>(std::lround(k.cx - (c.width - 1) / 2.0)), 0, k.width - c.width);
-  c.y0 = std::clamp(static_cast<int>(std::lround(k.cy - (c.height - 1) / 2.0)), 0, k.height - c.height);
-  return c;
-}
 
 }  // namespace p3d::cli

@@ -6,6 +6,7 @@
 #include <sstream>
 
 #include "core/error.h"
+#include "core/resources.h"
 
 namespace p3d {
 
@@ -13,9 +14,9 @@ Config Config::load(const std::string& name_or_path) {
   std::string path = name_or_path;
   std::error_code ec;
   if (!std::filesystem::is_regular_file(path, ec)) {
-    const std::string candidate = std::string(P3D_SOURCE_DIR) + "/configs/" + name_or_path + ".json";
+    const std::string candidate = resource_path("configs/" + name_or_path + ".json");
     P3D_CHECK_INPUT(std::filesystem::is_regular_file(candidate, ec), name_or_path,
-                    ": config not found (neither a file nor a name in ", P3D_SOURCE_DIR, "/configs/)");
+                    ": config not found (neither a file nor a name in ", resource_dir(), "/configs/)");
     path = candidate;
   }
   std::ifstream in(path);

@@ -7,6 +7,7 @@
 #include <string>
 #include <vector>
 
+#include "core/resources.h"
 #include "geometry/camera.h"
 #include "geometry/frustum_grid.h"
 #include "synth/furniture_catalog.h"
@@ -33,7 +34,7 @@ struct SynthOptions {
   /// Furniture catalogs (see FurnitureLibrary): the sweethome3d-furniture libraries and the
   /// default catalog inside the sweethome3d package's jar.
   std::vector<std::string> catalogs = {"/usr/share/sweethome3d/furniture", "/usr/share/sweethome3d/sweethome3d.jar"};
-  std::string class_table = std::string(P3D_SOURCE_DIR) + "/configs/furniture_classes.txt";
+  std::string class_table = resource_path("configs/furniture_classes.txt");
   int views_per_room = 10;        ///< view slots per room (paper: 10 camera positions)
   /// Camera poses drawn per view slot until one passes the view rules (1 = the paper's rule: a
   /// failing position is dropped). More attempts keep most slots: ~37% of single draws pass.

@@ -75,7 +75,7 @@ nlohmann::json layer_json(const std::string& name, const io::Mesh& mesh) {
 
 }  // namespace
 
-std::string build_viewer_html(const std::string& dir) {
+std::string build_viewer_html(const std::string& dir, const std::string& title) {
   P3D_CHECK_INPUT(viewer_available(), "view: this build has no embedded three.js (run scripts/setup.sh, which runs npm ci in viewer/, then rebuild)");
   P3D_CHECK_INPUT(fs::is_directory(dir), dir, ": not a directory");
   std::vector<std::string> plys;
@@ -85,7 +85,8 @@ std::string build_viewer_html(const std::string& dir) {
   P3D_CHECK_INPUT(!plys.empty(), dir, ": no .ply files to show");
 
   nlohmann::json data;
-  data["title"] = fs::path(dir).filename().string().empty() ? dir : fs::path(dir).filename().string();
+  const std::string folder = fs::path(dir).filename().string();
+  data["title"] = !title.empty() ? title : folder.empty() ? dir : folder;
   data["layers"] = nlohmann::json::array();
   for (const std::string& f : plys) {
     const std::string name = fs::path(f).stem().string();

@@ -15,7 +15,8 @@ bool viewer_available();
 /// `input.jpg`) when present. Layers named gt_* and pred* are shown side by side. A PLY that cannot
 /// be read is listed as an error in the page instead of failing the whole page. Buffers are
 /// embedded as base64 of their little-endian bytes.
-std::string build_viewer_html(const std::string& dir);
+/// `title` names the page; empty: the folder's name.
+std::string build_viewer_html(const std::string& dir, const std::string& title = "");
 
 /// Serves `html` at http://127.0.0.1:<port>/ until `max_requests` requests were answered
 /// (0 = forever). Binds to the loopback interface only.
