@@ -24,7 +24,9 @@
 #include "io/image.h"
 #include "io/npy.h"
 #include "io/npz.h"
+#include "reconstruct/evaluate_dataset.h"
 #include "synth/box_scene.h"
+#include "test_models.h"
 #include "test_util.h"
 
 using namespace p3d;
@@ -436,5 +438,72 @@ TEST(MatterportCli, MakeSampleInspectAndEvaluateAtSixCentimetres) {
   const std::string image = names[0].substr(names[0].find('/') + 1);
   EXPECT_NE(r.output.find(root + "/" + scene + "/segmap_" + image + ".mapped.npz: file not found"), std::string::npos)
       << r.output;
+  fs::remove_all(root);
+}
+
+// The evaluation resolution of a model on a dataset: the model grid, or the paper's 6 cm for
+// Matterport when the model is finer.
+TEST(MatterportEvaluation, GridFactorIsTheModelsOrSixCentimetres) {
+  const Config paper = Config::load("paper"), cpu = Config::load("cpu");
+  const Config tiny = Config::from_json(test::tiny_model_config(), "tiny");
+  EXPECT_EQ(reconstruct::evaluation_grid_factor(paper, DatasetKind::kFront3d), 1);
+  EXPECT_EQ(reconstruct::evaluation_grid_factor(paper, DatasetKind::kMatterport), 2);
+  EXPECT_EQ(reconstruct::evaluation_grid_factor(cpu, DatasetKind::kFront3d), 2);
+  EXPECT_EQ(reconstruct::evaluation_grid_factor(cpu, DatasetKind::kMatterport), 2);
+  EXPECT_EQ(reconstruct::evaluation_grid_factor(tiny, DatasetKind::kMatterport), 4);
+  EXPECT_EQ(dataset_kind_of(cpu), DatasetKind::kFront3d);
+  EXPECT_EQ(dataset_kind_of(Config::load("cpu_matterport")), DatasetKind::kMatterport);
+  nlohmann::json bad = cpu.json();
+  bad["data"]["dataset"] = "scannet";
+  EXPECT_NE(test::input_error_of([&] { dataset_kind_of(Config::from_json(bad, "bad.json")); })
+                .find("bad.json: data.dataset 'scannet' is no dataset kind"),
+            std::string::npos);
+}
+
+// A model trained, run and scored on Matterport-format data through the commands: `train
+// --dataset matterport` records the format in the run, the model's predictions for a list are
+// written from it (`reconstruct --pred-root`, the format taken from the model's config) and
+// `evaluate --dataset matterport` reads every one of them.
+TEST(MatterportCli, TrainReconstructAndEvaluateOnMatterportData) {
+  const std::string root = ::testing::TempDir() + "/p3d_matterport_e2e_" + std::to_string(::getpid());
+  fs::remove_all(root);
+  test::RunResult r = test::run_cli("make-sample --dataset matterport --out " + root + "/data --seed 3 --views 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string data = root + "/data";
+  const std::vector<std::string> names = read_file_list(data + "/test_list_3d.txt");
+  ASSERT_EQ(names.size(), 2u);
+  nlohmann::json c = test::tiny_model_config();
+  c["train3d"]["validate_every"] = 2;
+  std::ofstream(root + "/tiny.json") << c.dump(2);
+
+  r = test::run_cli("train --stage 3d --config " + root + "/tiny.json --dataset matterport --model2d " +
+                    test::kShippedModel2d + " --data-root " + data + " --out " + root + "/run --iterations 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream cin(root + "/run/config.json");
+  EXPECT_EQ(nlohmann::json::parse(cin)["data"]["dataset"], "matterport");
+  std::ifstream vin(root + "/run/validation.jsonl");
+  std::string line;
+  ASSERT_TRUE(std::getline(vin, line)) << "no validation line";
+  EXPECT_TRUE(nlohmann::json::parse(line).contains("prq")) << line;
+  r = test::run_cli("export-3d --checkpoint " + root + "/run/checkpoint.pt --out " + root + "/model.pt");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+
+  // Read as 3D-Front, the root is refused with one line naming a file of that format.
+  r = test::run_cli("reconstruct --model " + root + "/model.pt --dataset front3d --pred-root " + root +
+                    "/pred --data-root " + data + " --list test_list_3d.txt");
+  EXPECT_NE(r.output.find("file not found"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(eval::prediction_path(root + "/pred", names[0])));
+
+  r = test::run_cli("reconstruct --model " + root + "/model.pt --pred-root " + root + "/pred --data-root " + data +
+                    " --list test_list_3d.txt");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  for (const std::string& n : names) EXPECT_TRUE(fs::is_regular_file(eval::prediction_path(root + "/pred", n))) << n;
+  r = test::run_cli("evaluate --dataset matterport --voxel-size 0.12 --gt-root " + data + " --pred-root " + root +
+                    "/pred --list test_list_3d.txt --json " + root + "/e.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream ein(root + "/e.json");
+  const nlohmann::json e = nlohmann::json::parse(ein);
+  EXPECT_EQ(e["num_images"], 2);
+  EXPECT_TRUE(e["missing_predictions"].empty()) << e["missing_predictions"].dump();
   fs::remove_all(root);
 }

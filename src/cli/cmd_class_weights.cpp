@@ -16,7 +16,7 @@ Command add_class_weights(CLI::App& app) {
   auto* cmd = app.add_subcommand(
       "class-weights", "Semantic class weights of the 3D stage (inverse log-frequency of surface voxels) from a file list");
   struct Args {
-    std::string config = "cpu", data_root, list = "train_list_3d.txt", json_path;
+    std::string config = "cpu", data_root, list = "train_list_3d.txt", json_path, dataset;
     int64_t max_images = 0;
     double c = 1.2, free_space = 0.001;
   };
@@ -24,13 +24,16 @@ Command add_class_weights(CLI::App& app) {
   cmd->add_option("--config", args->config, "Config name or path (grid and data settings)")->capture_default_str();
   cmd->add_option("--data-root", args->data_root, "Dataset root")->required();
   cmd->add_option("--list", args->list, "File list")->capture_default_str();
+  cmd->add_option("--dataset", args->dataset, "front3d or matterport: the data root's format (default: the config's data.dataset, else front3d)")
+      ->check(CLI::IsMember({"front3d", "matterport"}));
   cmd->add_option("--max-images", args->max_images, "Count this many images spread evenly over the list (0: all)");
   cmd->add_option("--c", args->c, "c of w = 1 / ln(c + frequency)")->capture_default_str();
   cmd->add_option("--free-space", args->free_space, "Weight of class 0")->capture_default_str();
   cmd->add_option("--json", args->json_path, "Write counts and weights here");
   return {cmd, [args]() {
     const Config config = Config::load(args->config);
-    data::DatasetOptions options = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+    data::DatasetOptions options = data::DatasetOptions::from_config(config);
+    if (!args->dataset.empty()) options.kind = data::parse_dataset_kind(args->dataset);
     options.fields = data::kGeometry | data::kSegmentation3d;
     const data::Dataset dataset(args->data_root, args->list, options);
     const int64_t classes = config.get_int("model3d.num_classes");

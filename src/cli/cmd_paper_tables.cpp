@@ -43,7 +43,7 @@ Command add_paper_tables(CLI::App& app) {
       "paper-tables", "The paper's results tables (PRQ/RSQ/RRQ, per class) for the model, its baselines and GT depth");
   struct Args {
     std::string data_root, list = "test_list_3d.txt", model = resource_path("models/panoptic_cpu.pt");
-    std::string model_ic, out;
+    std::string model_ic, out, dataset;
     int64_t max_images = 0;
     int threads = 0;
     bool oracle_instances = false;
@@ -51,6 +51,8 @@ Command add_paper_tables(CLI::App& app) {
   auto args = std::make_shared<Args>();
   cmd->add_option("--data-root", args->data_root, "Dataset root")->required();
   cmd->add_option("--list", args->list, "File list (the test split)")->capture_default_str();
+  cmd->add_option("--dataset", args->dataset, "front3d or matterport: the data root's format (matterport: ceiling counted, evaluated at 6 cm or coarser) (default: the model config's data.dataset, else front3d)")
+      ->check(CLI::IsMember({"front3d", "matterport"}));
   cmd->add_option("--model", args->model, "Panoptic model file of the method (default: the shipped one)")->capture_default_str();
   cmd->add_option("--model-ic", args->model_ic,
                   "Panoptic model trained with model3d.use_instances = false (the \"w/o instance propagation + IC\" row)");
@@ -86,9 +88,9 @@ Command add_paper_tables(CLI::App& app) {
         P3D_CHECK_INPUT(!config.get_bool("model3d.use_instances"), row.model,
                         ": --model-ic must be trained with model3d.use_instances = false");
       reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
-      const data::Dataset ds(args->data_root, args->list,
-                             reconstruct::evaluation_dataset_options(
-                                 data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+      data::DatasetOptions options = data::DatasetOptions::from_config(config);
+      if (!args->dataset.empty()) options.kind = data::parse_dataset_kind(args->dataset);
+      const data::Dataset ds(args->data_root, args->list, reconstruct::evaluation_dataset_options(options));
       P3D_CHECK_INPUT(ds.size() > 0, args->data_root, "/", args->list, ": no samples");
       const eval::PanopticAccumulator acc = reconstruct::evaluate_on_dataset(
           rec, ds, eval::evenly_spaced(ds.size(), args->max_images), row.method, "paper-tables " + row.key);
@@ -97,7 +99,7 @@ Command add_paper_tables(CLI::App& app) {
       j["label"] = row.label;
       j["model"] = row.model;
       j["things_only"] = row.things_only;
-      j["voxel_size"] = config.get_double("grid.voxel_size") * static_cast<double>(config.get_int("model3d.grid_factor"));
+      j["voxel_size"] = config.get_double("grid.voxel_size") * reconstruct::evaluation_grid_factor(config, options.kind);
       if (row.things_only)  // the 2D stage predicts no stuff: as the paper, only things are scored
         for (const char* k : {"prq", "rsq", "rrq", "prq_stuff", "rsq_stuff", "rrq_stuff"}) j.erase(k);
       results[row.key] = j;

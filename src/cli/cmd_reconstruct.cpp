@@ -214,7 +214,7 @@ Command add_reconstruct(CLI::App& app) {
   auto* cmd = app.add_subcommand("reconstruct", "Panoptic 3D reconstruction of photos: labelled meshes, the evaluable volume, 2D results");
   struct Args {
     std::string input, intrinsics, intrinsics_file, model = resource_path("models/panoptic_cpu.pt"), out;
-    std::string pred_root, list, data_root, precision;
+    std::string pred_root, list, data_root, precision, dataset;
     int threads = 0;
   };
   auto args = std::make_shared<Args>();
@@ -229,6 +229,8 @@ Command add_reconstruct(CLI::App& app) {
   cmd->add_option("--pred-root", args->pred_root, "Instead of photos: write ROOT/<scene>/prediction_<image>.npz for --list");
   cmd->add_option("--list", args->list, "File list of --data-root (with --pred-root)");
   cmd->add_option("--data-root", args->data_root, "Dataset root (with --pred-root)");
+  cmd->add_option("--dataset", args->dataset, "front3d or matterport: the format of --data-root (default: the model config's data.dataset, else front3d)")
+      ->check(CLI::IsMember({"front3d", "matterport"}));
   return {cmd, [args]() {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
@@ -239,11 +241,10 @@ Command add_reconstruct(CLI::App& app) {
              " s; " + std::to_string(at::get_num_threads()) + " tensor threads");
     const Config& config = engine.config();
     reconstruct::Reconstructor& rec = engine.reconstructor();
-    const data::DatasetOptions data = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
-
     if (!args->pred_root.empty()) {
       P3D_CHECK_INPUT(!args->list.empty() && !args->data_root.empty(), "--pred-root needs --list and --data-root");
-      data::DatasetOptions o = data;
+      data::DatasetOptions o = data::DatasetOptions::from_config(config);
+      if (!args->dataset.empty()) o.kind = data::parse_dataset_kind(args->dataset);
       o.fields = data::kColor;
       const data::Dataset ds(args->data_root, args->list, o);
       Progress bar("reconstruct", static_cast<int64_t>(ds.size()));

@@ -23,7 +23,7 @@ Command add_train(CLI::App& app) {
     bool resume = false;
     int64_t iterations = 0;
     int world_size = 0, rank = -1;
-    std::string master;
+    std::string master, dataset;
     double timeout_s = 1800;
   };
   auto args = std::make_shared<Args>();
@@ -31,6 +31,10 @@ Command add_train(CLI::App& app) {
   cmd->add_option("--config", args->config, "Config name (configs/<name>.json) or path")->capture_default_str();
   cmd->add_option("--data-root", args->data_root, "Dataset root holding <scene_id>/ folders and the file lists")->required();
   cmd->add_option("--out", args->out_dir, "Run folder: checkpoint.pt, losses.csv, validation.jsonl")->required();
+  cmd->add_option("--dataset", args->dataset,
+                  "front3d or matterport: the format of --data-root, written into the run's config as data.dataset "
+                  "(default: the config's, else front3d; --resume of a 3D or joint run keeps the run's)")
+      ->check(CLI::IsMember({"front3d", "matterport"}));
   cmd->add_option("--model2d", args->model2d, "3d: the frozen 2D model file (default: the shipped one)")->capture_default_str();
   auto* model2d = cmd->get_option("--model2d");
   auto* resume = cmd->add_flag("--resume", args->resume, "Continue from RUN_DIR/checkpoint.pt");
@@ -61,7 +65,12 @@ Command add_train(CLI::App& app) {
     if (!args->master.empty()) dist.set_master(args->master);
     dist.check();
     dist.timeout = std::chrono::milliseconds(static_cast<int64_t>(args->timeout_s * 1000));
-    const Config config = Config::load(args->config);
+    Config config = Config::load(args->config);
+    if (!args->dataset.empty()) {
+      nlohmann::json j = config.json();
+      j["data"]["dataset"] = args->dataset;
+      config = Config::from_json(std::move(j), config.source());
+    }
     P3D_CHECK_INPUT(args->init.empty() || args->stage != "2d", "train: --init is for --stage 3d and joint");
     P3D_CHECK_INPUT(args->stage != "joint" || model2d->count() == 0,
                     "train --stage joint: both stages come from the panoptic model (--init); --model2d is for --stage 3d");

@@ -38,6 +38,14 @@ const char* dataset_kind_name(DatasetKind kind) {
   return kind == DatasetKind::kFront3d ? "front3d" : "matterport";
 }
 
+DatasetKind dataset_kind_of(const Config& config) {
+  if (!config.has("data.dataset")) return DatasetKind::kFront3d;
+  const std::string name = config.get_string("data.dataset");
+  P3D_CHECK_INPUT(name == "front3d" || name == "matterport", config.source(), ": data.dataset '", name,
+                  "' is no dataset kind (expected front3d or matterport)");
+  return parse_dataset_kind(name);
+}
+
 bool volumes_stored_flipped(DatasetKind kind) { return kind == DatasetKind::kFront3d; }
 
 DatasetOptions DatasetOptions::from_config(const Config& config, DatasetKind kind) {

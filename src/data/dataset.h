@@ -22,6 +22,9 @@ namespace p3d::data {
 enum class DatasetKind { kFront3d, kMatterport };
 DatasetKind parse_dataset_kind(const std::string& name);  // "front3d" | "matterport"
 const char* dataset_kind_name(DatasetKind kind);
+/// The kind a config's data is of: `data.dataset` ("front3d" or "matterport"), front3d when absent.
+/// Throws InputError naming the config for another value.
+DatasetKind dataset_kind_of(const Config& config);
 
 /// Whether a dataset kind stores its per-image 3D volumes flipped along their first two spatial
 /// axes relative to the frustum grid: grid voxel (x, y, z) stored at (D0-1-x, D1-1-y, z) for
@@ -71,8 +74,10 @@ struct DatasetOptions {
   /// combinable with kHierarchy (the instance pyramids are uint8 target ids).
   bool keep_all_instances3d = false;
 
-  /// Reads data.* and grid.* of a config file.
+  /// Reads data.* and grid.* of a config file, for data of `kind`.
   static DatasetOptions from_config(const Config& config, DatasetKind kind);
+  /// The same for the kind the config names (dataset_kind_of).
+  static DatasetOptions from_config(const Config& config) { return from_config(config, dataset_kind_of(config)); }
 };
 
 /// One 2D instance target (things only, >= min_instance_pixels, at most max_instances).

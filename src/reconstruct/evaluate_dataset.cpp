@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 #include "reconstruct/evaluate_dataset.h"
 
+#include <algorithm>
 #include <optional>
 
 #include "core/log.h"
@@ -8,6 +9,15 @@
 #include "eval/resolution.h"
 
 namespace p3d::reconstruct {
+
+int evaluation_grid_factor(const Config& config, data::DatasetKind kind) {
+  const int model = static_cast<int>(config.get_int("model3d.grid_factor"));
+  const double data_voxel = config.get_double("grid.voxel_size");
+  const auto dims = config.get_int_list("grid.dims", 3);
+  const int paper = eval::evaluation_factor(eval::default_evaluation_voxel_size(data::dataset_kind_name(kind)), data_voxel,
+                                            {dims[0], dims[1], dims[2]});
+  return std::max(model, paper);
+}
 
 data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base) {
   base.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d;
@@ -33,8 +43,12 @@ GivenInstances ground_truth_instances(const data::Sample& s) {
 eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Dataset& dataset,
                                               const std::vector<size_t>& picks, const EvaluationMethod& method,
                                               const std::string& progress) {
-  const int factor = static_cast<int>(rec.config().get_int("model3d.grid_factor"));
-  eval::PanopticAccumulator acc(eval::PanopticQualityOptions::for_dataset("front3d"));
+  const data::DatasetKind kind = dataset.options().kind;
+  const int model_factor = static_cast<int>(rec.config().get_int("model3d.grid_factor"));
+  const int factor = evaluation_grid_factor(rec.config(), kind);
+  TORCH_CHECK(factor % model_factor == 0, "evaluate_on_dataset: evaluation factor ", factor,
+              " is no multiple of the model grid's ", model_factor);
+  eval::PanopticAccumulator acc(eval::PanopticQualityOptions::for_dataset(data::dataset_kind_name(kind)));
   std::optional<Progress> bar;
   if (!progress.empty()) bar.emplace(progress, static_cast<int64_t>(picks.size()));
   for (size_t i : picks) {
@@ -46,9 +60,12 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Da
     const Reconstruction r =
         rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i, depth, method.method, given);
     const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);
-    const torch::Tensor observed = eval::observed_region(model_grid(rec.config(), s->depth_intrinsics), s->depth);
-    acc.add(eval::evaluate_image(gt, &r.panoptic.volume, eval::downsample_mask(s->frustum_mask, factor), acc.options(),
-                                 s->name, observed));
+    const eval::PanopticVolume pred = factor == model_factor ? r.panoptic.volume
+                                                             : eval::downsample_volume(r.panoptic.volume, factor / model_factor);
+    const torch::Tensor observed =
+        eval::observed_region(data_grid(rec.config(), s->depth_intrinsics).downsampled(factor), s->depth);
+    acc.add(eval::evaluate_image(gt, &pred, eval::downsample_mask(s->frustum_mask, factor), acc.options(), s->name,
+                                 observed));
   }
   if (bar) bar->finish();
   return acc;

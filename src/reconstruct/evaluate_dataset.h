@@ -21,6 +21,11 @@ struct EvaluationMethod {
   bool ground_truth_instances = false;  ///< lift the sample's 2D instance masks instead of the detections
 };
 
+/// How many data voxels per axis one evaluation voxel spans for a model of `config` on data of
+/// `kind`: the model grid's (model3d.grid_factor), or the paper's resolution of the data when that
+/// is coarser (6 cm for Matterport: factor 2 on its 3 cm volumes).
+int evaluation_grid_factor(const Config& config, data::DatasetKind kind);
+
 /// The dataset options evaluation needs (image, depth, intrinsics, 3D ground truth, every object
 /// kept) on top of `base` (grid and dataset kind).
 data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base);
@@ -30,8 +35,10 @@ data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base);
 GivenInstances ground_truth_instances(const data::Sample& sample);
 
 /// Reconstructs the samples `picks` of `dataset` (loaded with evaluation_dataset_options; a
-/// sample that fails to load is skipped and named in the log) and accumulates PRQ at the model
-/// grid. Sample i is lifted with seed i. `progress`: a progress bar's label ("" = none).
+/// sample that fails to load is skipped and named in the log) and accumulates PRQ with the rules
+/// of the dataset's kind (3D-Front: ceiling ignored) at evaluation_grid_factor (the model grid,
+/// or for a model finer than the paper's 6 cm on Matterport its prediction brought down to it by
+/// eval::downsample_volume, as `evaluate` does with files). Sample i is lifted with seed i. `progress`: a progress bar's label ("" = none).
 eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& reconstructor, const data::Dataset& dataset,
                                               const std::vector<size_t>& picks, const EvaluationMethod& method,
                                               const std::string& progress = "");

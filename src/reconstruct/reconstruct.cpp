@@ -119,6 +119,10 @@ const torch::Tensor& Reconstructor::frustum_mask(const geometry::Intrinsics& k) 
   for (const auto& [ki, mask] : masks_)
     if (ki.fx == k.fx && ki.fy == k.fy && ki.cx == k.cx && ki.cy == k.cy && ki.width == k.width && ki.height == k.height)
       return mask;
+  // A few cameras kept: a photo folder or 3D-Front has one, but every Matterport image has its
+  // own, and a mask per image of a long list would grow without bound (16 MB each at 256^3).
+  constexpr size_t kKeptMasks = 4;
+  if (masks_.size() >= kKeptMasks) masks_.erase(masks_.begin());
   // The data grid's mask reduced to the model grid by any-in-block, as training reduces the
   // dataset's frustum_mask.npz (computed block-wise, without the 256^3 mask).
   const geometry::FrustumGrid grid = data_grid(config_, k);

@@ -87,7 +87,7 @@ struct Reconstruction {
   std::map<std::string, double> seconds;  ///< per stage: 2d, lifting, 3d, fusion, mesh
 };
 
-/// Runs the models on images. Frustum masks are computed once per camera and kept.
+/// Runs the models on images. The frustum masks of the last few cameras are kept.
 class Reconstructor {
  public:
   Reconstructor(model2d::Model2d model2d, model3d::Model3d model3d, Config config);

@@ -175,7 +175,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
   const std::vector<int64_t> slots = batch_slots(to.batch_size, distributed);  // before waiting for the others
   DataParallel dp(distributed);
   dp.check_same_config(config.json());
-  data::DatasetOptions dopts = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+  data::DatasetOptions dopts = data::DatasetOptions::from_config(config);
   dopts.fields = data::kAll2d;
   const data::Dataset train_set(data_root, to.train_list, dopts);
   P3D_CHECK_INPUT(train_set.size() > 0, data_root, "/", to.train_list, ": no samples");

@@ -312,7 +312,7 @@ Train3dResult train_panoptic(const Config& run_config, const std::string& model2
   const Config config = Config::from_json(model.config, run_config.source());
   // The data are checked before anything of the run folder is rewritten: a refused start leaves
   // an earlier run's losses.csv and config.json as they were.
-  data::DatasetOptions dopts = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
+  data::DatasetOptions dopts = data::DatasetOptions::from_config(config);
   dopts.fields = data::kAll2d | data::kGeometry | data::kSegmentation3d | data::kWeighting;
   dopts.shuffle_instance_ids = true;
   const data::Dataset train_set(data_root, to.train_list, dopts);
