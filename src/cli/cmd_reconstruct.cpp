@@ -26,7 +26,6 @@
 #include "core/log.h"
 #include "core/resources.h"
 #include "data/dataset.h"
-#include "data/tensor_convert.h"
 #include "eval/prediction.h"
 #include "geometry/panoptic_mesh.h"
 #include "io/exr.h"
@@ -34,7 +33,6 @@
 #include "io/npy.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
-#include "sparse/ops.h"
 #include "viewer/viewer.h"
 
 namespace p3d::cli {
