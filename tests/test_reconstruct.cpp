@@ -209,6 +209,41 @@ TEST_F(ReconstructFolder, ThePhotoApiGivesTheObjectsAndMeshTheCommandWrote) {
             std::string::npos);
 }
 
+// Inference settings of a trained model changed without retraining: the live modules and the
+// recorded config follow; network and training settings, malformed settings and values the
+// config refuses are one-line errors naming the setting.
+TEST(InferenceSettings, ChangeTheLiveModelAndItsConfigAndRefuseTheRest) {
+  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(tiny_model_file());
+  ASSERT_TRUE(m.model3d->options.instance_class_from_detection);
+  reconstruct::apply_inference_settings(m, {"model3d.prune_threshold=0.7", "model3d.instance_class=majority",
+                                            "model2d.detection.max_detections=3", "model3d.lift_score_threshold=0.25"});
+  EXPECT_DOUBLE_EQ(m.model3d->options.prune_threshold, 0.7);
+  EXPECT_FALSE(m.model3d->options.instance_class_from_detection);
+  EXPECT_DOUBLE_EQ(m.model3d->options.lift_score_threshold, 0.25);
+  EXPECT_EQ(m.model2d->detection->options.max_detections, 3);
+  EXPECT_EQ(m.config["model3d"]["prune_threshold"], 0.7);
+  EXPECT_EQ(m.config["model3d"]["instance_class"], "majority");
+  EXPECT_EQ(m.config["model2d"]["detection"]["max_detections"], 3);
+  const auto error = [&](const std::string& setting) {
+    return test::input_error_of([&] { reconstruct::apply_inference_settings(m, {setting}); });
+  };
+  EXPECT_NE(error("model3d.levels=2").find("model3d.levels is not an inference setting"), std::string::npos);
+  EXPECT_NE(error("model3d.prune_threshold").find("expected KEY=VALUE"), std::string::npos);
+  EXPECT_NE(error("model3d.prune_threshold=abc").find("'model3d.prune_threshold' must be a number"), std::string::npos);
+  EXPECT_NE(error("model3d.prune_threshold=1.5").find("a threshold in [0, 1]"), std::string::npos);
+  EXPECT_NE(error("model3d.instance_class=largest").find("must be \"majority\" or \"detection\""), std::string::npos);
+  EXPECT_NE(error("model2d.detection.max_detections=0").find("at least one detection"), std::string::npos);
+  EXPECT_DOUBLE_EQ(m.model3d->options.prune_threshold, 0.7);  // a refused setting changes nothing
+  // Through the command: the detections capped, the settings in the summary.
+  const std::string dir = fresh_dir("settings");
+  const test::RunResult r = test::run_cli("reconstruct " + kPhoto + " --model " + tiny_model_file() + " --out " + dir +
+                                          " --set model2d.detection.max_detections=1");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json s = read_json(dir + "/rgb_0000/summary.json");
+  EXPECT_LE(s["detections"].size(), 1u);
+  EXPECT_EQ(s["settings"], nlohmann::json::array({"model2d.detection.max_detections=1"}));
+}
+
 TEST_F(ReconstructFolder, EvaluateReadsThePrediction) {
   const std::string pred = fresh_dir("pred");
   fs::create_directories(pred + "/synth-4-00000");

@@ -44,6 +44,7 @@ Command add_paper_tables(CLI::App& app) {
   struct Args {
     std::string data_root, list = "test_list_3d.txt", model = resource_path("models/panoptic_cpu.pt");
     std::string model_ic, out, dataset;
+    std::vector<std::string> settings;
     int64_t max_images = 0;
     int threads = 0;
     bool oracle_instances = false;
@@ -59,6 +60,10 @@ Command add_paper_tables(CLI::App& app) {
   cmd->add_option("--out", args->out, "Folder for paper_tables.md and paper_tables.json")->required();
   cmd->add_option("--max-images", args->max_images, "Evaluate this many views spread evenly over the list (0: all)");
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
+  cmd->add_option("--set", args->settings,
+                  "KEY=VALUE: an inference setting of every row's model changed for this run (e.g. tuned on the validation list) (repeatable): "
+                  "model3d.prune_threshold, model3d.lift_score_threshold, model3d.instance_class, "
+                  "model3d.inference_precision, model2d.detection.score_threshold, model2d.detection.max_detections");
   cmd->add_flag("--oracle-instances", args->oracle_instances,
                 "Add a row that lifts ground-truth depth and the ground-truth 2D instance masks (an upper bound)");
   return {cmd, [args]() {
@@ -76,6 +81,7 @@ Command add_paper_tables(CLI::App& app) {
     nlohmann::json all;
     all["data_root"] = args->data_root;
     all["list"] = args->list;
+    all["settings"] = args->settings;
     std::map<std::string, nlohmann::json> results;
     for (const Row& row : rows) {
       if (row.model.empty()) {
@@ -83,6 +89,7 @@ Command add_paper_tables(CLI::App& app) {
         continue;
       }
       reconstruct::PanopticModel m = reconstruct::load_panoptic_model(row.model);
+      reconstruct::apply_inference_settings(m, args->settings);
       const Config config = Config::from_json(m.config, row.model + ":config_json");
       if (row.key == "ic")
         P3D_CHECK_INPUT(!config.get_bool("model3d.use_instances"), row.model,

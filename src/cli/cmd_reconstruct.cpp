@@ -140,7 +140,8 @@ std::vector<std::string> result_names(const std::vector<std::string>& photos) {
 /// Writes every result of one photo into `dir` (which must not exist yet).
 void write_results(const std::string& dir, const std::string& final_dir, const std::string& photo,
                    const reconstruct::PhotoReconstructor::Result& result,
-                   const Config& config, const std::string& model_path, const std::string& precision) {
+                   const Config& config, const std::string& model_path, const std::string& precision,
+                   const std::vector<std::string>& settings) {
   const fs::path out(dir);
   fs::create_directories(out);
   const reconstruct::Reconstruction& r = result.reconstruction;
@@ -195,6 +196,7 @@ void write_results(const std::string& dir, const std::string& final_dir, const s
                                {"intrinsics", {{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy}, {"width", k.width}, {"height", k.height}}},
                                {"model", model_path},
                                {"config", config.json().value("name", "")},
+                               {"settings", settings},
                                {"precision", precision},
                                {"grid", {{"dims", result.grid.grid_dims()}, {"voxel_size", result.grid.voxel_size()}}},
                                {"lifted_voxels", r.lifted_voxels},
@@ -213,6 +215,7 @@ Command add_reconstruct(CLI::App& app) {
   struct Args {
     std::string input, intrinsics, intrinsics_file, model = resource_path("models/panoptic_cpu.pt"), out;
     std::string pred_root, list, data_root, precision, dataset;
+    std::vector<std::string> settings;
     int threads = 0;
   };
   auto args = std::make_shared<Args>();
@@ -224,6 +227,10 @@ Command add_reconstruct(CLI::App& app) {
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
   cmd->add_option("--precision", args->precision,
                   "3D stage's convolution products: float32 or bfloat16 (AVX512_BF16 CPUs; float32 elsewhere); default: the model's config (model3d.inference_precision, float32 when absent)");
+  cmd->add_option("--set", args->settings,
+                  "KEY=VALUE: an inference setting of the model changed for this run (repeatable): "
+                  "model3d.prune_threshold, model3d.lift_score_threshold, model3d.instance_class, "
+                  "model3d.inference_precision, model2d.detection.score_threshold, model2d.detection.max_detections");
   cmd->add_option("--pred-root", args->pred_root, "Instead of photos: write ROOT/<scene>/prediction_<image>.npz for --list");
   cmd->add_option("--list", args->list, "File list of --data-root (with --pred-root)");
   cmd->add_option("--data-root", args->data_root, "Dataset root (with --pred-root)");
@@ -233,7 +240,9 @@ Command add_reconstruct(CLI::App& app) {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
     const auto load_start = std::chrono::steady_clock::now();
-    reconstruct::PhotoReconstructor engine = reconstruct::PhotoReconstructor::from_file(args->model, args->precision);
+    reconstruct::PanopticModel model = reconstruct::load_panoptic_model(args->model);
+    reconstruct::apply_inference_settings(model, args->settings);
+    reconstruct::PhotoReconstructor engine(std::move(model), args->precision, args->model);
     log_info("reconstruct: model " + args->model + " loaded in " +
              std::to_string(std::chrono::duration<double>(std::chrono::steady_clock::now() - load_start).count()).substr(0, 4) +
              " s; " + std::to_string(at::get_num_threads()) + " tensor threads");
@@ -290,7 +299,7 @@ Command add_reconstruct(CLI::App& app) {
         const auto result = engine.run(img, given, photo);
         const auto& r = result.reconstruction;
         fs::remove_all(tmp);
-        write_results(tmp, dir, photo, result, config, args->model, engine.precision());
+        write_results(tmp, dir, photo, result, config, args->model, engine.precision(), args->settings);
         fs::remove_all(dir);
         fs::rename(tmp, dir);
         rusage usage{};

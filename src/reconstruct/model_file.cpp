@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: MIT
 #include "reconstruct/model_file.h"
 
+#include <algorithm>
+
 #include "core/atomic_file.h"
 #include "core/config.h"
 #include "core/error.h"
@@ -53,6 +55,56 @@ PanopticModel read_panoptic_model(torch::serialize::InputArchive& archive, const
 PanopticModel load_panoptic_model(const std::string& path) {
   torch::serialize::InputArchive archive = open_archive(path);
   return read_panoptic_model(archive, path);
+}
+
+const std::vector<std::string>& inference_setting_keys() {
+  static const std::vector<std::string> keys{"model3d.prune_threshold",         "model3d.lift_score_threshold",
+                                             "model3d.instance_class",          "model3d.inference_precision",
+                                             "model2d.detection.score_threshold", "model2d.detection.max_detections"};
+  return keys;
+}
+
+void apply_inference_settings(PanopticModel& model, const std::vector<std::string>& settings) {
+  for (const std::string& setting : settings) {
+    const size_t eq = setting.find('=');
+    P3D_CHECK_INPUT(eq != std::string::npos && eq > 0, "setting '", setting, "': expected KEY=VALUE");
+    const std::string key = setting.substr(0, eq), text = setting.substr(eq + 1);
+    const auto& keys = inference_setting_keys();
+    if (std::find(keys.begin(), keys.end(), key) == keys.end()) {
+      std::string known;
+      for (const std::string& k : keys) known += (known.empty() ? "" : ", ") + k;
+      throw InputError(str_cat("setting '", setting, "': ", key,
+                               " is not an inference setting (changing the network or its training needs a new "
+                               "model); these are: ",
+                               known));
+    }
+    nlohmann::json value = nlohmann::json::parse(text, nullptr, /*allow_exceptions=*/false);
+    if (value.is_discarded()) value = text;  // a bare word: a string
+    std::string pointer = "/" + key;
+    std::replace(pointer.begin(), pointer.end(), '.', '/');
+    nlohmann::json changed = model.config;
+    changed[nlohmann::json::json_pointer(pointer)] = value;
+    // The config's own checks (types, allowed values) by building the options from it.
+    const Config config = Config::from_json(changed, "setting '" + setting + "'");
+    const model3d::Model3dOptions o3 = model3d::Model3dOptions::from_config(config);
+    const model2d::Model2dOptions o2 = model2d::Model2dOptions::from_config(config);
+    const auto in_unit = [&](double v) {
+      P3D_CHECK_INPUT(v >= 0 && v <= 1, "setting '", setting, "': a threshold in [0, 1]");
+    };
+    in_unit(o3.prune_threshold);
+    in_unit(o3.lift_score_threshold);
+    in_unit(o2.detection.score_threshold);
+    P3D_CHECK_INPUT(o2.detection.max_detections >= 1, "setting '", setting, "': at least one detection");
+    model.config = std::move(changed);
+    auto& live3 = model.model3d->options;
+    live3.prune_threshold = o3.prune_threshold;
+    live3.lift_score_threshold = o3.lift_score_threshold;
+    live3.instance_class_from_detection = o3.instance_class_from_detection;
+    live3.bf16_inference = o3.bf16_inference;
+    auto& live2 = model.model2d->detection->options;
+    live2.score_threshold = o2.detection.score_threshold;
+    live2.max_detections = o2.detection.max_detections;
+  }
 }
 
 }  // namespace p3d::reconstruct

@@ -9,6 +9,7 @@
 #include <torch/serialize/archive.h>
 
 #include <string>
+#include <vector>
 
 #include "model2d/model2d.h"
 #include "model3d/model3d.h"
@@ -35,5 +36,17 @@ void save_panoptic_model(const PanopticModel& model, const std::string& path, to
 /// shape (e.g. a file of another config).
 PanopticModel read_panoptic_model(torch::serialize::InputArchive& archive, const std::string& path);
 PanopticModel load_panoptic_model(const std::string& path);
+
+/// The settings of a trained model that only inference reads, changeable without retraining
+/// (e.g. tuned on a validation list): model3d.prune_threshold, model3d.lift_score_threshold,
+/// model3d.instance_class, model3d.inference_precision, model2d.detection.score_threshold,
+/// model2d.detection.max_detections.
+const std::vector<std::string>& inference_setting_keys();
+
+/// Applies `KEY=VALUE` settings (keys of inference_setting_keys(); VALUE as JSON, a bare word as a
+/// string: `model3d.instance_class=majority`) to the model's config and its live modules, in
+/// order. Throws InputError naming the setting for another key (a network or training setting
+/// needs training), a missing '=', or a value the config refuses.
+void apply_inference_settings(PanopticModel& model, const std::vector<std::string>& settings);
 
 }  // namespace p3d::reconstruct
