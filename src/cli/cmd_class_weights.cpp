@@ -2,6 +2,7 @@
 #include <iostream>
 
 #include "cli/commands.h"
+#include "cli/options.h"
 #include "core/atomic_file.h"
 #include "core/config.h"
 #include "core/labels.h"
@@ -24,16 +25,14 @@ Command add_class_weights(CLI::App& app) {
   cmd->add_option("--config", args->config, "Config name or path (grid and data settings)")->capture_default_str();
   cmd->add_option("--data-root", args->data_root, "Dataset root")->required();
   cmd->add_option("--list", args->list, "File list")->capture_default_str();
-  cmd->add_option("--dataset", args->dataset, "front3d or matterport: the data root's format (default: the config's data.dataset, else front3d)")
-      ->check(CLI::IsMember({"front3d", "matterport"}));
+  add_dataset_option(cmd, args->dataset, "the config's data.dataset, else front3d");
   cmd->add_option("--max-images", args->max_images, "Count this many images spread evenly over the list (0: all)");
   cmd->add_option("--c", args->c, "c of w = 1 / ln(c + frequency)")->capture_default_str();
   cmd->add_option("--free-space", args->free_space, "Weight of class 0")->capture_default_str();
   cmd->add_option("--json", args->json_path, "Write counts and weights here");
   return {cmd, [args]() {
     const Config config = Config::load(args->config);
-    data::DatasetOptions options = data::DatasetOptions::from_config(config);
-    if (!args->dataset.empty()) options.kind = data::parse_dataset_kind(args->dataset);
+    data::DatasetOptions options = dataset_options(config, args->dataset);
     options.fields = data::kGeometry | data::kSegmentation3d;
     const data::Dataset dataset(args->data_root, args->list, options);
     const int64_t classes = config.get_int("model3d.num_classes");

@@ -2,6 +2,7 @@
 #include <iostream>
 
 #include "cli/commands.h"
+#include "cli/options.h"
 #include "core/atomic_file.h"
 #include "core/blas_check.h"
 #include "core/config.h"
@@ -26,8 +27,7 @@ Command add_evaluate_2d(CLI::App& app) {
   cmd->add_option("--model", args->model, "2D model or training checkpoint (default: the shipped model)")->capture_default_str();
   cmd->add_option("--data-root", args->data_root, "Dataset root holding <scene_id>/ folders")->required();
   cmd->add_option("--list", args->list, "File list (scene/image per line)")->required();
-  cmd->add_option("--dataset", args->dataset, "front3d or matterport: the data root's format (default: the config's data.dataset, else front3d)")
-      ->check(CLI::IsMember({"front3d", "matterport"}));
+  add_dataset_option(cmd, args->dataset, "the model config's data.dataset, else front3d");
   cmd->add_option("--json", args->json_path, "Write the metrics here")->required();
   cmd->add_option("--max-images", args->max_images, "Evaluate this many images spread evenly over the list (0: all)");
   cmd->add_option("--score-threshold", args->score_threshold,
@@ -39,8 +39,7 @@ Command add_evaluate_2d(CLI::App& app) {
     nlohmann::json config_json;
     model2d::Model2d model = model2d::load_model2d(args->model, &config_json);
     const Config config = Config::from_json(config_json, args->model + ":config_json");
-    data::DatasetOptions options = data::DatasetOptions::from_config(config);
-    if (!args->dataset.empty()) options.kind = data::parse_dataset_kind(args->dataset);
+    data::DatasetOptions options = dataset_options(config, args->dataset);
     options.fields = data::kAll2d;
     const data::Dataset dataset(args->data_root, args->list, options);
     // COCO-style evaluations usually rank every detection above a low threshold (0.05, up to

@@ -10,6 +10,7 @@
 #include <sstream>
 
 #include "cli/commands.h"
+#include "cli/options.h"
 #include "core/atomic_file.h"
 #include "core/blas_check.h"
 #include "core/labels.h"
@@ -52,18 +53,15 @@ Command add_paper_tables(CLI::App& app) {
   auto args = std::make_shared<Args>();
   cmd->add_option("--data-root", args->data_root, "Dataset root")->required();
   cmd->add_option("--list", args->list, "File list (the test split)")->capture_default_str();
-  cmd->add_option("--dataset", args->dataset, "front3d or matterport: the data root's format (matterport: ceiling counted, evaluated at 6 cm or coarser) (default: the model config's data.dataset, else front3d)")
-      ->check(CLI::IsMember({"front3d", "matterport"}));
+  add_dataset_option(cmd, args->dataset,
+                     "the model config's data.dataset, else front3d; matterport: ceiling counted, at 6 cm or coarser");
   cmd->add_option("--model", args->model, "Panoptic model file of the method (default: the shipped one)")->capture_default_str();
   cmd->add_option("--model-ic", args->model_ic,
                   "Panoptic model trained with model3d.use_instances = false (the \"w/o instance propagation + IC\" row)");
   cmd->add_option("--out", args->out, "Folder for paper_tables.md and paper_tables.json")->required();
   cmd->add_option("--max-images", args->max_images, "Evaluate this many views spread evenly over the list (0: all)");
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
-  cmd->add_option("--set", args->settings,
-                  "KEY=VALUE: an inference setting of every row's model changed for this run (e.g. tuned on the validation list) (repeatable): "
-                  "model3d.prune_threshold, model3d.lift_score_threshold, model3d.instance_class, "
-                  "model3d.inference_precision, model2d.detection.score_threshold, model2d.detection.max_detections");
+  add_inference_settings_option(cmd, args->settings, "every row's model (e.g. tuned on the validation list)");
   cmd->add_flag("--oracle-instances", args->oracle_instances,
                 "Add a row that lifts ground-truth depth and the ground-truth 2D instance masks (an upper bound)");
   return {cmd, [args]() {
@@ -95,8 +93,7 @@ Command add_paper_tables(CLI::App& app) {
         P3D_CHECK_INPUT(!config.get_bool("model3d.use_instances"), row.model,
                         ": --model-ic must be trained with model3d.use_instances = false");
       reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
-      data::DatasetOptions options = data::DatasetOptions::from_config(config);
-      if (!args->dataset.empty()) options.kind = data::parse_dataset_kind(args->dataset);
+      const data::DatasetOptions options = dataset_options(config, args->dataset);
       const data::Dataset ds(args->data_root, args->list, reconstruct::evaluation_dataset_options(options));
       P3D_CHECK_INPUT(ds.size() > 0, args->data_root, "/", args->list, ": no samples");
       const eval::PanopticAccumulator acc = reconstruct::evaluate_on_dataset(

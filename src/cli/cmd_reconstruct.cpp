@@ -17,6 +17,7 @@
 #include <sstream>
 
 #include "cli/commands.h"
+#include "cli/options.h"
 #include "cli/photo_outputs.h"
 #include "core/atomic_file.h"
 #include "core/blas_check.h"
@@ -227,15 +228,11 @@ Command add_reconstruct(CLI::App& app) {
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
   cmd->add_option("--precision", args->precision,
                   "3D stage's convolution products: float32 or bfloat16 (AVX512_BF16 CPUs; float32 elsewhere); default: the model's config (model3d.inference_precision, float32 when absent)");
-  cmd->add_option("--set", args->settings,
-                  "KEY=VALUE: an inference setting of the model changed for this run (repeatable): "
-                  "model3d.prune_threshold, model3d.lift_score_threshold, model3d.instance_class, "
-                  "model3d.inference_precision, model2d.detection.score_threshold, model2d.detection.max_detections");
+  add_inference_settings_option(cmd, args->settings, "the model");
   cmd->add_option("--pred-root", args->pred_root, "Instead of photos: write ROOT/<scene>/prediction_<image>.npz for --list");
   cmd->add_option("--list", args->list, "File list of --data-root (with --pred-root)");
   cmd->add_option("--data-root", args->data_root, "Dataset root (with --pred-root)");
-  cmd->add_option("--dataset", args->dataset, "front3d or matterport: the format of --data-root (default: the model config's data.dataset, else front3d)")
-      ->check(CLI::IsMember({"front3d", "matterport"}));
+  add_dataset_option(cmd, args->dataset, "the model config's data.dataset, else front3d; with --pred-root");
   return {cmd, [args]() {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
@@ -250,8 +247,7 @@ Command add_reconstruct(CLI::App& app) {
     reconstruct::Reconstructor& rec = engine.reconstructor();
     if (!args->pred_root.empty()) {
       P3D_CHECK_INPUT(!args->list.empty() && !args->data_root.empty(), "--pred-root needs --list and --data-root");
-      data::DatasetOptions o = data::DatasetOptions::from_config(config);
-      if (!args->dataset.empty()) o.kind = data::parse_dataset_kind(args->dataset);
+      data::DatasetOptions o = dataset_options(config, args->dataset);
       o.fields = data::kColor;
       const data::Dataset ds(args->data_root, args->list, o);
       Progress bar("reconstruct", static_cast<int64_t>(ds.size()));

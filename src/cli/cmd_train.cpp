@@ -3,6 +3,7 @@
 #include <iostream>
 
 #include "cli/commands.h"
+#include "cli/options.h"
 #include "core/blas_check.h"
 #include "core/config.h"
 #include "core/error.h"
@@ -31,10 +32,9 @@ Command add_train(CLI::App& app) {
   cmd->add_option("--config", args->config, "Config name (configs/<name>.json) or path")->capture_default_str();
   cmd->add_option("--data-root", args->data_root, "Dataset root holding <scene_id>/ folders and the file lists")->required();
   cmd->add_option("--out", args->out_dir, "Run folder: checkpoint.pt, losses.csv, validation.jsonl")->required();
-  cmd->add_option("--dataset", args->dataset,
-                  "front3d or matterport: the format of --data-root, written into the run's config as data.dataset "
-                  "(default: the config's, else front3d; --resume of a 3D or joint run keeps the run's)")
-      ->check(CLI::IsMember({"front3d", "matterport"}));
+  add_dataset_option(cmd, args->dataset,
+                     "the config's data.dataset, else front3d; written into the run's config, and --resume of a 3D "
+                     "or joint run keeps the run's");
   cmd->add_option("--model2d", args->model2d, "3d: the frozen 2D model file (default: the shipped one)")->capture_default_str();
   auto* model2d = cmd->get_option("--model2d");
   auto* resume = cmd->add_flag("--resume", args->resume, "Continue from RUN_DIR/checkpoint.pt");

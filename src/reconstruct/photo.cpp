@@ -133,15 +133,9 @@ std::string apply_precision(PanopticModel& m, const std::string& precision) {
 
 }  // namespace
 
-PhotoReconstructor::PhotoReconstructor(std::pair<Reconstructor, std::string> built)
-    : reconstructor_(std::move(built.first)), precision_(std::move(built.second)) {}
-
 PhotoReconstructor::PhotoReconstructor(PanopticModel model, const std::string& precision, const std::string& source)
-    : PhotoReconstructor([&] {
-        std::string p = apply_precision(model, precision);
-        return std::pair(Reconstructor(model.model2d, model.model3d, Config::from_json(model.config, source + ":config_json")),
-                         std::move(p));
-      }()) {}
+    : precision_(apply_precision(model, precision)),
+      reconstructor_(model.model2d, model.model3d, Config::from_json(model.config, source + ":config_json")) {}
 
 PhotoReconstructor PhotoReconstructor::from_file(const std::string& model_path, const std::string& precision) {
   return PhotoReconstructor(load_panoptic_model(model_path), precision, model_path);

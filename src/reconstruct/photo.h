@@ -9,7 +9,6 @@
 #include <array>
 #include <optional>
 #include <string>
-#include <utility>
 #include <vector>
 
 #include "core/config.h"
@@ -107,9 +106,8 @@ class PhotoReconstructor {
   const std::string& precision() const { return precision_; }
 
  private:
-  explicit PhotoReconstructor(std::pair<Reconstructor, std::string> built);
+  std::string precision_;  // first: applying it to the model precedes building reconstructor_
   Reconstructor reconstructor_;
-  std::string precision_;
 };
 
 }  // namespace p3d::reconstruct
