@@ -64,6 +64,26 @@ TEST(Intrinsics, MatrixRoundTripAndValidation) {
   EXPECT_THROW(Intrinsics::from_matrix(bad, 320, 240, "k"), p3d::InputError);
 }
 
+// A 35 mm equivalent focal length gives the photo's diagonal the angle of view of a 36x24 mm
+// frame: a phone's 26 mm on 4032x3024 pixels (fx 3028.7), and the full frame itself, whose
+// width then sees what 36 mm of film see (both angles computed independently of the formula).
+TEST(Intrinsics, From35mmEquivalentKeepsTheDiagonalAngleOfView) {
+  const Intrinsics k = Intrinsics::from_35mm_equivalent(26, 4032, 3024);
+  const double film_diagonal_angle = 2 * std::atan(std::sqrt(18.0 * 18.0 + 12.0 * 12.0) / 26);
+  const double photo_diagonal_angle = 2 * std::atan(std::sqrt(2016.0 * 2016.0 + 1512.0 * 1512.0) / k.fx);
+  EXPECT_NEAR(photo_diagonal_angle, film_diagonal_angle, 1e-12);
+  EXPECT_NEAR(k.fx, 3028.67, 0.01);
+  EXPECT_EQ(k.fy, k.fx);
+  EXPECT_EQ(k.cx, 2015.5);
+  EXPECT_EQ(k.cy, 1511.5);
+  EXPECT_EQ(k.width, 4032);
+  EXPECT_EQ(k.height, 3024);
+  const Intrinsics full = Intrinsics::from_35mm_equivalent(50, 3600, 2400);  // 0.01 mm pixels
+  EXPECT_NEAR(2 * std::atan(1800 / full.fx), 2 * std::atan(18.0 / 50), 1e-12);
+  EXPECT_THROW(Intrinsics::from_35mm_equivalent(0, 640, 480), p3d::InputError);
+  EXPECT_THROW(Intrinsics::from_35mm_equivalent(26, 0, 480), p3d::InputError);
+}
+
 TEST(Intrinsics, ProjectInvertsUnproject) {
   const Intrinsics k = Intrinsics::front3d();
   const Vec3 p = k.unproject(12.0, 200.0, 3.25);

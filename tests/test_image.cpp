@@ -484,6 +484,44 @@ TEST(ImageExif, NoTagABrokenTagOrAPngIsAsStored) {
   EXPECT_EQ(exif_orientation(nullptr, 0), 1);
 }
 
+// FocalLengthIn35mmFilm: read from the Exif sub-IFD (where the standard puts it), in either byte
+// order, beside the orientation; absent, 0 ("unknown"), not a SHORT or in IFD0: no focal length.
+TEST(ImageExif, TheFocalLengthIn35mmFilmIsReadBesideTheOrientation) {
+  const std::vector<uint8_t> plain = encode_jpeg(Image8(8, 8, 3, 90), 90);
+  EXPECT_FALSE(read_exif(plain.data(), plain.size()).focal_length_35mm);
+  for (bool big_endian : {false, true})
+    for (bool in_ifd0 : {false, true}) {
+      test::ExifTags tags;
+      tags.orientation = 6;
+      tags.focal_35mm = 26;
+      tags.focal_in_ifd0 = in_ifd0;
+      tags.big_endian = big_endian;
+      const std::vector<uint8_t> jpg = test::with_exif(plain, tags);
+      const PhotoExif exif = read_exif(jpg.data(), jpg.size());
+      EXPECT_EQ(exif.orientation, 6) << big_endian << in_ifd0;
+      EXPECT_EQ(exif.focal_length_35mm, in_ifd0 ? std::nullopt : std::optional<double>(26)) << big_endian << in_ifd0;
+    }
+  test::ExifTags only_focal;
+  only_focal.focal_35mm = 120;
+  const std::vector<uint8_t> tele = test::with_exif(plain, only_focal);
+  const std::string path = temp_path("exif_focal.jpg");
+  write_file_atomic(path, tele);
+  PhotoExif exif;
+  EXPECT_EQ(read_photo_rgb8(path, &exif).width, 8);
+  EXPECT_EQ(exif.orientation, 1);
+  EXPECT_EQ(exif.focal_length_35mm, std::optional<double>(120));
+  test::ExifTags unknown = only_focal;
+  unknown.focal_35mm = 0;
+  const std::vector<uint8_t> zero = test::with_exif(plain, unknown);
+  EXPECT_FALSE(read_exif(zero.data(), zero.size()).focal_length_35mm);
+  test::ExifTags as_long = only_focal;
+  as_long.focal_type = 4;
+  const std::vector<uint8_t> wrong_type = test::with_exif(plain, as_long);
+  EXPECT_FALSE(read_exif(wrong_type.data(), wrong_type.size()).focal_length_35mm);
+  const std::vector<uint8_t> png = encode_png(Image8(8, 8, 3, 90));
+  EXPECT_FALSE(read_exif(png.data(), png.size()).focal_length_35mm);
+}
+
 TEST(ImageWrite, RejectsBadImages) {
   EXPECT_THAT(input_error_of([] { encode_png(Image8()); }), HasSubstr("out of range"));
   Image8 bad(4, 4, 3);

@@ -7,6 +7,8 @@
 #include <torch/types.h>
 #include <torch/utils.h>
 
+#include <cmath>
+#include <cstdio>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -110,7 +112,10 @@ TEST_F(ReconstructFolder, ACorruptPhotoIsNamedOnOneLineAndTheOthersAreStillDone)
       EXPECT_NE(line.find("broken.png"), std::string::npos) << line;
     }
   EXPECT_EQ(error_lines, 1) << result_.output;
-  EXPECT_NE(result_.output.find("no intrinsics given; using the 3D-Front camera"), std::string::npos) << result_.output;
+  EXPECT_NE(result_.output.find("no intrinsics given; each photo's from its Exif 35 mm equivalent focal length where it "
+                                "has one, else the 3D-Front camera"),
+            std::string::npos)
+      << result_.output;
   // Nothing of the broken photo, no temporary folder left behind; the good one complete.
   std::set<std::string> entries;
   for (const auto& e : fs::directory_iterator(out_)) entries.insert(e.path().filename().string());
@@ -338,6 +343,52 @@ TEST(Reconstruct, APhotoStoredTurnedIsReconstructedUprightByItsExifOrientation) 
   for (size_t i = 0; i < seen.data.size(); ++i) diff += std::abs(int{seen.data[i]} - int{upright.data[i]});
   EXPECT_LT(diff / static_cast<double>(seen.data.size()), 3.0) << "mean absolute difference to the upright photo";
   EXPECT_FALSE(read_json(dir + "/out/turned/summary.json")["crop"]["cropped"].get<bool>());
+}
+
+// A phone photo without --intrinsics: the camera of its Exif 35 mm equivalent focal length. At
+// 26 mm a 640x480 photo sees wider than the model (fx 480.7 < 554.3 at that size), so the central
+// part with the model's field of view is taken; given intrinsics win over the Exif ones.
+TEST(Reconstruct, APhotosExifFocalLengthIsItsCameraUnlessIntrinsicsAreGiven) {
+  const io::Image8 small = io::read_image_rgb8(kPhoto);
+  io::Image8 big(2 * small.width, 2 * small.height, 3);
+  for (int y = 0; y < big.height; ++y)
+    for (int x = 0; x < big.width; ++x)
+      for (int c = 0; c < 3; ++c) big.at(y, x, c) = small.at(y / 2, x / 2, c);
+  const std::string dir = fresh_dir("exif_focal");
+  test::ExifTags tags;
+  tags.focal_35mm = 26;
+  write_file_atomic(dir + "/phone.jpg", test::with_exif(io::encode_jpeg(big, 95), tags));
+  const test::RunResult r = test::run_cli("reconstruct " + dir + "/phone.jpg --model " + tiny_model_file() + " --out " + dir + "/out");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const geometry::Intrinsics phone = geometry::Intrinsics::from_35mm_equivalent(26, 640, 480);
+  char expected[128];
+  std::snprintf(expected, sizeof(expected), "phone.jpg: Exif 35 mm equivalent focal length 26 mm: fx = fy = %.2f at 640x480",
+                phone.fx);
+  EXPECT_NE(r.output.find(expected), std::string::npos) << r.output;
+  const nlohmann::json s = read_json(dir + "/out/phone/summary.json");
+  EXPECT_EQ(s["intrinsics_source"], nlohmann::json({{"from", "exif"}, {"focal_length_35mm", 26.0}}));
+  // The crop keeps the model's fx: 320 * 480.7 / 277.13 = 555.1 pixels wide, 4:3 (555x416).
+  const double wc = 320 * phone.fx / 277.1281435;
+  const int crop_width = static_cast<int>(std::floor(wc + 1e-6)), crop_height = static_cast<int>(std::floor(wc * 0.75 + 1e-6));
+  EXPECT_EQ(s["crop"]["width"].get<int>(), crop_width);
+  EXPECT_EQ(s["crop"]["height"].get<int>(), crop_height);
+  EXPECT_TRUE(s["crop"]["cropped"].get<bool>());
+  EXPECT_NEAR(s["intrinsics"]["fx"].get<double>(), phone.fx * 320 / crop_width, 1e-6);
+  EXPECT_NEAR(s["intrinsics"]["fy"].get<double>(), phone.fy * 240 / crop_height, 1e-6);
+  // Given intrinsics: the Exif focal length is not read.
+  const test::RunResult g = test::run_cli("reconstruct " + dir + "/phone.jpg --model " + tiny_model_file() + " --out " + dir +
+                                          "/given --intrinsics 554.2562870,554.2562870,319.5,239.5");
+  ASSERT_EQ(g.exit_code, 0) << g.output;
+  EXPECT_EQ(g.output.find("Exif 35 mm"), std::string::npos) << g.output;
+  const nlohmann::json gs = read_json(dir + "/given/phone/summary.json");
+  EXPECT_EQ(gs["intrinsics_source"], nlohmann::json({{"from", "intrinsics"}}));
+  EXPECT_FALSE(gs["crop"]["cropped"].get<bool>());
+  EXPECT_NEAR(gs["intrinsics"]["fx"].get<double>(), 277.1281435, 1e-4);
+  // No Exif focal length (the PNG of the test above): the model's camera.
+  io::write_png(dir + "/plain.png", big);
+  const test::RunResult p = test::run_cli("reconstruct " + dir + "/plain.png --model " + tiny_model_file() + " --out " + dir + "/plain");
+  ASSERT_EQ(p.exit_code, 0) << p.output;
+  EXPECT_EQ(read_json(dir + "/plain/plain/summary.json")["intrinsics_source"], nlohmann::json({{"from", "default"}}));
 }
 
 TEST(Reconstruct, PhotosOfOneNameAndTwoFormatsKeepTheirOwnResults) {

@@ -10,6 +10,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <initializer_list>
+#include <optional>
 #include <random>
 #include <string>
 #include <utility>
@@ -41,29 +42,56 @@ inline io::NdArray random_array(io::DType dtype, std::vector<int64_t> shape, std
   return a;
 }
 
-/// A JPEG with an APP1 Exif segment (after the JFIF APP0) holding one IFD0 entry: tag 0x0112,
-/// `type` (3 = SHORT), one component of `value`, in Intel ("II") or Motorola ("MM") byte order.
-inline std::vector<uint8_t> with_exif_orientation(const std::vector<uint8_t>& jpg, uint16_t value, bool big_endian,
-                                           uint16_t type = 3) {
+/// Tags for with_exif; each absent one is not written. `*_type`: the TIFF type written (3 =
+/// SHORT, the standard's; others test readers that check it), one component either way.
+struct ExifTags {
+  std::optional<uint16_t> orientation;  // 0x0112, IFD0
+  uint16_t orientation_type = 3;
+  std::optional<uint16_t> focal_35mm;  // FocalLengthIn35mmFilm 0xA405, in the Exif sub-IFD
+  uint16_t focal_type = 3;
+  bool focal_in_ifd0 = false;  // instead, where the standard does not put it
+  bool big_endian = false;     // Motorola ("MM") instead of Intel ("II") byte order
+};
+
+/// A JPEG with an APP1 Exif segment (after the JFIF APP0): IFD0 holding the orientation and,
+/// when the focal length goes to the Exif sub-IFD, the ExifIFDPointer (0x8769) to it.
+inline std::vector<uint8_t> with_exif(const std::vector<uint8_t>& jpg, const ExifTags& tags) {
   std::vector<uint8_t> tiff;
+  const bool be = tags.big_endian;
   auto u16 = [&](uint16_t v) {
-    if (big_endian) tiff.insert(tiff.end(), {static_cast<uint8_t>(v >> 8), static_cast<uint8_t>(v)});
+    if (be) tiff.insert(tiff.end(), {static_cast<uint8_t>(v >> 8), static_cast<uint8_t>(v)});
     else tiff.insert(tiff.end(), {static_cast<uint8_t>(v), static_cast<uint8_t>(v >> 8)});
   };
   auto u32 = [&](uint32_t v) {
-    if (big_endian) { u16(static_cast<uint16_t>(v >> 16)); u16(static_cast<uint16_t>(v)); }
+    if (be) { u16(static_cast<uint16_t>(v >> 16)); u16(static_cast<uint16_t>(v)); }
     else { u16(static_cast<uint16_t>(v)); u16(static_cast<uint16_t>(v >> 16)); }
   };
-  tiff.insert(tiff.end(), big_endian ? std::initializer_list<uint8_t>{'M', 'M'} : std::initializer_list<uint8_t>{'I', 'I'});
+  struct Entry { uint16_t tag, type; uint32_t value; };  // one component; a SHORT left in the field
+  auto entry = [&](const Entry& e) {
+    u16(e.tag);
+    u16(e.type);
+    u32(1);
+    if (e.type == 4) u32(e.value);
+    else { u16(static_cast<uint16_t>(e.value)); u16(0); }
+  };
+  const bool sub_ifd = tags.focal_35mm && !tags.focal_in_ifd0;
+  std::vector<Entry> ifd0;  // ascending tags, as TIFF wants
+  if (tags.orientation) ifd0.push_back({0x0112, tags.orientation_type, *tags.orientation});
+  const uint32_t sub_offset = 8 + 2 + 12 * static_cast<uint32_t>(ifd0.size() + (sub_ifd ? 1 : 0)) + 4;
+  if (sub_ifd) ifd0.push_back({0x8769, 4, sub_offset});
+  if (tags.focal_35mm && tags.focal_in_ifd0) ifd0.push_back({0xA405, tags.focal_type, *tags.focal_35mm});
+  tiff.insert(tiff.end(), be ? std::initializer_list<uint8_t>{'M', 'M'} : std::initializer_list<uint8_t>{'I', 'I'});
   u16(42);
-  u32(8);       // IFD0 right after the header
-  u16(1);       // one entry
-  u16(0x0112);  // Orientation
-  u16(type);
-  u32(1);
-  u16(value);
-  u16(0);  // the 4-byte value field's padding
+  u32(8);  // IFD0 right after the header
+  u16(static_cast<uint16_t>(ifd0.size()));
+  for (const Entry& e : ifd0) entry(e);
   u32(0);  // no next IFD
+  if (sub_ifd) {
+    EXPECT_EQ(tiff.size(), sub_offset);
+    u16(1);
+    entry({0xA405, tags.focal_type, *tags.focal_35mm});
+    u32(0);
+  }
   std::vector<uint8_t> payload{'E', 'x', 'i', 'f', 0, 0};
   payload.insert(payload.end(), tiff.begin(), tiff.end());
   const size_t length = payload.size() + 2;
@@ -75,6 +103,16 @@ inline std::vector<uint8_t> with_exif_orientation(const std::vector<uint8_t>& jp
   out.insert(out.end(), segment.begin(), segment.end());
   out.insert(out.end(), jpg.begin() + static_cast<std::ptrdiff_t>(after_app0), jpg.end());
   return out;
+}
+
+/// A JPEG whose Exif data holds only the orientation `value` (as TIFF type `type`).
+inline std::vector<uint8_t> with_exif_orientation(const std::vector<uint8_t>& jpg, uint16_t value, bool big_endian,
+                                                  uint16_t type = 3) {
+  ExifTags tags;
+  tags.orientation = value;
+  tags.orientation_type = type;
+  tags.big_endian = big_endian;
+  return with_exif(jpg, tags);
 }
 
 /// Exit code and combined stdout + stderr of one run of the panoptic3d executable.

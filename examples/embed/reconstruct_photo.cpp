@@ -8,6 +8,7 @@
 #include <string>
 
 #include "core/error.h"
+#include "geometry/camera.h"
 #include "geometry/panoptic_mesh.h"
 #include "io/image.h"
 #include "reconstruct/photo.h"
@@ -20,9 +21,15 @@ int main(int argc, char** argv) {
   try {
     const std::string model = argc == 4 ? argv[3] : P3D_EXAMPLE_MODEL;
     auto engine = p3d::reconstruct::PhotoReconstructor::from_file(model);
-    // No intrinsics: the model's camera (pass a p3d::geometry::Intrinsics at the photo's size
-    // when the photo's are known).
-    const auto result = engine.run(p3d::io::read_photo_rgb8(argv[1]), std::nullopt, argv[1]);
+    // The photo's camera from its Exif 35 mm equivalent focal length, as `panoptic3d reconstruct`
+    // does; without one, the model's (pass a p3d::geometry::Intrinsics at the photo's size when
+    // the photo's are known).
+    p3d::io::PhotoExif exif;
+    const p3d::io::Image8 photo = p3d::io::read_photo_rgb8(argv[1], &exif);
+    std::optional<p3d::geometry::Intrinsics> camera;
+    if (exif.focal_length_35mm)
+      camera = p3d::geometry::Intrinsics::from_35mm_equivalent(*exif.focal_length_35mm, photo.width, photo.height);
+    const auto result = engine.run(photo, camera, argv[1]);
     p3d::geometry::write_panoptic_meshes(argv[2], result.reconstruction.mesh);
     std::printf("%zu objects, %zu triangles\n", result.objects.size(), result.reconstruction.mesh.faces.size());
     for (const auto& o : result.objects)

@@ -141,8 +141,8 @@ std::vector<std::string> result_names(const std::vector<std::string>& photos) {
 /// Writes every result of one photo into `dir` (which must not exist yet).
 void write_results(const std::string& dir, const std::string& final_dir, const std::string& photo,
                    const reconstruct::PhotoReconstructor::Result& result,
-                   const Config& config, const std::string& model_path, const std::string& precision,
-                   const std::vector<std::string>& settings) {
+                   const nlohmann::json& camera_source, const Config& config, const std::string& model_path,
+                   const std::string& precision, const std::vector<std::string>& settings) {
   const fs::path out(dir);
   fs::create_directories(out);
   const reconstruct::Reconstruction& r = result.reconstruction;
@@ -195,6 +195,7 @@ void write_results(const std::string& dir, const std::string& final_dir, const s
                                {"crop", {{"x0", crop.x0}, {"y0", crop.y0}, {"width", crop.width}, {"height", crop.height},
                                          {"cropped", crop.cropped}}},
                                {"intrinsics", {{"fx", k.fx}, {"fy", k.fy}, {"cx", k.cx}, {"cy", k.cy}, {"width", k.width}, {"height", k.height}}},
+                               {"intrinsics_source", camera_source},
                                {"model", model_path},
                                {"config", config.json().value("name", "")},
                                {"settings", settings},
@@ -221,7 +222,7 @@ Command add_reconstruct(CLI::App& app) {
   };
   auto args = std::make_shared<Args>();
   cmd->add_option("input", args->input, "A photo (PNG/JPEG) or a folder of photos");
-  cmd->add_option("--intrinsics", args->intrinsics, "fx,fy,cx,cy at the photo's size (default: the 3D-Front camera's vertical field of view); a photo wider than the model's view or of another aspect is cropped to it");
+  cmd->add_option("--intrinsics", args->intrinsics, "fx,fy,cx,cy at the photo's size (default: from the photo's Exif 35 mm equivalent focal length, else the 3D-Front camera's vertical field of view); a photo wider than the model's view or of another aspect is cropped to it");
   cmd->add_option("--intrinsics-file", args->intrinsics_file, "K.npy (3x3 / 4x4) or K.json ({fx, fy, cx, cy} or a matrix)");
   cmd->add_option("--model", args->model, "Panoptic model file (2D + 3D weights; default: the shipped one)")->capture_default_str();
   cmd->add_option("--out", args->out, "Folder for the results: OUT/<photo name>/");
@@ -268,7 +269,9 @@ Command add_reconstruct(CLI::App& app) {
     std::optional<geometry::Intrinsics> given;
     if (!args->intrinsics.empty()) given = parse_intrinsics(args->intrinsics);
     if (!args->intrinsics_file.empty()) given = read_intrinsics_file(args->intrinsics_file);
-    if (!given) log_info("reconstruct: no intrinsics given; using the 3D-Front camera (fx = fy = 277.13 at 320x240: its vertical field of view, square pixels)");
+    if (!given)
+      log_info("reconstruct: no intrinsics given; each photo's from its Exif 35 mm equivalent focal length where it has one, "
+               "else the 3D-Front camera (fx = fy = 277.13 at 320x240: its vertical field of view, square pixels)");
     const std::vector<std::string> photos = list_photos(args->input);
     {
       std::error_code ec;
@@ -287,15 +290,29 @@ Command add_reconstruct(CLI::App& app) {
       const std::string tmp = dir + ".tmp." + std::to_string(::getpid());
       const auto photo_start = std::chrono::steady_clock::now();
       try {
-        int orientation = 1;
-        const io::Image8 img = io::read_photo_rgb8(photo, &orientation);
-        if (orientation != 1)
-          log_info("reconstruct: " + photo + ": turned upright by its EXIF orientation " + std::to_string(orientation) +
+        io::PhotoExif exif;
+        const io::Image8 img = io::read_photo_rgb8(photo, &exif);
+        if (exif.orientation != 1)
+          log_info("reconstruct: " + photo + ": turned upright by its EXIF orientation " + std::to_string(exif.orientation) +
                    " (" + std::to_string(img.width) + "x" + std::to_string(img.height) + ")");
-        const auto result = engine.run(img, given, photo);
+        // The camera: the one given, else the photo's own (Exif), else the model's (prepare_photo);
+        // summary.json's intrinsics_source says which: {"from": "intrinsics" | "intrinsics_file" |
+        // "exif" | "default"}.
+        std::optional<geometry::Intrinsics> camera = given;
+        nlohmann::json camera_source{{"from", given ? (args->intrinsics.empty() ? "intrinsics_file" : "intrinsics") : "default"}};
+        if (!args->intrinsics_file.empty()) camera_source["file"] = args->intrinsics_file;
+        if (!given && exif.focal_length_35mm) {
+          camera = geometry::Intrinsics::from_35mm_equivalent(*exif.focal_length_35mm, img.width, img.height);
+          camera_source = {{"from", "exif"}, {"focal_length_35mm", *exif.focal_length_35mm}};
+          char line[160];
+          std::snprintf(line, sizeof(line), ": Exif 35 mm equivalent focal length %g mm: fx = fy = %.2f at %dx%d",
+                        *exif.focal_length_35mm, camera->fx, img.width, img.height);
+          log_info("reconstruct: " + photo + line);
+        }
+        const auto result = engine.run(img, camera, photo);
         const auto& r = result.reconstruction;
         fs::remove_all(tmp);
-        write_results(tmp, dir, photo, result, config, args->model, engine.precision(), args->settings);
+        write_results(tmp, dir, photo, result, camera_source, config, args->model, engine.precision(), args->settings);
         fs::remove_all(dir);
         fs::rename(tmp, dir);
         rusage usage{};

@@ -17,6 +17,18 @@ Intrinsics Intrinsics::front3d() {
   return k;
 }
 
+Intrinsics Intrinsics::from_35mm_equivalent(double focal_mm, int width, int height) {
+  P3D_CHECK_INPUT(std::isfinite(focal_mm) && focal_mm > 0 && width > 0 && height > 0, "a 35 mm equivalent focal length of ",
+                  focal_mm, " mm for a ", width, "x", height, " photo");
+  Intrinsics k;
+  k.fx = k.fy = focal_mm * std::hypot(static_cast<double>(width), static_cast<double>(height)) / std::hypot(36.0, 24.0);
+  k.cx = (width - 1) / 2.0;
+  k.cy = (height - 1) / 2.0;
+  k.width = width;
+  k.height = height;
+  return k;
+}
+
 Intrinsics Intrinsics::from_matrix(const Mat4& m, int width, int height, const std::string& what) {
   for (double v : m) P3D_CHECK_INPUT(std::isfinite(v), what, ": intrinsic matrix has a non-finite entry");
   P3D_CHECK_INPUT(m[0] > 0 && m[5] > 0, what, ": intrinsic matrix needs positive fx, fy, got fx=", m[0],

@@ -19,6 +19,11 @@ struct Intrinsics {
 
   /// The fixed 3D-Front intrinsics at 320x240 (fx = fy = 277.1281435, cx = 159.5, cy = 119.5).
   static Intrinsics front3d();
+  /// A photo's camera from its 35 mm equivalent focal length (Exif FocalLengthIn35mmFilm): the
+  /// focal length that gives the photo's diagonal the angle of view a 36x24 mm frame has at
+  /// `focal_mm` (the usual reading of "35 mm equivalent"): fx = fy = focal_mm * hypot(width,
+  /// height) / hypot(36, 24); square pixels, principal point at the centre ((w-1)/2, (h-1)/2).
+  static Intrinsics from_35mm_equivalent(double focal_mm, int width, int height);
   /// From a row-major 4x4 (or 3x3 embedded) matrix [[fx,0,cx,0],[0,fy,cy,0],[0,0,1,0],[0,0,0,1]]
   /// for an image of the given size. Throws InputError (naming `what`) if it is not a pinhole
   /// matrix with positive focal lengths.

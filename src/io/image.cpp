@@ -570,22 +570,29 @@ Image8 read_image_rgb8(const std::string& path) {
   return decode_image_rgb8(bytes.data(), bytes.size(), path);
 }
 
-int exif_orientation(const uint8_t* data, size_t size) {
-  if (data == nullptr || !is_jpeg(data, size) || size > std::numeric_limits<unsigned int>::max()) return 1;
+PhotoExif read_exif(const uint8_t* data, size_t size) {
+  PhotoExif out;
+  if (data == nullptr || !is_jpeg(data, size) || size > std::numeric_limits<unsigned int>::max()) return out;
   ExifData* exif = exif_data_new();
-  if (exif == nullptr) return 1;
+  if (exif == nullptr) return out;
   // Read only: libexif's "follow the specification" would add default entries and change values.
   exif_data_unset_option(exif, EXIF_DATA_OPTION_FOLLOW_SPECIFICATION);
   exif_data_load_data(exif, data, static_cast<unsigned int>(size));  // finds the APP1 segment itself
-  int orientation = 1;
-  const ExifEntry* e = exif_content_get_entry(exif->ifd[EXIF_IFD_0], EXIF_TAG_ORIENTATION);
-  if (e != nullptr && e->format == EXIF_FORMAT_SHORT && e->components >= 1 && e->size >= 2) {
-    const int v = exif_get_short(e->data, exif_data_get_byte_order(exif));
-    if (v >= 1 && v <= 8) orientation = v;
-  }
+  const ExifByteOrder order = exif_data_get_byte_order(exif);
+  auto short_of = [&](const ExifEntry* e) -> std::optional<int> {
+    if (e == nullptr || e->format != EXIF_FORMAT_SHORT || e->components < 1 || e->size < 2) return std::nullopt;
+    return exif_get_short(e->data, order);
+  };
+  if (const auto v = short_of(exif_content_get_entry(exif->ifd[EXIF_IFD_0], EXIF_TAG_ORIENTATION)); v && *v >= 1 && *v <= 8)
+    out.orientation = *v;
+  // In the Exif sub-IFD (libexif drops the tag where the standard does not put it, as in IFD0).
+  const ExifEntry* focal = exif_content_get_entry(exif->ifd[EXIF_IFD_EXIF], EXIF_TAG_FOCAL_LENGTH_IN_35MM_FILM);
+  if (const auto v = short_of(focal); v && *v > 0) out.focal_length_35mm = *v;
   exif_data_unref(exif);
-  return orientation;
+  return out;
 }
+
+int exif_orientation(const uint8_t* data, size_t size) { return read_exif(data, size).orientation; }
 
 Image8 apply_exif_orientation(const Image8& img, int orientation) {
   if (orientation < 1 || orientation > 8) throw std::invalid_argument(str_cat("EXIF orientation ", orientation, " is not 1..8"));
@@ -612,11 +619,18 @@ Image8 apply_exif_orientation(const Image8& img, int orientation) {
   return out;
 }
 
-Image8 read_photo_rgb8(const std::string& path, int* orientation) {
+Image8 read_photo_rgb8(const std::string& path, PhotoExif* exif) {
   const std::vector<uint8_t> bytes = read_file_bytes(path);
-  const int o = exif_orientation(bytes.data(), bytes.size());
-  if (orientation != nullptr) *orientation = o;
-  return apply_exif_orientation(decode_image_rgb8(bytes.data(), bytes.size(), path), o);
+  const PhotoExif e = read_exif(bytes.data(), bytes.size());
+  if (exif != nullptr) *exif = e;
+  return apply_exif_orientation(decode_image_rgb8(bytes.data(), bytes.size(), path), e.orientation);
+}
+
+Image8 read_photo_rgb8(const std::string& path, int* orientation) {
+  PhotoExif exif;
+  Image8 img = read_photo_rgb8(path, &exif);
+  if (orientation != nullptr) *orientation = exif.orientation;
+  return img;
 }
 
 Image16 decode_png_u16(const uint8_t* data, size_t size, const std::string& name) {

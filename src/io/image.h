@@ -3,6 +3,7 @@
 
 #include <cstddef>
 #include <cstdint>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -71,6 +72,17 @@ Image8 decode_image_rgb8(const uint8_t* data, size_t size, const std::string& na
 /// unreadable or out of range (browsers too ignore a broken one).
 int exif_orientation(const uint8_t* data, size_t size);
 
+/// What a photo's Exif data says about how to read it: its orientation (as exif_orientation) and
+/// the camera's 35 mm equivalent focal length in millimetres (FocalLengthIn35mmFilm, tag 0xA405
+/// of the Exif sub-IFD, a SHORT; phones and most cameras write it), absent when the tag is
+/// missing, 0 (the Exif standard's "unknown"), of another type or in another IFD.
+struct PhotoExif {
+  int orientation = 1;
+  std::optional<double> focal_length_35mm;
+};
+/// The Exif data of a JPEG (libexif); a PNG or a JPEG without it gives the defaults.
+PhotoExif read_exif(const uint8_t* data, size_t size);
+
 /// The image as it is meant to be shown, for an EXIF orientation: 1 unchanged, 2 mirrored left to
 /// right, 3 turned 180 degrees, 4 mirrored top to bottom, 5 transposed (rows become columns),
 /// 6 turned 90 degrees clockwise, 7 transversed, 8 turned 90 degrees counter-clockwise; 5..8 swap
@@ -82,6 +94,8 @@ Image8 apply_exif_orientation(const Image8& img, int orientation);
 /// photos as landscape pixels with orientation 6 or 8). Intrinsics given for the photo refer to
 /// this upright image. `orientation`, when not null, receives the tag applied (1 when none).
 Image8 read_photo_rgb8(const std::string& path, int* orientation = nullptr);
+/// The same, with everything read_exif found (`exif` not null).
+Image8 read_photo_rgb8(const std::string& path, PhotoExif* exif);
 
 /// Reads a single-channel PNG (gray of any bit depth, or palette) without changing values:
 /// returns an [H, W, 1] uint16 image. 16-bit gray samples are returned as stored (e.g.
