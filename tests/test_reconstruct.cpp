@@ -262,14 +262,20 @@ TEST_F(ReconstructFolder, EvaluateReadsThePrediction) {
   EXPECT_TRUE(j["missing_predictions"].empty()) << j["missing_predictions"].dump();
 }
 
-// A 640x480 photo: resized to the model's 320x240 with its intrinsics scaled to match
-// (fx * 320/640, cx * 319/639); a wider camera or another aspect: cropped to the model's view.
-TEST(Reconstruct, IntrinsicsOfA640x480PhotoAreScaledToTheModelInput) {
+// The shipped photo with every pixel doubled: a 640x480 photo of the same room.
+io::Image8 photo_at_640x480() {
   const io::Image8 small = io::read_image_rgb8(kPhoto);
   io::Image8 big(2 * small.width, 2 * small.height, 3);
   for (int y = 0; y < big.height; ++y)
     for (int x = 0; x < big.width; ++x)
       for (int c = 0; c < 3; ++c) big.at(y, x, c) = small.at(y / 2, x / 2, c);
+  return big;
+}
+
+// A 640x480 photo: resized to the model's 320x240 with its intrinsics scaled to match
+// (fx * 320/640, cx * 319/639); a wider camera or another aspect: cropped to the model's view.
+TEST(Reconstruct, IntrinsicsOfA640x480PhotoAreScaledToTheModelInput) {
+  const io::Image8 big = photo_at_640x480();
   const std::string dir = fresh_dir("big");
   io::write_png(dir + "/big.png", big);
   const double fx = 2 * 277.1281435, cx = 159.5 * 639.0 / 319.0, cy = 119.5 * 479.0 / 239.0;  // 319.5, 239.5
@@ -349,11 +355,7 @@ TEST(Reconstruct, APhotoStoredTurnedIsReconstructedUprightByItsExifOrientation) 
 // 26 mm a 640x480 photo sees wider than the model (fx 480.7 < 554.3 at that size), so the central
 // part with the model's field of view is taken; given intrinsics win over the Exif ones.
 TEST(Reconstruct, APhotosExifFocalLengthIsItsCameraUnlessIntrinsicsAreGiven) {
-  const io::Image8 small = io::read_image_rgb8(kPhoto);
-  io::Image8 big(2 * small.width, 2 * small.height, 3);
-  for (int y = 0; y < big.height; ++y)
-    for (int x = 0; x < big.width; ++x)
-      for (int c = 0; c < 3; ++c) big.at(y, x, c) = small.at(y / 2, x / 2, c);
+  const io::Image8 big = photo_at_640x480();
   const std::string dir = fresh_dir("exif_focal");
   test::ExifTags tags;
   tags.focal_35mm = 26;
