@@ -80,10 +80,10 @@ std::vector<Object3d> objects_of(const Reconstruction& r, const geometry::Frustu
 ///
 ///     auto engine = p3d::reconstruct::PhotoReconstructor::from_file("models/panoptic_cpu.pt");
 ///     auto result = engine.run(p3d::io::read_photo_rgb8("room.jpg"));  // the model's camera
-///
-/// (examples/embed/reconstruct_photo.cpp takes the photo's camera from its Exif focal length,
-/// io::read_photo_rgb8(path, &exif) and geometry::Intrinsics::from_35mm_equivalent.)
 ///     p3d::geometry::write_panoptic_meshes("room_mesh", result.reconstruction.mesh);
+///
+/// examples/embed/reconstruct_photo.cpp takes the photo's own camera, as `panoptic3d reconstruct`
+/// does: io::read_photo_rgb8(path, &exif), then geometry::Intrinsics::from_35mm_equivalent.
 class PhotoReconstructor {
  public:
   /// `precision` "float32" / "bfloat16" overrides model3d.inference_precision; empty: the model's.
