@@ -5,12 +5,9 @@
 # program of its own (examples/embed) built with find_package(Panoptic3D) reconstructs the shipped
 # photo exactly as `panoptic3d reconstruct` does.
 #   tests/install/run.sh BUILD_DIR SOURCE_DIR
-set -euo pipefail
+source "$(dirname "$0")/../shell_test.sh" install
 build=${1:?build dir}
 src=${2:?source dir}
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
-fail() { echo "install test: $*" >&2; exit 1; }
 prefix=$work/prefix
 cmake --install "$build" --prefix "$prefix" > "$work/install.log" || { cat "$work/install.log"; fail "cmake --install failed"; }
 for f in bin/panoptic3d lib/libpanoptic3d_lib.a include/panoptic3d/reconstruct/photo.h \

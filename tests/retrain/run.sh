@@ -7,12 +7,9 @@
 # that repeats nothing. Step 1's generator is left out (SYNTH_BIN=true): `synth` has tests of its
 # own, and the chain only calls it.
 #   tests/retrain/run.sh PANOPTIC3D SOURCE_DIR
-set -euo pipefail
+source "$(dirname "$0")/../shell_test.sh" retrain
 bin=${1:?panoptic3d binary}
 src=${2:?source dir}
-work=$(mktemp -d)
-trap 'rm -rf "$work"' EXIT
-fail() { echo "retrain test: $*" >&2; exit 1; }
 
 # The dataset: the one shipped view, listed as every split (the chain reads the four lists).
 data=$work/data
