@@ -82,12 +82,13 @@ for method in "back-projection (w/o 3D)" "w/o instance propagation + IC" "full" 
 done
 
 # 3. A rerun repeats nothing.
-sums=$(cd "$out" && find . -type f -print0 | sort -z | xargs -0 sha256sum)
+digest() { (cd "$out" && find . -type f -print0 | sort -z | xargs -0 sha256sum); }
+sums=$(digest)
 chain "$work/third.log" || { cat "$work/third.log"; fail "the rerun failed"; }
 grep -q "done: $table" "$work/third.log" || { cat "$work/third.log"; fail "the rerun did not reach the end"; }
 # Only the chain's step lines and the ablation table it prints: no command trained or scored.
 ! grep -Ev '^(retrain \[|\| )' "$work/third.log" > "$work/ran.log" ||
   { cat "$work/third.log"; fail "the rerun ran commands again: $(head -1 "$work/ran.log")"; }
-[[ $(cd "$out" && find . -type f -print0 | sort -z | xargs -0 sha256sum) == "$sums" ]] ||
+[[ $(digest) == "$sums" ]] ||
   { cat "$work/third.log"; fail "the rerun changed files of the finished chain"; }
 echo "retrain test: the chain ran to its tables, stopped for the class weights, and a rerun repeated nothing"
