@@ -22,7 +22,10 @@ const std::string kSample = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
 TEST(ShippedModel2d, LoadsAndReachesItsMeasuredAccuracyOnTheSample) {
   nlohmann::json config_json;
   model2d::Model2d model = model2d::load_model2d(kModel, &config_json);
-  EXPECT_EQ(config_json["name"], "cpu");
+  // Trained with configs/cpu_weight_decay.json (the 2D ablation's winner): the cpu network, only
+  // the optimiser differs, so the 3D stage of the cpu configs lifts it.
+  EXPECT_EQ(config_json["name"], "cpu_weight_decay");
+  EXPECT_EQ(config_json["model2d"], Config::load("cpu").json()["model2d"]);
   for (const auto& p : model->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
   const Config config = Config::from_json(config_json, kModel);
   data::DatasetOptions options = data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d);
@@ -30,11 +33,12 @@ TEST(ShippedModel2d, LoadsAndReachesItsMeasuredAccuracyOnTheSample) {
   const data::Dataset dataset(kSample, "train_list_3d.txt", options);
   ASSERT_EQ(dataset.size(), 1u);
   const nlohmann::json m = eval::evaluate_model_2d(*model, dataset, 0, /*progress=*/false);
-  // Measured when committed (evaluate-2d on this sample): abs-rel 0.3703, δ1 0.3124, box AP50
-  // 0.0416 (one chair of five found); the bounds leave room for rounding on other CPUs only. An
-  // untrained network of this config gives abs-rel ~0.99 and no AP.
-  EXPECT_LT(m["depth_abs_rel"].get<double>(), 0.38) << m.dump();
-  EXPECT_GT(m["depth_delta1"].get<double>(), 0.30) << m.dump();
+  // Measured when committed (evaluate-2d on this sample): abs-rel 0.3125, δ1 0.3639, box AP50
+  // 0.0416 (the previous model, trained on 300 rooms: 0.3703, 0.3124, 0.0416); the bounds leave
+  // room for rounding on other CPUs only. An untrained network of this config gives abs-rel ~0.99
+  // and no AP.
+  EXPECT_LT(m["depth_abs_rel"].get<double>(), 0.32) << m.dump();
+  EXPECT_GT(m["depth_delta1"].get<double>(), 0.355) << m.dump();
   EXPECT_GT(m["box_ap50"].get<double>(), 0.03) << m.dump();
 
   // Deterministic: the same image twice gives the same prediction.
