@@ -75,6 +75,9 @@ std::string tiny_model_file() {
     m.model2d = model2d::load_model2d(test::kShippedModel2d, &config2d);
     m.config = config.json();
     m.config["model2d"] = config2d["model2d"];
+    // The shipped 2D model's detections on this photo score 0.32-0.39 (predict-2d): lifted at
+    // 0.3 rather than the config's 0.5, so the instance checks below have objects to check.
+    m.config["model3d"]["lift_score_threshold"] = 0.3;
     torch::manual_seed(7);
     m.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(config));
     reconstruct::save_panoptic_model(m, dir + "/tiny.pt", torch::kHalf);

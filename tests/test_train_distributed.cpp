@@ -238,7 +238,11 @@ TEST(DataParallel, TwoProcessesTrainThe3dStageAsOne) {
     read_module_state(*m, stored, p);
     return m;
   };
-  expect_ranks_train_alike("3d", args, load, 1e-10);
+  // 1e-8 rather than the 2D stage's 1e-10: one process and two ranks sum each gradient in another
+  // order, and on weights whose gradient is near zero Adam's step lr * g / (sqrt(v) + eps) magnifies
+  // that rounding (1.9e-9 after 3 iterations with the 2D model shipped on 2026-12-22; the earlier
+  // one stayed under 1e-10). A wrong split of the batch or a missing reduction moves weights by ~lr.
+  expect_ranks_train_alike("3d", args, load, 1e-8);
 }
 
 namespace {

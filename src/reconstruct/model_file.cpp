@@ -32,15 +32,17 @@ PanopticModel read_panoptic_model(torch::serialize::InputArchive& archive, const
   PanopticModel m;
   m.config = model2d::read_model_config(archive, path);
   const Config config = Config::from_json(m.config, path + ":config_json");
-  P3D_CHECK_INPUT(config.has("model3d"), path, ": its config has no model3d section (a 2D model file, not a panoptic model)");
+  // A 2D model file's config may hold the model3d section of the config it was trained with
+  // (export-2d keeps the run's config): the weights decide.
+  torch::serialize::InputArchive a2, a3;
+  P3D_CHECK_INPUT(config.has("model3d") && archive.try_read("model3d", a3), path,
+                  ": no model3d section (a 2D model file, not a panoptic model)");
+  P3D_CHECK_INPUT(archive.try_read("model2d", a2), path, ": no model2d weights (not a panoptic model file)");
   {
     const SkipParameterInit from_file;  // every tensor is read below
     m.model2d = model2d::Model2d(model2d::Model2dOptions::from_config(config));
     m.model3d = model3d::Model3d(model3d::Model3dOptions::from_config(config));
   }
-  torch::serialize::InputArchive a2, a3;
-  P3D_CHECK_INPUT(archive.try_read("model2d", a2) && archive.try_read("model3d", a3), path,
-                  ": no model2d/model3d weights (not a panoptic model file)");
   read_module_state(*m.model2d, a2, path, "model2d.");
   read_module_state(*m.model3d, a3, path, "model3d.");
   // Files written before the count was stored hold none; a training checkpoint also has `iteration`.
