@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: MIT
 // `panoptic3d evaluate` on the shipped sample: the oracle scores 100, a prediction file written
 // with write_prediction from the ground truth scores 100, a missing one counts as empty; the mesh
-// protocol and the 6 cm protocol on the same sample.
+// protocol and the 6 cm protocol on the same sample; paper-tables' kept rows.
 #include <gtest/gtest.h>
 
 #include "test_util.h"
@@ -13,6 +13,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 
 #include "data/dataset.h"
@@ -183,4 +184,68 @@ TEST_F(CliEvaluate, MeshProtocolErrorsAndMissingFiles) {
   EXPECT_EQ(m["missing_predictions"], nlohmann::json::array({name}));
   EXPECT_DOUBLE_EQ(m["prq"].get<double>(), 0.0);
   EXPECT_NE(r.output.find("prediction_0001.ply"), std::string::npos) << r.output;
+}
+
+namespace {
+
+// The row PRQ of `method` in a paper_tables.md ("| full | 5.72 | ..."), or "" without such a row.
+std::string table_prq(const std::string& md, const std::string& method) {
+  const std::string head = "| " + method + " | ";
+  const size_t at = md.find(head);
+  if (at == std::string::npos) return "";
+  const size_t from = at + head.size();
+  return md.substr(from, md.find(' ', from) - from);
+}
+
+std::string read_text(const std::string& path) {
+  std::ifstream in(path);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
+}
+
+}  // namespace
+
+// paper-tables keeps each finished row and a rerun reuses it only for the same model bytes,
+// data, list and settings, so a run stopped after hours goes on where it was: the kept row of
+// "full" is altered to PRQ 77 and the rerun prints 77 (it did not recompute), a different
+// inference setting recomputes it, and an unreadable row file is computed again.
+TEST_F(CliEvaluate, PaperTablesReuseFinishedRowsOnlyForTheSameInputs) {
+  const std::string base = "paper-tables --data-root " + std::string(P3D_SAMPLES_DIR) +
+                           "/front3d-furniture --list train_list_3d.txt --out " + dir_ + "/pt";
+  RunResult r = run_cli(base);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(r.output.find("reused"), std::string::npos) << r.output;
+  const std::string full = dir_ + "/pt/rows/full.json";
+  for (const char* row : {"backprojection", "full", "full_gt_depth"})
+    EXPECT_TRUE(fs::exists(dir_ + "/pt/rows/" + row + ".json")) << row;
+  EXPECT_FALSE(fs::exists(dir_ + "/pt/rows/ic.json"));  // no --model-ic: no row
+  nlohmann::json kept = read_json(full);
+  const double prq = kept["result"]["prq"].get<double>();
+  EXPECT_EQ(kept["inputs"]["list"], "train_list_3d.txt");
+  EXPECT_EQ(kept["inputs"]["model_crc32"].get<std::string>().size(), 8u);
+  char expected[32];
+  std::snprintf(expected, sizeof(expected), "%.2f", prq);
+  EXPECT_EQ(table_prq(read_text(dir_ + "/pt/paper_tables.md"), "full"), expected);
+
+  kept["result"]["prq"] = 77.0;
+  std::ofstream(full) << kept.dump(2);
+  r = run_cli(base);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("full: reused " + full), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("back-projection (w/o 3D): reused"), std::string::npos) << r.output;
+  EXPECT_EQ(table_prq(read_text(dir_ + "/pt/paper_tables.md"), "full"), "77.00");
+  EXPECT_EQ(read_json(dir_ + "/pt/paper_tables.json")["methods"]["full"]["prq"].get<double>(), 77.0);
+
+  // Another inference setting is another result: every row is computed again.
+  r = run_cli(base + " --set model3d.prune_threshold=0.5");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(r.output.find("reused"), std::string::npos) << r.output;
+  EXPECT_NE(table_prq(read_text(dir_ + "/pt/paper_tables.md"), "full"), "77.00");
+  EXPECT_EQ(read_json(full)["inputs"]["settings"], nlohmann::json::array({"model3d.prune_threshold=0.5"}));
+
+  std::ofstream(full) << "{\"inputs\": ";  // cut short
+  r = run_cli(base + " --set model3d.prune_threshold=0.5");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_EQ(r.output.find("full: reused"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("full, ground-truth depth: reused"), std::string::npos) << r.output;
+  EXPECT_EQ(read_json(full)["result"]["prq"].get<double>(), read_json(dir_ + "/pt/paper_tables.json")["methods"]["full"]["prq"].get<double>());
 }

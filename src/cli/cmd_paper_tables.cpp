@@ -6,6 +6,7 @@
 
 #include <cstdio>
 #include <filesystem>
+#include <fstream>
 #include <iostream>
 #include <sstream>
 
@@ -17,6 +18,7 @@
 #include "core/resources.h"
 #include "eval/metrics_2d.h"
 #include "eval/report.h"
+#include "io/zip.h"
 #include "reconstruct/evaluate_dataset.h"
 #include "reconstruct/model_file.h"
 
@@ -39,9 +41,26 @@ std::string cell(const nlohmann::json& j, const char* key) {
   return buf;
 }
 
+// What a row's numbers depend on besides the program: the model file's bytes (size and CRC-32, not
+// its path or time, so a copied file is the same model), the data, the list and the settings.
+nlohmann::json row_inputs(const std::string& key, const std::string& model, const nlohmann::json& common) {
+  const std::vector<uint8_t> bytes = read_file_bytes(model);
+  char crc[16];
+  std::snprintf(crc, sizeof(crc), "%08x", io::crc32_update(0, bytes.data(), bytes.size()));
+  nlohmann::json j = common;
+  j["row"] = key;
+  j["model_bytes"] = bytes.size();
+  j["model_crc32"] = crc;
+  j["program"] = std::string("panoptic3d ") + P3D_VERSION;
+  return j;
+}
+
 Command add_paper_tables(CLI::App& app) {
   auto* cmd = app.add_subcommand(
-      "paper-tables", "The paper's results tables (PRQ/RSQ/RRQ, per class) for the model, its baselines and GT depth");
+      "paper-tables",
+      "The paper's results tables (PRQ/RSQ/RRQ, per class) for the model, its baselines and GT depth. Each row is "
+      "kept in OUT/rows/<row>.json as it finishes; a rerun with the same inputs reuses those rows, so a stopped run "
+      "goes on where it was");
   struct Args {
     std::string data_root, list = "test_list_3d.txt", model = resource_path("models/panoptic_cpu.pt");
     std::string model_ic, out, dataset;
@@ -80,11 +99,37 @@ Command add_paper_tables(CLI::App& app) {
     all["data_root"] = args->data_root;
     all["list"] = args->list;
     all["settings"] = args->settings;
+    nlohmann::json common;
+    common["data_root"] = fs::weakly_canonical(args->data_root).string();
+    common["list"] = args->list;
+    common["dataset"] = args->dataset;
+    common["settings"] = args->settings;
+    common["max_images"] = args->max_images;
+    const fs::path rows_dir = fs::path(args->out) / "rows";
+    make_directories(rows_dir.string());
     std::map<std::string, nlohmann::json> results;
     for (const Row& row : rows) {
       if (row.model.empty()) {
         std::cout << "paper-tables: " << row.label << ": no model given (--model-ic), row left empty\n";
         continue;
+      }
+      // A row a stopped run finished (hours on a full test list) is reused when nothing it
+      // depends on changed; any difference computes it again.
+      const nlohmann::json inputs = row_inputs(row.key, row.model, common);
+      const std::string row_file = (rows_dir / (row.key + ".json")).string();
+      if (fs::exists(row_file)) {
+        nlohmann::json kept;
+        try {
+          kept = nlohmann::json::parse(std::ifstream(row_file));
+        } catch (const nlohmann::json::exception&) {
+          kept = nullptr;  // unreadable: computed again below and written over
+        }
+        if (kept.is_object() && kept.contains("inputs") && kept["inputs"] == inputs && kept.contains("result")) {
+          std::cout << "paper-tables: " << row.label << ": reused " << row_file << "\n";
+          results[row.key] = kept["result"];
+          all["methods"][row.key] = kept["result"];
+          continue;
+        }
       }
       reconstruct::PanopticModel m = reconstruct::load_panoptic_model(row.model);
       reconstruct::apply_inference_settings(m, args->settings);
@@ -108,6 +153,7 @@ Command add_paper_tables(CLI::App& app) {
         for (const char* k : {"prq", "rsq", "rrq", "prq_stuff", "rsq_stuff", "rrq_stuff"}) j.erase(k);
       results[row.key] = j;
       all["methods"][row.key] = j;
+      write_file_atomic(row_file, nlohmann::json{{"inputs", inputs}, {"result", j}}.dump(2) + "\n");
     }
 
     std::ostringstream md;
@@ -166,7 +212,6 @@ Command add_paper_tables(CLI::App& app) {
       md << "\n" << any["num_images"].get<int64_t>() << " views of " << args->data_root << "/" << args->list << ", "
          << any["voxel_size"].get<double>() * 100 << " cm voxels.\n";
     }
-    make_directories(args->out);
     write_file_atomic((fs::path(args->out) / "paper_tables.json").string(), all.dump(2) + "\n");
     write_file_atomic((fs::path(args->out) / "paper_tables.md").string(), md.str());
     std::cout << md.str();
