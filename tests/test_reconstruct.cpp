@@ -219,7 +219,7 @@ TEST_F(ReconstructFolder, ThePhotoApiGivesTheObjectsAndMeshTheCommandWrote) {
 
 // Inference settings of a trained model changed without retraining: the live modules and the
 // recorded config follow; network and training settings, malformed settings and values the
-// config refuses are one-line errors naming the setting.
+// config refuses are one-line errors naming the setting; export-3d writes them into a model file.
 TEST(InferenceSettings, ChangeTheLiveModelAndItsConfigAndRefuseTheRest) {
   reconstruct::PanopticModel m = reconstruct::load_panoptic_model(tiny_model_file());
   ASSERT_TRUE(m.model3d->options.instance_class_from_detection);
@@ -250,6 +250,28 @@ TEST(InferenceSettings, ChangeTheLiveModelAndItsConfigAndRefuseTheRest) {
   const nlohmann::json s = read_json(dir + "/rgb_0000/summary.json");
   EXPECT_LE(s["detections"].size(), 1u);
   EXPECT_EQ(s["settings"], nlohmann::json::array({"model2d.detection.max_detections=1"}));
+  // export-3d --set writes a model whose config holds the setting as its own (the weights unchanged);
+  // a refused setting writes nothing.
+  const test::RunResult e = test::run_cli("export-3d --checkpoint " + tiny_model_file() + " --out " + dir +
+                                          "/tuned.pt --set model3d.lift_score_threshold=0.35 --set model3d.prune_threshold=0.4");
+  ASSERT_EQ(e.exit_code, 0) << e.output;
+  reconstruct::PanopticModel tuned = reconstruct::load_panoptic_model(dir + "/tuned.pt");
+  EXPECT_DOUBLE_EQ(tuned.model3d->options.lift_score_threshold, 0.35);
+  EXPECT_DOUBLE_EQ(tuned.model3d->options.prune_threshold, 0.4);
+  EXPECT_EQ(tuned.config["model3d"]["lift_score_threshold"], 0.35);
+  const reconstruct::PanopticModel plain = reconstruct::load_panoptic_model(tiny_model_file());
+  nlohmann::json expected = plain.config;
+  expected["model3d"]["lift_score_threshold"] = 0.35;
+  expected["model3d"]["prune_threshold"] = 0.4;
+  EXPECT_EQ(tuned.config, expected);  // nothing else changed
+  const auto p = plain.model3d->named_parameters(), q = tuned.model3d->named_parameters();
+  ASSERT_EQ(p.size(), q.size());
+  for (const auto& kv : p) EXPECT_TRUE(torch::equal(kv.value(), q[kv.key()])) << kv.key();
+  const test::RunResult bad = test::run_cli("export-3d --checkpoint " + tiny_model_file() + " --out " + dir +
+                                            "/bad.pt --set model3d.levels=2");
+  EXPECT_NE(bad.exit_code, 0);
+  EXPECT_NE(bad.output.find("model3d.levels is not an inference setting"), std::string::npos) << bad.output;
+  EXPECT_FALSE(fs::exists(dir + "/bad.pt"));
 }
 
 TEST_F(ReconstructFolder, EvaluateReadsThePrediction) {

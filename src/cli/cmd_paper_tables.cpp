@@ -80,7 +80,7 @@ Command add_paper_tables(CLI::App& app) {
   cmd->add_option("--out", args->out, "Folder for paper_tables.md and paper_tables.json")->required();
   cmd->add_option("--max-images", args->max_images, "Evaluate this many views spread evenly over the list (0: all)");
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
-  add_inference_settings_option(cmd, args->settings, "every row's model (e.g. tuned on the validation list)");
+  add_inference_settings_option(cmd, args->settings, "every row's model changed for this run (e.g. tuned on the validation list)");
   cmd->add_flag("--oracle-instances", args->oracle_instances,
                 "Add a row that lifts ground-truth depth and the ground-truth 2D instance masks (an upper bound)");
   return {cmd, [args]() {

@@ -229,7 +229,7 @@ Command add_reconstruct(CLI::App& app) {
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
   cmd->add_option("--precision", args->precision,
                   "3D stage's convolution products: float32 or bfloat16 (AVX512_BF16 CPUs; float32 elsewhere); default: the model's config (model3d.inference_precision, float32 when absent)");
-  add_inference_settings_option(cmd, args->settings, "the model");
+  add_inference_settings_option(cmd, args->settings, "the model changed for this run");
   cmd->add_option("--pred-root", args->pred_root, "Instead of photos: write ROOT/<scene>/prediction_<image>.npz for --list");
   cmd->add_option("--list", args->list, "File list of --data-root (with --pred-root)");
   cmd->add_option("--data-root", args->data_root, "Dataset root (with --pred-root)");
@@ -348,14 +348,18 @@ Command add_export_3d(CLI::App& app) {
   auto* cmd = app.add_subcommand("export-3d", "Write a panoptic model file (2D + 3D weights + config, float16 by default) from a 3D training checkpoint");
   struct Args {
     std::string checkpoint, out;
+    std::vector<std::string> settings;
     bool float32 = false;
   };
   auto args = std::make_shared<Args>();
   cmd->add_option("--checkpoint", args->checkpoint, "Training checkpoint (RUN_DIR/checkpoint.pt) or model file")->required();
   cmd->add_option("--out", args->out, "Model file to write (e.g. models/panoptic_cpu.pt)")->required();
   cmd->add_flag("--float32", args->float32, "Keep float32 weights (default: float16, half the size)");
+  add_inference_settings_option(cmd, args->settings,
+                                "the written model, kept in its config as its default (e.g. tuned on the validation list)");
   return {cmd, [args]() {
-    const reconstruct::PanopticModel m = reconstruct::load_panoptic_model(args->checkpoint);
+    reconstruct::PanopticModel m = reconstruct::load_panoptic_model(args->checkpoint);
+    reconstruct::apply_inference_settings(m, args->settings);
     reconstruct::save_panoptic_model(m, args->out, args->float32 ? torch::kFloat : torch::kHalf);
     int64_t n2 = 0, n3 = 0;
     for (const auto& p : m.model2d->parameters()) n2 += p.numel();

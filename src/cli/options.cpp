@@ -19,7 +19,7 @@ data::DatasetOptions dataset_options(const Config& config, const std::string& da
 void add_inference_settings_option(CLI::App* cmd, std::vector<std::string>& settings, const std::string& whose) {
   std::string keys;
   for (const std::string& k : reconstruct::inference_setting_keys()) keys += (keys.empty() ? "" : ", ") + k;
-  cmd->add_option("--set", settings, "KEY=VALUE: an inference setting of " + whose + " changed for this run (repeatable): " + keys);
+  cmd->add_option("--set", settings, "KEY=VALUE: an inference setting of " + whose + " (repeatable): " + keys);
 }
 
 }  // namespace p3d::cli
