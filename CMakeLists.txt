@@ -198,6 +198,9 @@ if(P3D_BUILD_TESTS)
   add_test(NAME install.embed
            COMMAND bash ${CMAKE_SOURCE_DIR}/tests/install/run.sh ${CMAKE_BINARY_DIR} ${CMAKE_SOURCE_DIR})
   set_tests_properties(install.embed PROPERTIES TIMEOUT 900)
+  # scripts/sweep_settings.sh (inference settings scored on a list) on the shipped view.
+  add_test(NAME sweep.settings
+           COMMAND bash ${CMAKE_SOURCE_DIR}/tests/sweep/run.sh $<TARGET_FILE:panoptic3d> ${CMAKE_SOURCE_DIR})
   # The retraining chain (make retrain) end to end on the shipped view with configs cut short.
   add_test(NAME retrain.chain
            COMMAND bash ${CMAKE_SOURCE_DIR}/tests/retrain/run.sh $<TARGET_FILE:panoptic3d> ${CMAKE_SOURCE_DIR})
