@@ -6,17 +6,17 @@ JOBS ?= 2
 SAMPLE_ROOT := data/samples/front3d-boxroom
 SAMPLE := boxroom-1/0001
 DEMO_OUT := out/demo
-# A view of a room of another seed than the training set's (seed 1).
-DEMO_ROOT := data/samples/front3d-furniture
-DEMO_SAMPLE := synth-4-00000/0000
-DEMO_PHOTO := $(DEMO_ROOT)/synth-4-00000/rgb_0000.png
+# A view of a room of another seed than the training set's (seed 1), rendered as the dataset is.
+DEMO_ROOT := data/samples/front3d-bedroom
+DEMO_SAMPLE := synth-7-00000/0000
+DEMO_PHOTO := $(DEMO_ROOT)/synth-7-00000/rgb_0000.png
 PANOPTIC_MODEL := models/panoptic_cpu.pt
 PANOPTIC_MODEL_IC := models/panoptic_cpu_ic.pt
 FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo install test bench fuzz sample sample-furniture dataset ablation-2d retrain train-3d train-3d-ic paper-tables readme-picture clean
+.PHONY: all setup configure build demo install test bench fuzz sample sample-furniture sample-bedroom dataset ablation-2d retrain train-3d train-3d-ic paper-tables readme-picture clean
 
 all: build
 
@@ -92,12 +92,20 @@ sample: setup configure
 
 # Regenerates the shipped furniture sample (panoptic3d synth; deterministic for the seed). The
 # shipped data/samples/front3d-furniture was made by the generator of commit 5e00e75 (split by
-# model, one point light), the data the shipped models were trained and scored on; this target
-# now makes the path-traced kind (other furniture, other pixels) and would change their scores.
+# model, one point light; the tests of the readers, the 3D network and the trainers use it); this
+# target now makes the path-traced kind (other furniture, other pixels) and would change the
+# numbers those tests assert.
 sample-furniture: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	rm -rf data/samples/front3d-furniture
 	$(BUILD)/panoptic3d synth --out data/samples/front3d-furniture --rooms 1 --seed 4 --views-per-room 2 --threads 2
+
+# Regenerates the shipped bedroom sample (byte for byte): two views of room 0 of seed 7, rendered by
+# today's generator as make dataset is; the demo photo and the shipped 3D model's test.
+sample-bedroom: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	rm -rf data/samples/front3d-bedroom
+	$(BUILD)/panoptic3d synth --out data/samples/front3d-bedroom --rooms 1 --seed 7 --views-per-room 2 --threads 2
 
 # The synthetic training/evaluation dataset (resumable; rerun after an interruption): 1000 rooms
 # of the paper's split, path-traced. The shipped models were trained on the first 60 rooms of
@@ -131,18 +139,22 @@ retrain: setup configure
 # run folder's checkpoint). RANKS=N: N data-parallel processes on this machine
 # (scripts/train_ranks.sh; the config's batch_size must be at least N).
 TRAIN3D_OUT ?= runs/train3d_cpu
+# The shipped 3D model: make dataset DATASET_ROOMS=100 && make train-3d TRAIN3D_CONFIG=cpu_5k
+TRAIN3D_CONFIG ?= cpu
 RANKS ?= 1
 TRAIN_LAUNCH = $(if $(filter-out 1,$(RANKS)),RANKS=$(RANKS) scripts/train_ranks.sh,)
 train-3d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
-	OMP_WAIT_POLICY=PASSIVE $(TRAIN_LAUNCH) $(BUILD)/panoptic3d train --stage 3d --config cpu --data-root $(DATASET_ROOT) --out $(TRAIN3D_OUT) \
+	OMP_WAIT_POLICY=PASSIVE $(TRAIN_LAUNCH) $(BUILD)/panoptic3d train --stage 3d --config $(TRAIN3D_CONFIG) --data-root $(DATASET_ROOT) --out $(TRAIN3D_OUT) \
 	  $$([ -f $(TRAIN3D_OUT)/checkpoint.pt ] && echo --resume)
 
 # The same for the "w/o instance propagation + IC" baseline (configs/cpu_ic.json).
 TRAIN3D_IC_OUT ?= runs/train3d_cpu_ic
+# Paired with the shipped 3D model: TRAIN3D_IC_CONFIG=cpu_5k_ic
+TRAIN3D_IC_CONFIG ?= cpu_ic
 train-3d-ic: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
-	OMP_WAIT_POLICY=PASSIVE $(TRAIN_LAUNCH) $(BUILD)/panoptic3d train --stage 3d --config cpu_ic --data-root $(DATASET_ROOT) --out $(TRAIN3D_IC_OUT) \
+	OMP_WAIT_POLICY=PASSIVE $(TRAIN_LAUNCH) $(BUILD)/panoptic3d train --stage 3d --config $(TRAIN3D_IC_CONFIG) --data-root $(DATASET_ROOT) --out $(TRAIN3D_IC_OUT) \
 	  $$([ -f $(TRAIN3D_IC_OUT)/checkpoint.pt ] && echo --resume)
 
 # libFuzzer targets of every file reader: FUZZ_SECONDS each, seeds from tests/fuzz/<target>/,

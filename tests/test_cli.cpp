@@ -23,6 +23,7 @@ namespace {
 
 using p3d::test::RunResult;
 using p3d::test::run_cli;
+using p3d::test::file_text;
 
 int count_lines(const std::string& s) {
   int n = 0;
@@ -127,9 +128,7 @@ TEST(Cli, MissingAndCorruptInputsNameTheFile) {
   EXPECT_EQ(count_lines(r.output), 1) << r.output;
   EXPECT_NE(r.output.find("geometry_0001.npz"), std::string::npos) << r.output;
   // Nothing already written is lost.
-  std::ifstream kept(tmp + "/summary.json");
-  std::string content((std::istreambuf_iterator<char>(kept)), std::istreambuf_iterator<char>());
-  EXPECT_EQ(content, "previous");
+  EXPECT_EQ(file_text(tmp + "/summary.json"), "previous");
 
   r = run_cli("inspect --data-root " + root + " --sample boxroom-1/0001 --json " + tmp + "/x.json --out " + tmp +
               " --config " + tmp + "/nope.json");

@@ -29,6 +29,7 @@ namespace {
 
 using p3d::test::RunResult;
 using p3d::test::run_cli;
+using p3d::test::file_text;
 
 nlohmann::json read_json(const std::string& path) {
   std::ifstream in(path);
@@ -197,11 +198,6 @@ std::string table_prq(const std::string& md, const std::string& method) {
   return md.substr(from, md.find(' ', from) - from);
 }
 
-std::string read_text(const std::string& path) {
-  std::ifstream in(path);
-  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
-}
-
 }  // namespace
 
 // paper-tables keeps each finished row and a rerun reuses it only for the same model bytes,
@@ -224,7 +220,7 @@ TEST_F(CliEvaluate, PaperTablesReuseFinishedRowsOnlyForTheSameInputs) {
   EXPECT_EQ(kept["inputs"]["model_crc32"].get<std::string>().size(), 8u);
   char expected[32];
   std::snprintf(expected, sizeof(expected), "%.2f", prq);
-  EXPECT_EQ(table_prq(read_text(dir_ + "/pt/paper_tables.md"), "full"), expected);
+  EXPECT_EQ(table_prq(file_text(dir_ + "/pt/paper_tables.md"), "full"), expected);
 
   kept["result"]["prq"] = 77.0;
   std::ofstream(full) << kept.dump(2);
@@ -232,14 +228,14 @@ TEST_F(CliEvaluate, PaperTablesReuseFinishedRowsOnlyForTheSameInputs) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("full: reused " + full), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("back-projection (w/o 3D): reused"), std::string::npos) << r.output;
-  EXPECT_EQ(table_prq(read_text(dir_ + "/pt/paper_tables.md"), "full"), "77.00");
+  EXPECT_EQ(table_prq(file_text(dir_ + "/pt/paper_tables.md"), "full"), "77.00");
   EXPECT_EQ(read_json(dir_ + "/pt/paper_tables.json")["methods"]["full"]["prq"].get<double>(), 77.0);
 
   // Another inference setting is another result: every row is computed again.
   r = run_cli(base + " --set model3d.prune_threshold=0.5");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_EQ(r.output.find("reused"), std::string::npos) << r.output;
-  EXPECT_NE(table_prq(read_text(dir_ + "/pt/paper_tables.md"), "full"), "77.00");
+  EXPECT_NE(table_prq(file_text(dir_ + "/pt/paper_tables.md"), "full"), "77.00");
   EXPECT_EQ(read_json(full)["inputs"]["settings"], nlohmann::json::array({"model3d.prune_threshold=0.5"}));
 
   std::ofstream(full) << "{\"inputs\": ";  // cut short

@@ -20,10 +20,6 @@ namespace {
 std::string temp_path(const std::string& name) {
   return ::testing::TempDir() + "/p3d_core_" + std::to_string(::getpid()) + "_" + name;
 }
-std::string slurp(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
-}
 }  // namespace
 
 TEST(Error, PrintableLineEscapesBinaryBytesAndKeepsUtf8) {
@@ -40,18 +36,18 @@ TEST(Error, PrintableLineEscapesBinaryBytesAndKeepsUtf8) {
 TEST(AtomicFile, ReplacesOnlyOnSuccessAndLeavesNoTemporary) {
   const std::string path = temp_path("atomic.txt");
   write_file_atomic(path, std::string("first"));
-  EXPECT_EQ(slurp(path), "first");
+  EXPECT_EQ(p3d::test::file_text(path), "first");
   EXPECT_THROW(write_file_atomic(path,
                                  [](std::ostream& out) {
                                    out << "partial";
                                    throw InputError("disk on fire");
                                  }),
                InputError);
-  EXPECT_EQ(slurp(path), "first");
+  EXPECT_EQ(p3d::test::file_text(path), "first");
   for (const auto& e : fs::directory_iterator(fs::path(path).parent_path()))
     EXPECT_EQ(e.path().string().find(path + ".tmp"), std::string::npos) << e.path();
   write_file_atomic(path, std::vector<uint8_t>{'o', 'k'});
-  EXPECT_EQ(slurp(path), "ok");
+  EXPECT_EQ(p3d::test::file_text(path), "ok");
   fs::remove(path);
   EXPECT_NE(p3d::test::input_error_of([&] { read_file_bytes(path); }).find(path + ": file not found"), std::string::npos);
   EXPECT_NE(p3d::test::input_error_of([&] { write_file_atomic("/nonexistent-dir/x.txt", std::string("x")); }).find("/nonexistent-dir/x.txt"),
@@ -87,6 +83,21 @@ TEST(Config, ExtendsMergesIntoTheBaseConfig) {
   EXPECT_NE(p3d::test::input_error_of([&] { Config::load(a); }).find("chain deeper than 8 (a cycle?)"), std::string::npos);
   fs::remove(a);
   fs::remove(b);
+}
+
+// configs/cpu_5k.json (the shipped 3D model's schedule) differs from cpu only in the 3D training
+// schedule, and cpu_5k_ic from it only as cpu_ic from cpu: same network, data and inference.
+TEST(Config, TheShortScheduleChangesOnlyTheThreeDSchedule) {
+  const Config cpu = Config::load("cpu"), short5k = Config::load("cpu_5k"), ic5k = Config::load("cpu_5k_ic");
+  nlohmann::json expected = cpu.json();
+  expected["name"] = "cpu_5k";
+  expected["train3d"]["iterations"] = 5000;
+  expected["train3d"]["lr_steps"] = {3750, 4500};
+  expected["train3d"]["level_start"] = {0, 350, 650};
+  EXPECT_EQ(short5k.json(), expected);
+  expected["name"] = "cpu_5k_ic";
+  expected["model3d"]["use_instances"] = false;
+  EXPECT_EQ(ic5k.json(), expected);
 }
 
 TEST(Config, ErrorsNameTheFileAndKey) {

@@ -9,7 +9,9 @@
 #include <array>
 #include <cstdint>
 #include <cstdio>
+#include <fstream>
 #include <initializer_list>
+#include <iterator>
 #include <optional>
 #include <random>
 #include <string>
@@ -31,6 +33,12 @@ std::string input_error_of(F&& f) {
   }
   ADD_FAILURE() << "expected InputError";
   return "";
+}
+
+/// The bytes of a file as a string ("" when it cannot be opened).
+inline std::string file_text(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 
 /// An array of the given type with random bytes (bool as 0/1), float bit patterns included.

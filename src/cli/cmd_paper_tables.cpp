@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iostream>
+#include <map>
 #include <sstream>
 
 #include "cli/commands.h"
@@ -41,16 +42,28 @@ std::string cell(const nlohmann::json& j, const char* key) {
   return buf;
 }
 
+// A model file's size and CRC-32, read once per path (several rows share one file).
+struct ModelFingerprint {
+  size_t bytes = 0;
+  std::string crc32;
+};
+using ModelFingerprints = std::map<std::string, ModelFingerprint>;
+
 // What a row's numbers depend on besides the program: the model file's bytes (size and CRC-32, not
 // its path or time, so a copied file is the same model), the data, the list and the settings.
-nlohmann::json row_inputs(const std::string& key, const std::string& model, const nlohmann::json& common) {
-  const std::vector<uint8_t> bytes = read_file_bytes(model);
-  char crc[16];
-  std::snprintf(crc, sizeof(crc), "%08x", io::crc32_update(0, bytes.data(), bytes.size()));
+nlohmann::json row_inputs(const std::string& key, const std::string& model, const nlohmann::json& common,
+                          ModelFingerprints& fingerprints) {
+  auto it = fingerprints.find(model);
+  if (it == fingerprints.end()) {
+    const std::vector<uint8_t> bytes = read_file_bytes(model);
+    char crc[16];
+    std::snprintf(crc, sizeof(crc), "%08x", io::crc32_update(0, bytes.data(), bytes.size()));
+    it = fingerprints.emplace(model, ModelFingerprint{bytes.size(), crc}).first;
+  }
   nlohmann::json j = common;
   j["row"] = key;
-  j["model_bytes"] = bytes.size();
-  j["model_crc32"] = crc;
+  j["model_bytes"] = it->second.bytes;
+  j["model_crc32"] = it->second.crc32;
   j["program"] = std::string("panoptic3d ") + P3D_VERSION;
   return j;
 }
@@ -108,6 +121,7 @@ Command add_paper_tables(CLI::App& app) {
     const fs::path rows_dir = fs::path(args->out) / "rows";
     make_directories(rows_dir.string());
     std::map<std::string, nlohmann::json> results;
+    ModelFingerprints fingerprints;
     for (const Row& row : rows) {
       if (row.model.empty()) {
         std::cout << "paper-tables: " << row.label << ": no model given (--model-ic), row left empty\n";
@@ -115,7 +129,7 @@ Command add_paper_tables(CLI::App& app) {
       }
       // A row a stopped run finished (hours on a full test list) is reused when nothing it
       // depends on changed; any difference computes it again.
-      const nlohmann::json inputs = row_inputs(row.key, row.model, common);
+      const nlohmann::json inputs = row_inputs(row.key, row.model, common, fingerprints);
       const std::string row_file = (rows_dir / (row.key + ".json")).string();
       if (fs::exists(row_file)) {
         nlohmann::json kept;
