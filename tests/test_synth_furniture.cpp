@@ -547,3 +547,28 @@ TEST_F(SynthTest, ShippedFurnitureSampleLandsOnSurfaceVoxels) {
   for (const auto& inst : s.instances2d)
     EXPECT_GT((s.instance3d == inst.id).sum().item<int64_t>(), 100) << inst.stored_id;
 }
+
+// The shipped bedroom sample (the demo photo and the shipped 3D model's test) is what today's
+// generator makes for room 0 of seed 7 (make sample-bedroom): every file, byte for byte, so a
+// generator change that alters it is seen, and the sample and the model's measured numbers are
+// then made again together.
+TEST_F(SynthTest, ShippedBedroomSampleIsTodaysGeneratorOutput) {
+  const std::string shipped = std::string(P3D_SOURCE_DIR) + "/data/samples/front3d-bedroom";
+  SynthOptions opt;
+  opt.views_per_room = 2;
+  opt.threads = 2;
+  const SynthStats st = generate_rooms(root_, library(), opt, 7, 0, 1);
+  EXPECT_EQ(st.views_kept, 2);
+  EXPECT_EQ(write_file_lists(root_, opt, 7, 1), 1);
+  int64_t compared = 0;
+  for (const auto& e : fs::recursive_directory_iterator(shipped)) {
+    const std::string rel = fs::relative(e.path(), shipped).string();
+    if (!e.is_regular_file() || rel == "contact_sheet.png") continue;  // the CLI's picture of the views
+    ASSERT_TRUE(fs::exists(root_ + "/" + rel)) << rel;
+    EXPECT_EQ(read_file_bytes(e.path().string()), read_file_bytes(root_ + "/" + rel)) << rel;
+    ++compared;
+  }
+  // 2 views x 8 files (rgb, depth, geometry, segmap, segmentation, weighting, campose, view json),
+  // room.json, frustum_mask.npz and the four lists.
+  EXPECT_EQ(compared, 22);
+}
