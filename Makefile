@@ -8,8 +8,8 @@ SAMPLE := boxroom-1/0001
 DEMO_OUT := out/demo
 # A view of a room of another seed than the training set's (seed 1), rendered as the dataset is.
 DEMO_ROOT := data/samples/front3d-bedroom
-DEMO_SAMPLE := synth-7-00000/0000
-DEMO_PHOTO := $(DEMO_ROOT)/synth-7-00000/rgb_0000.png
+DEMO_SAMPLE := synth-7-00000/0001
+DEMO_PHOTO := $(DEMO_ROOT)/synth-7-00000/rgb_0001.png
 PANOPTIC_MODEL := models/panoptic_cpu.pt
 PANOPTIC_MODEL_IC := models/panoptic_cpu_ic.pt
 FUZZ_BUILD ?= build-fuzz
@@ -53,9 +53,9 @@ demo: setup configure
 	  rm -rf $(DEMO_OUT)/compare; \
 	  $(BUILD)/panoptic3d inspect --data-root $(DEMO_ROOT) --sample $(DEMO_SAMPLE) --json $(DEMO_OUT)/compare/inspect.json --out $(DEMO_OUT)/compare > /dev/null; \
 	  for m in panoptic semantic instance; do \
-	    cp $(DEMO_OUT)/reconstruct/rgb_0000/mesh_$$m.ply $(DEMO_OUT)/compare/prediction_mesh_$$m.ply; done; \
+	    cp $(DEMO_OUT)/reconstruct/$(basename $(notdir $(DEMO_PHOTO)))/mesh_$$m.ply $(DEMO_OUT)/compare/prediction_mesh_$$m.ply; done; \
 	  $(BUILD)/panoptic3d view $(DEMO_OUT)/compare --out $(DEMO_OUT)/compare/viewer.html; \
-	  echo "demo: reconstruct ($(PANOPTIC_MODEL)) of $(DEMO_PHOTO): $(DEMO_OUT)/reconstruct/rgb_0000/ (meshes, prediction.npz, summary.json, viewer.html)"; \
+	  echo "demo: reconstruct ($(PANOPTIC_MODEL)) of $(DEMO_PHOTO): $(DEMO_OUT)/reconstruct/$(basename $(notdir $(DEMO_PHOTO)))/ (meshes, prediction.npz, summary.json, viewer.html)"; \
 	  echo "demo: ground truth and prediction side by side: open $(CURDIR)/$(DEMO_OUT)/compare/viewer.html"; \
 	else \
 	  echo "demo: no panoptic model file $(PANOPTIC_MODEL) yet, so no 3D reconstruction (make train-3d trains one)"; \

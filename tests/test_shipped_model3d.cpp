@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: MIT
-// The shipped panoptic model (models/panoptic_cpu.pt) on the shipped furniture sample, a room of
-// another seed than the training set: it loads as the `cpu` config in float32 with the iterations
+// The shipped panoptic model (models/panoptic_cpu.pt) on the shipped bedroom sample, a room of
+// another seed than the training set: it loads as the `cpu_5k` config in float32 with the iterations
 // it was trained for, reconstructs deterministically and reaches the PRQ / RSQ / RRQ measured when
 // it was committed (README, "The shipped 3D model"), so a change to the reader, the lifting, the
 // network or the fusion that breaks it does not pass unnoticed.
@@ -15,6 +15,7 @@
 #include "data/dataset.h"
 #include "eval/panoptic_quality.h"
 #include "eval/resolution.h"
+#include "model2d/model2d.h"
 #include "reconstruct/evaluate_dataset.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
@@ -24,42 +25,57 @@ using namespace p3d;
 
 namespace {
 const std::string kModel = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.pt";
-const std::string kSample = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
+const std::string kModel2d = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt";
+// Both views of a room rendered as the training data is (data/samples/README.md).
+const std::string kSample = std::string(P3D_SAMPLES_DIR) + "/front3d-bedroom";
 }  // namespace
 
 TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
-  EXPECT_EQ(m.config["name"], "cpu");
-  EXPECT_EQ(m.trained_iterations, 4000);
+  EXPECT_EQ(m.config["name"], "cpu_5k");
+  EXPECT_EQ(m.trained_iterations, 5000);
+  // The inference settings tuned on the validation list (export-3d --set) travel in the file.
+  EXPECT_EQ(m.config["model3d"]["lift_score_threshold"].get<double>(), 0.3);
   for (const auto& p : m.model3d->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
+  // Its config asks for bfloat16 products where the CPU has AVX512_BF16; the numbers below are
+  // float32's, the same on every CPU (the next test compares the two).
+  EXPECT_EQ(m.config["model3d"]["inference_precision"], "bfloat16");
+  m.model3d->options.bf16_inference = false;
+  // The frozen 2D stage inside is the shipped 2D model, weight for weight.
+  {
+    const model2d::Model2d shipped2d = model2d::load_model2d(kModel2d);
+    const auto mine = m.model2d->named_parameters(), theirs = shipped2d->named_parameters();
+    ASSERT_EQ(mine.size(), theirs.size());
+    for (const auto& p : mine) EXPECT_TRUE(torch::equal(p.value(), theirs[p.key()])) << p.key();
+  }
   const Config config = Config::from_json(m.config, kModel);
   reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
   const data::Dataset ds(kSample, "train_list_3d.txt",
                          reconstruct::evaluation_dataset_options(
                              data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
-  ASSERT_EQ(ds.size(), 1u);
-  const nlohmann::json q = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0}, {}));
-  // Measured when committed (`panoptic3d paper-tables --data-root data/samples/front3d-furniture
-  // --list train_list_3d.txt`, row "full"; `make demo`'s `evaluate` prints the same), instances
-  // classed by their detections (model3d.instance_class absent = "detection"):
-  // PRQ 5.72, RSQ 8.97, RRQ 18.37; stuff 15.49 / 15.49 / 50.00 (the floor matched, IoU > 0.25,
-  // the wall not); things 1.82 / 6.37 / 5.71 (one object matched). With the semantic head's
-  // majority class ("majority") the same view scored PRQ 4.42, things 0. (Before labels were
-  // kept to the ground truth's band at 6 cm, reconstruct.h: 6.06, stuff 16.80, things 1.76,
-  // majority 4.80.) The bounds leave room for rounding on other CPUs only. An untrained 3D stage
-  // matches nothing: PRQ 0.
-  EXPECT_NEAR(q["prq"].get<double>(), 5.72, 0.5) << q.dump();
-  EXPECT_NEAR(q["rrq"].get<double>(), 18.37, 0.01) << q.dump();
-  EXPECT_NEAR(q["prq_stuff"].get<double>(), 15.49, 1.5) << q.dump();
+  ASSERT_EQ(ds.size(), 2u);
+  const nlohmann::json q = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0, 1}, {}));
+  std::cout << "shipped 3D model on the bedroom sample: " << q.dump() << "\n";
+  // Measured when committed, both views, float32, instances classed by their detections:
+  // PRQ 18.14, RSQ 25.42, RRQ 36.11; stuff 21.88 / 21.88 / 50.00; things 16.27 / 27.20 / 29.17.
+  // The bounds leave room for rounding on other CPUs only. An untrained 3D stage matches nothing:
+  // PRQ 0.
+  EXPECT_NEAR(q["prq"].get<double>(), 18.14, 0.5) << q.dump();
+  EXPECT_NEAR(q["rrq"].get<double>(), 36.11, 0.01) << q.dump();
+  EXPECT_NEAR(q["prq_stuff"].get<double>(), 21.88, 1.5) << q.dump();
   EXPECT_NEAR(q["rrq_stuff"].get<double>(), 50.0, 0.01) << q.dump();
-  EXPECT_NEAR(q["prq_things"].get<double>(), 1.82, 0.5) << q.dump();
-  EXPECT_NEAR(q["rrq_things"].get<double>(), 5.71, 0.01) << q.dump();
+  EXPECT_NEAR(q["prq_things"].get<double>(), 16.27, 0.5) << q.dump();
+  EXPECT_NEAR(q["rrq_things"].get<double>(), 29.17, 0.01) << q.dump();
   // The reference code's fusion on the same model: the semantic head's majority class.
   m.model3d->options.instance_class_from_detection = false;
   reconstruct::Reconstructor majority(m.model2d, m.model3d, config);
-  const nlohmann::json qm = reconstruct::summary_json(reconstruct::evaluate_on_dataset(majority, ds, {0}, {}));
-  EXPECT_NEAR(qm["prq"].get<double>(), 4.42, 0.5) << qm.dump();
-  EXPECT_EQ(qm["prq_things"].get<double>(), 0.0) << qm.dump();
+  const nlohmann::json qm = reconstruct::summary_json(reconstruct::evaluate_on_dataset(majority, ds, {0, 1}, {}));
+  std::cout << "with the majority class: " << qm.dump() << "\n";
+  // Measured: PRQ 10.28, things 4.48 (RRQ things 10.00): the semantic head's majority labels
+  // fewer objects right than their detections do.
+  EXPECT_NEAR(qm["prq"].get<double>(), 10.28, 0.5) << qm.dump();
+  EXPECT_NEAR(qm["prq_things"].get<double>(), 4.48, 0.5) << qm.dump();
+  EXPECT_NEAR(qm["rrq_things"].get<double>(), 10.0, 0.01) << qm.dump();
   m.model3d->options.instance_class_from_detection = true;
   // Deterministic: the same photo twice gives the same volumes.
   const data::Sample s = ds.load(0);
@@ -75,18 +91,18 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
 TEST(ShippedModel3d, Bf16InferenceAgreesWithFloat32OnTheSample) {
   reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
   const Config config = Config::from_json(m.config, kModel);
-  ASSERT_FALSE(m.model3d->options.bf16_inference);  // the shipped config: float32
+  ASSERT_TRUE(m.model3d->options.bf16_inference);  // the shipped config: bfloat16 where the CPU has it
   reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
   const data::Dataset ds(kSample, "train_list_3d.txt",
                          reconstruct::evaluation_dataset_options(
                              data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
   const data::Sample s = ds.load(0);
+  m.model3d->options.bf16_inference = false;
   const auto exact = rec.run(s.color, s.intrinsics, false, 0);
   const nlohmann::json q32 = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0}, {}));
   m.model3d->options.bf16_inference = true;
   const auto reduced = rec.run(s.color, s.intrinsics, false, 0);
   const nlohmann::json q16 = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0}, {}));
-  m.model3d->options.bf16_inference = false;
   const auto& a = exact.panoptic.volume;
   const auto& b = reduced.panoptic.volume;
   if (!sparse::bf16_inference_available()) {
@@ -115,7 +131,7 @@ TEST(ShippedModel3d, Bf16InferenceAgreesWithFloat32OnTheSample) {
 // The oracle inputs of `paper-tables --oracle-instances`: ground-truth depth and 2D instance
 // masks lifted in place of the 2D stage's. Back-projected without the 3D stage, every ground-truth
 // object comes out as the instance of its channel (given order), with its class, on voxels of
-// that object (at least half of them; objects touch at 6 cm): thing PRQ far above the detections' 0 on this view.
+// that object (at least half of them; objects touch at 6 cm): thing PRQ above 20 (43 on view 0000).
 TEST(ShippedModel3d, GroundTruthInstancesTakeTheirChannelsAndLandOnTheirObjects) {
   reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
   const Config config = Config::from_json(m.config, kModel);
