@@ -19,13 +19,13 @@ int main(int argc, char** argv) {
     return 1;
   }
   try {
-    const std::string model = argc == 4 ? argv[3] : P3D_EXAMPLE_MODEL;
-    auto engine = p3d::reconstruct::PhotoReconstructor::from_file(model);
-    // The photo's camera from its Exif 35 mm equivalent focal length, as `panoptic3d reconstruct`
-    // does; without one, the model's (pass a p3d::geometry::Intrinsics at the photo's size when
-    // the photo's are known).
+    // The photo first: a bad one is refused before the model is loaded. Its camera from its Exif
+    // 35 mm equivalent focal length, as `panoptic3d reconstruct` does; without one, the model's
+    // (pass a p3d::geometry::Intrinsics at the photo's size when the photo's are known).
     p3d::io::PhotoExif exif;
     const p3d::io::Image8 photo = p3d::io::read_photo_rgb8(argv[1], &exif);
+    const std::string model = argc == 4 ? argv[3] : P3D_EXAMPLE_MODEL;
+    auto engine = p3d::reconstruct::PhotoReconstructor::from_file(model);
     std::optional<p3d::geometry::Intrinsics> camera;
     if (exif.focal_length_35mm)
       camera = p3d::geometry::Intrinsics::from_35mm_equivalent(*exif.focal_length_35mm, photo.width, photo.height);

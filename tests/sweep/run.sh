@@ -1,6 +1,6 @@
 #!/bin/bash
 # SPDX-License-Identifier: MIT
-# scripts/sweep_settings.sh on the shipped furniture view with the shipped model: one row per
+# scripts/sweep_settings.sh on the shipped bedroom sample (2 views) with the shipped model: one row per
 # setting, the model's own setting scoring what `evaluate` of its reconstruct prediction scores, a
 # changed setting scored with it (its JSON differs), a rerun that computes nothing again, and a
 # refused setting failing with the command's message.
@@ -8,20 +8,20 @@
 source "$(dirname "$0")/../shell_test.sh" sweep
 bin=${1:?panoptic3d binary}
 src=${2:?source dir}
-sample=$src/data/samples/front3d-furniture
+sample=$src/data/samples/front3d-bedroom
 model=$src/models/panoptic_cpu.pt
 sweep() { bash "$src/scripts/sweep_settings.sh" "$bin" "$model" "$sample" train_list_3d.txt 1 "$work/out" "$@"; }
 
 sweep "" "model3d.prune_threshold=0.9" > "$work/first.txt" 2>&1 || { cat "$work/first.txt"; fail "the sweep failed"; }
 [[ $(grep -c '^| ' "$work/out/sweep.md") == 4 ]] || { cat "$work/out/sweep.md"; fail "sweep.md has not one row per setting"; }
-grep -q "^| the model's own | 1 | " "$work/out/sweep.md" || fail "no row of the model's own setting on the one view"
-grep -q '^| model3d.prune_threshold=0.9 | 1 | ' "$work/out/sweep.md" || fail "no row of the changed setting"
+grep -q "^| the model's own | 2 | " "$work/out/sweep.md" || fail "no row of the model's own setting on the two views"
+grep -q '^| model3d.prune_threshold=0.9 | 2 | ' "$work/out/sweep.md" || fail "no row of the changed setting"
 # The model's own row is what reconstruct --pred-root and evaluate give by hand.
 "$bin" reconstruct --model "$model" --pred-root "$work/pred" --data-root "$sample" --list train_list_3d.txt > /dev/null 2>&1
 "$bin" evaluate --gt-root "$sample" --pred-root "$work/pred" --list train_list_3d.txt --voxel-size 0.06 --json "$work/own.json" > /dev/null 2>&1
 [[ $(jq .prq "$work/out/model.json") == $(jq .prq "$work/own.json") ]] ||
   fail "the model's own PRQ $(jq .prq "$work/out/model.json") is not evaluate's $(jq .prq "$work/own.json")"
-# prune 0.9 keeps no voxel of this model (README: 0 triangles on the demo photo): another score.
+# prune 0.9 keeps fewer voxels of each level than the model's 0.5: another score.
 [[ $(jq .prq "$work/out/model3d.prune_threshold_0.9.json") != $(jq .prq "$work/own.json") ]] ||
   fail "prune_threshold 0.9 scored as the model's own setting: the setting was not applied"
 [[ ! -e $work/out/pred_model ]] || fail "the predictions were not removed"
