@@ -10,6 +10,8 @@ DEMO_OUT := out/demo
 DEMO_ROOT := data/samples/front3d-bedroom
 DEMO_SAMPLE := synth-7-00000/0001
 DEMO_PHOTO := $(DEMO_ROOT)/synth-7-00000/rgb_0001.png
+# reconstruct's folder for the photo: its file name without the extension
+DEMO_PHOTO_DIR := $(DEMO_OUT)/reconstruct/$(basename $(notdir $(DEMO_PHOTO)))
 PANOPTIC_MODEL := models/panoptic_cpu.pt
 PANOPTIC_MODEL_IC := models/panoptic_cpu_ic.pt
 FUZZ_BUILD ?= build-fuzz
@@ -53,9 +55,9 @@ demo: setup configure
 	  rm -rf $(DEMO_OUT)/compare; \
 	  $(BUILD)/panoptic3d inspect --data-root $(DEMO_ROOT) --sample $(DEMO_SAMPLE) --json $(DEMO_OUT)/compare/inspect.json --out $(DEMO_OUT)/compare > /dev/null; \
 	  for m in panoptic semantic instance; do \
-	    cp $(DEMO_OUT)/reconstruct/$(basename $(notdir $(DEMO_PHOTO)))/mesh_$$m.ply $(DEMO_OUT)/compare/prediction_mesh_$$m.ply; done; \
+	    cp $(DEMO_PHOTO_DIR)/mesh_$$m.ply $(DEMO_OUT)/compare/prediction_mesh_$$m.ply; done; \
 	  $(BUILD)/panoptic3d view $(DEMO_OUT)/compare --out $(DEMO_OUT)/compare/viewer.html; \
-	  echo "demo: reconstruct ($(PANOPTIC_MODEL)) of $(DEMO_PHOTO): $(DEMO_OUT)/reconstruct/$(basename $(notdir $(DEMO_PHOTO)))/ (meshes, prediction.npz, summary.json, viewer.html)"; \
+	  echo "demo: reconstruct ($(PANOPTIC_MODEL)) of $(DEMO_PHOTO): $(DEMO_PHOTO_DIR)/ (meshes, prediction.npz, summary.json, viewer.html)"; \
 	  echo "demo: ground truth and prediction side by side: open $(CURDIR)/$(DEMO_OUT)/compare/viewer.html"; \
 	else \
 	  echo "demo: no panoptic model file $(PANOPTIC_MODEL) yet, so no 3D reconstruction (make train-3d trains one)"; \
