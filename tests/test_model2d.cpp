@@ -592,6 +592,39 @@ TEST_F(Model2dTest, ShapesAndDeterminism) {
   }
 }
 
+// Per-class NMS (Mask R-CNN's) keeps one object found as two classes twice; across classes it
+// keeps the best of them: no two kept boxes overlap above the threshold, and every detection
+// of the per-class result is kept or was suppressed by a kept detection scoring at least as high.
+TEST_F(Model2dTest, ClassAgnosticNmsKeepsOneDetectionPerObject) {
+  torch::manual_seed(3);
+  Model2d m(tiny_options());
+  m->eval();
+  auto& o = m->detection->options;
+  o.score_threshold = 0.0;
+  o.max_detections = 1000;
+  o.detection_nms = 0.5;
+  const auto image = torch::randn({1, 3, 48, 64});
+  const Detections per_class = m->predict(image)[0].detections;
+  o.class_agnostic_nms = true;
+  const Detections agnostic = m->predict(image)[0].detections;
+  const int64_t P = per_class.boxes.size(0), A = agnostic.boxes.size(0);
+  ASSERT_GT(A, 0);
+  ASSERT_LT(A, P);
+  const auto cross = box_iou(per_class.boxes, per_class.boxes);
+  const auto same_label = per_class.labels.unsqueeze(1) == per_class.labels.unsqueeze(0);
+  EXPECT_TRUE(((cross > 0.5) & ~same_label).any().item<bool>()) << "no cross-class duplicate to remove";
+  const auto kept = box_iou(agnostic.boxes, agnostic.boxes) - torch::eye(A);
+  EXPECT_FALSE((kept > 0.5).any().item<bool>());
+  EXPECT_TRUE(torch::equal(agnostic.boxes[0], per_class.boxes[0]));
+  const auto to_kept = box_iou(per_class.boxes, agnostic.boxes);  // [P, A]
+  for (int64_t i = 0; i < P; ++i) {
+    const float score = per_class.scores[i].item<float>();
+    const auto same = (agnostic.boxes == per_class.boxes[i]).all(1) & (agnostic.labels == per_class.labels[i]);
+    const auto suppressed_by = (to_kept[i] > 0.5) & (agnostic.scores >= score);
+    EXPECT_TRUE(same.any().item<bool>() || suppressed_by.any().item<bool>()) << "detection " << i;
+  }
+}
+
 TEST_F(Model2dTest, ConfigChecksThetaChannels) {
   auto c = tiny_config();
   c["model2d"]["theta_channels"] = 80;

@@ -224,8 +224,12 @@ TEST(InferenceSettings, ChangeTheLiveModelAndItsConfigAndRefuseTheRest) {
   reconstruct::PanopticModel m = reconstruct::load_panoptic_model(tiny_model_file());
   ASSERT_TRUE(m.model3d->options.instance_class_from_detection);
   reconstruct::apply_inference_settings(m, {"model3d.prune_threshold=0.7", "model3d.instance_class=majority",
-                                            "model2d.detection.max_detections=3", "model3d.lift_score_threshold=0.25"});
+                                            "model2d.detection.max_detections=3", "model3d.lift_score_threshold=0.25",
+                                            "model2d.detection.detection_nms=0.6", "model2d.detection.class_agnostic_nms=true"});
   EXPECT_DOUBLE_EQ(m.model3d->options.prune_threshold, 0.7);
+  EXPECT_DOUBLE_EQ(m.model2d->detection->options.detection_nms, 0.6);
+  EXPECT_TRUE(m.model2d->detection->options.class_agnostic_nms);
+  EXPECT_EQ(m.config["model2d"]["detection"]["class_agnostic_nms"], true);
   EXPECT_FALSE(m.model3d->options.instance_class_from_detection);
   EXPECT_DOUBLE_EQ(m.model3d->options.lift_score_threshold, 0.25);
   EXPECT_EQ(m.model2d->detection->options.max_detections, 3);
@@ -241,6 +245,8 @@ TEST(InferenceSettings, ChangeTheLiveModelAndItsConfigAndRefuseTheRest) {
   EXPECT_NE(error("model3d.prune_threshold=1.5").find("a threshold in [0, 1]"), std::string::npos);
   EXPECT_NE(error("model3d.instance_class=largest").find("must be \"majority\" or \"detection\""), std::string::npos);
   EXPECT_NE(error("model2d.detection.max_detections=0").find("at least one detection"), std::string::npos);
+  EXPECT_NE(error("model2d.detection.detection_nms=2").find("a threshold in [0, 1]"), std::string::npos);
+  EXPECT_NE(error("model2d.detection.class_agnostic_nms=maybe").find("class_agnostic_nms"), std::string::npos);
   EXPECT_DOUBLE_EQ(m.model3d->options.prune_threshold, 0.7);  // a refused setting changes nothing
   // Through the command: the detections capped, the settings in the summary.
   const std::string dir = fresh_dir("settings");

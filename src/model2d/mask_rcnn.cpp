@@ -379,7 +379,9 @@ std::vector<Detections> MaskRcnnImpl::detect(const torch::Tensor& c4, std::array
     bx = bx.index({ok});
     sc = sc.index({ok});
     lb = lb.index({ok});
-    const torch::Tensor keep = batched_nms(bx, sc, lb, o.detection_nms).slice(0, 0, o.max_detections);
+    const torch::Tensor keep =
+        (o.class_agnostic_nms ? nms(bx, sc, o.detection_nms) : batched_nms(bx, sc, lb, o.detection_nms))
+            .slice(0, 0, o.max_detections);
     out[b].boxes = bx.index({keep});
     out[b].scores = sc.index({keep});
     out[b].labels = lb.index({keep});

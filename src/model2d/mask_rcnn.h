@@ -46,6 +46,10 @@ struct MaskRcnnOptions {
   int64_t mask_stage_stride = 2;
   // inference
   double score_threshold = 0.3, detection_nms = 0.3;
+  /// false: NMS within each class (Mask R-CNN's); true: across classes, so one object found as
+  /// two classes keeps only its best-scoring detection, which matters when the detections are
+  /// lifted into the 3D stage's instance channels (one channel per object).
+  bool class_agnostic_nms = false;
   int64_t max_detections = 100;
 
   int64_t num_anchors() const { return static_cast<int64_t>(anchor_sizes.size() * anchor_ratios.size()); }

@@ -79,6 +79,8 @@ Model2dOptions Model2dOptions::from_config(const Config& c) {
                   "needs num_classes >= 2 and anchors");
   d.score_threshold = c.get_double(p + "score_threshold");
   d.detection_nms = c.get_double(p + "detection_nms");
+  // Optional: model files written before it have per-class NMS.
+  d.class_agnostic_nms = c.has(p + "class_agnostic_nms") && c.get_bool(p + "class_agnostic_nms");
   d.max_detections = c.get_int(p + "max_detections");
   const std::string w = "model2d.loss_weights.";
   auto& lw = o.weights;

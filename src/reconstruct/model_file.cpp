@@ -62,7 +62,8 @@ PanopticModel load_panoptic_model(const std::string& path) {
 const std::vector<std::string>& inference_setting_keys() {
   static const std::vector<std::string> keys{"model3d.prune_threshold",         "model3d.lift_score_threshold",
                                              "model3d.instance_class",          "model3d.inference_precision",
-                                             "model2d.detection.score_threshold", "model2d.detection.max_detections"};
+                                             "model2d.detection.score_threshold", "model2d.detection.max_detections",
+                                             "model2d.detection.detection_nms",   "model2d.detection.class_agnostic_nms"};
   return keys;
 }
 
@@ -96,6 +97,7 @@ void apply_inference_settings(PanopticModel& model, const std::vector<std::strin
     in_unit(o3.prune_threshold);
     in_unit(o3.lift_score_threshold);
     in_unit(o2.detection.score_threshold);
+    in_unit(o2.detection.detection_nms);
     P3D_CHECK_INPUT(o2.detection.max_detections >= 1, "setting '", setting, "': at least one detection");
     model.config = std::move(changed);
     auto& live3 = model.model3d->options;
@@ -106,6 +108,8 @@ void apply_inference_settings(PanopticModel& model, const std::vector<std::strin
     auto& live2 = model.model2d->detection->options;
     live2.score_threshold = o2.detection.score_threshold;
     live2.max_detections = o2.detection.max_detections;
+    live2.detection_nms = o2.detection.detection_nms;
+    live2.class_agnostic_nms = o2.detection.class_agnostic_nms;
   }
 }
 
