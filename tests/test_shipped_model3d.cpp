@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: MIT
-// The shipped panoptic model (models/panoptic_cpu.pt) on the shipped bedroom sample, a room of
+// The shipped panoptic models (models/panoptic_cpu.pt, its IC baseline) on the shipped bedroom sample, a room of
 // another seed than the training set: it loads as the `cpu_5k` config in float32 with the iterations
 // it was trained for, reconstructs deterministically and reaches the PRQ / RSQ / RRQ measured when
 // it was committed (README, "The shipped 3D model"), so a change to the reader, the lifting, the
@@ -28,6 +28,29 @@ const std::string kModel = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu.p
 const std::string kModel2d = std::string(P3D_SOURCE_DIR) + "/models/model2d_cpu.pt";
 // Both views of a room rendered as the training data is (data/samples/README.md).
 const std::string kSample = std::string(P3D_SAMPLES_DIR) + "/front3d-bedroom";
+
+// The frozen 2D stage inside a panoptic model file is the shipped 2D model, weight for weight.
+void expect_shipped_2d_stage(const reconstruct::PanopticModel& m) {
+  const model2d::Model2d shipped2d = model2d::load_model2d(kModel2d);
+  const auto mine = m.model2d->named_parameters(), theirs = shipped2d->named_parameters();
+  ASSERT_EQ(mine.size(), theirs.size());
+  for (const auto& p : mine) EXPECT_TRUE(torch::equal(p.value(), theirs[p.key()])) << p.key();
+}
+
+data::Dataset sample_dataset(const Config& config) {
+  return data::Dataset(kSample, "train_list_3d.txt",
+                       reconstruct::evaluation_dataset_options(
+                           data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+}
+
+// PRQ / RSQ / RRQ of the model as it is set on both views of the sample.
+nlohmann::json quality_on_sample(const reconstruct::PanopticModel& m, const std::string& path) {
+  const Config config = Config::from_json(m.config, path);
+  reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+  const data::Dataset ds = sample_dataset(config);
+  EXPECT_EQ(ds.size(), 2u);
+  return reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0, 1}, {}));
+}
 }  // namespace
 
 TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
@@ -38,23 +61,11 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   EXPECT_EQ(m.config["model3d"]["lift_score_threshold"].get<double>(), 0.3);
   for (const auto& p : m.model3d->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
   // Its config asks for bfloat16 products where the CPU has AVX512_BF16; the numbers below are
-  // float32's, the same on every CPU (the next test compares the two).
+  // float32's, the same on every CPU (Bf16InferenceAgreesWithFloat32OnTheSample compares the two).
   EXPECT_EQ(m.config["model3d"]["inference_precision"], "bfloat16");
   m.model3d->options.bf16_inference = false;
-  // The frozen 2D stage inside is the shipped 2D model, weight for weight.
-  {
-    const model2d::Model2d shipped2d = model2d::load_model2d(kModel2d);
-    const auto mine = m.model2d->named_parameters(), theirs = shipped2d->named_parameters();
-    ASSERT_EQ(mine.size(), theirs.size());
-    for (const auto& p : mine) EXPECT_TRUE(torch::equal(p.value(), theirs[p.key()])) << p.key();
-  }
-  const Config config = Config::from_json(m.config, kModel);
-  reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
-  const data::Dataset ds(kSample, "train_list_3d.txt",
-                         reconstruct::evaluation_dataset_options(
-                             data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
-  ASSERT_EQ(ds.size(), 2u);
-  const nlohmann::json q = reconstruct::summary_json(reconstruct::evaluate_on_dataset(rec, ds, {0, 1}, {}));
+  expect_shipped_2d_stage(m);
+  const nlohmann::json q = quality_on_sample(m, kModel);
   std::cout << "shipped 3D model on the bedroom sample: " << q.dump() << "\n";
   // Measured when committed, both views, float32, instances classed by their detections:
   // PRQ 18.14, RSQ 25.42, RRQ 36.11; stuff 21.88 / 21.88 / 50.00; things 16.27 / 27.20 / 29.17.
@@ -68,8 +79,7 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   EXPECT_NEAR(q["rrq_things"].get<double>(), 29.17, 0.01) << q.dump();
   // The reference code's fusion on the same model: the semantic head's majority class.
   m.model3d->options.instance_class_from_detection = false;
-  reconstruct::Reconstructor majority(m.model2d, m.model3d, config);
-  const nlohmann::json qm = reconstruct::summary_json(reconstruct::evaluate_on_dataset(majority, ds, {0, 1}, {}));
+  const nlohmann::json qm = quality_on_sample(m, kModel);
   std::cout << "with the majority class: " << qm.dump() << "\n";
   // Measured: PRQ 10.28, things 4.48 (RRQ things 10.00): the semantic head's majority labels
   // fewer objects right than their detections do.
@@ -78,11 +88,35 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   EXPECT_NEAR(qm["rrq_things"].get<double>(), 10.0, 0.01) << qm.dump();
   m.model3d->options.instance_class_from_detection = true;
   // Deterministic: the same photo twice gives the same volumes.
-  const data::Sample s = ds.load(0);
+  const Config config = Config::from_json(m.config, kModel);
+  reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
+  const data::Sample s = sample_dataset(config).load(0);
   const auto a = rec.run(s.color, s.intrinsics, false, 0), b = rec.run(s.color, s.intrinsics, false, 0);
   EXPECT_TRUE(torch::equal(a.panoptic.volume.distance, b.panoptic.volume.distance));
   EXPECT_TRUE(torch::equal(a.panoptic.volume.instance, b.panoptic.volume.instance));
   EXPECT_EQ(a.panoptic.instance_classes, b.panoptic.instance_classes);
+}
+
+// The "w/o instance propagation + IC" baseline shipped beside it (models/panoptic_cpu_ic.pt; the
+// paper-tables row): the same data, 2D model, schedule and seed without the instance channels,
+// its instances from clustering, so it scores far fewer objects right on the same sample.
+TEST(ShippedModel3d, InstanceClusteringBaselineReachesItsMeasuredQualityOnTheSample) {
+  const std::string path = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu_ic.pt";
+  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(path);
+  EXPECT_EQ(m.config["name"], "cpu_5k_ic");
+  EXPECT_EQ(m.trained_iterations, 5000);
+  EXPECT_FALSE(m.model3d->options.use_instances);
+  m.model3d->options.bf16_inference = false;
+  expect_shipped_2d_stage(m);
+  const nlohmann::json q = quality_on_sample(m, path);
+  std::cout << "IC baseline on the bedroom sample: " << q.dump() << "\n";
+  // Measured when committed, both views, float32: PRQ 9.23, RSQ 18.24, RRQ 19.05; stuff 23.19 /
+  // 23.19 / 50.00; things 2.25 / 15.77 / 3.57 (the full model: 18.14, things 16.27).
+  EXPECT_NEAR(q["prq"].get<double>(), 9.23, 0.5) << q.dump();
+  EXPECT_NEAR(q["rrq"].get<double>(), 19.05, 0.01) << q.dump();
+  EXPECT_NEAR(q["prq_stuff"].get<double>(), 23.19, 1.5) << q.dump();
+  EXPECT_NEAR(q["prq_things"].get<double>(), 2.25, 0.5) << q.dump();
+  EXPECT_NEAR(q["rrq_things"].get<double>(), 3.57, 0.01) << q.dump();
 }
 
 // bfloat16 products (model3d.inference_precision / `reconstruct --precision bfloat16`) on the
@@ -93,9 +127,7 @@ TEST(ShippedModel3d, Bf16InferenceAgreesWithFloat32OnTheSample) {
   const Config config = Config::from_json(m.config, kModel);
   ASSERT_TRUE(m.model3d->options.bf16_inference);  // the shipped config: bfloat16 where the CPU has it
   reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
-  const data::Dataset ds(kSample, "train_list_3d.txt",
-                         reconstruct::evaluation_dataset_options(
-                             data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+  const data::Dataset ds = sample_dataset(config);
   const data::Sample s = ds.load(0);
   m.model3d->options.bf16_inference = false;
   const auto exact = rec.run(s.color, s.intrinsics, false, 0);
@@ -136,9 +168,7 @@ TEST(ShippedModel3d, GroundTruthInstancesTakeTheirChannelsAndLandOnTheirObjects)
   reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
   const Config config = Config::from_json(m.config, kModel);
   reconstruct::Reconstructor rec(m.model2d, m.model3d, config);
-  const data::Dataset ds(kSample, "train_list_3d.txt",
-                         reconstruct::evaluation_dataset_options(
-                             data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
+  const data::Dataset ds = sample_dataset(config);
   const data::Sample s = ds.load(0);
   const auto K = static_cast<int64_t>(s.instances2d.size());
   ASSERT_GE(K, 3);
