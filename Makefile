@@ -72,7 +72,7 @@ PAPER_TABLES_OUT ?= out/paper-tables
 paper-tables: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	OMP_WAIT_POLICY=PASSIVE $(BUILD)/panoptic3d paper-tables --data-root $(DATASET_ROOT) --list test_list_3d.txt \
-	  --model $(PANOPTIC_MODEL) $$([ -f $(PANOPTIC_MODEL_IC) ] && echo --model-ic $(PANOPTIC_MODEL_IC)) --out $(PAPER_TABLES_OUT)
+	  --model $(PANOPTIC_MODEL) $$([ -f $(PANOPTIC_MODEL_IC) ] && echo --model-ic $(PANOPTIC_MODEL_IC)) --oracle-instances --out $(PAPER_TABLES_OUT)
 
 # The program, library + headers + CMake package, configs and models under PREFIX (README
 # "In a program of your own").
