@@ -43,6 +43,17 @@ data::Dataset sample_dataset(const Config& config) {
                            data::DatasetOptions::from_config(config, data::DatasetKind::kFront3d)));
 }
 
+// A shipped model file as its test scores it: the config and iterations it was trained with, the
+// shipped 2D stage inside, the 3D products in float32 (the same numbers on every CPU).
+reconstruct::PanopticModel load_shipped_float32(const std::string& path, const std::string& config_name) {
+  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(path);
+  EXPECT_EQ(m.config["name"], config_name);
+  EXPECT_EQ(m.trained_iterations, 5000);
+  m.model3d->options.bf16_inference = false;
+  expect_shipped_2d_stage(m);
+  return m;
+}
+
 // PRQ / RSQ / RRQ of the model as it is set on both views of the sample.
 nlohmann::json quality_on_sample(const reconstruct::PanopticModel& m, const std::string& path) {
   const Config config = Config::from_json(m.config, path);
@@ -54,17 +65,13 @@ nlohmann::json quality_on_sample(const reconstruct::PanopticModel& m, const std:
 }  // namespace
 
 TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
-  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(kModel);
-  EXPECT_EQ(m.config["name"], "cpu_5k");
-  EXPECT_EQ(m.trained_iterations, 5000);
+  reconstruct::PanopticModel m = load_shipped_float32(kModel, "cpu_5k");
   // The inference settings tuned on the validation list (export-3d --set) travel in the file.
   EXPECT_EQ(m.config["model3d"]["lift_score_threshold"].get<double>(), 0.3);
   for (const auto& p : m.model3d->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
   // Its config asks for bfloat16 products where the CPU has AVX512_BF16; the numbers below are
   // float32's, the same on every CPU (Bf16InferenceAgreesWithFloat32OnTheSample compares the two).
   EXPECT_EQ(m.config["model3d"]["inference_precision"], "bfloat16");
-  m.model3d->options.bf16_inference = false;
-  expect_shipped_2d_stage(m);
   const nlohmann::json q = quality_on_sample(m, kModel);
   std::cout << "shipped 3D model on the bedroom sample: " << q.dump() << "\n";
   // Measured when committed, both views, float32, instances classed by their detections:
@@ -102,12 +109,8 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
 // its instances from clustering, so it scores far fewer objects right on the same sample.
 TEST(ShippedModel3d, InstanceClusteringBaselineReachesItsMeasuredQualityOnTheSample) {
   const std::string path = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu_ic.pt";
-  reconstruct::PanopticModel m = reconstruct::load_panoptic_model(path);
-  EXPECT_EQ(m.config["name"], "cpu_5k_ic");
-  EXPECT_EQ(m.trained_iterations, 5000);
+  const reconstruct::PanopticModel m = load_shipped_float32(path, "cpu_5k_ic");
   EXPECT_FALSE(m.model3d->options.use_instances);
-  m.model3d->options.bf16_inference = false;
-  expect_shipped_2d_stage(m);
   const nlohmann::json q = quality_on_sample(m, path);
   std::cout << "IC baseline on the bedroom sample: " << q.dump() << "\n";
   // Measured when committed, both views, float32: PRQ 9.23, RSQ 18.24, RRQ 19.05; stuff 23.19 /
