@@ -100,6 +100,20 @@ TEST(Config, TheShortScheduleChangesOnlyTheThreeDSchedule) {
   EXPECT_EQ(ic5k.json(), expected);
 }
 
+TEST(Config, TheFineTuneConfigsChangeOnlyTheTwoDScheduleAndInput) {
+  nlohmann::json expected = Config::load("cpu_weight_decay").json();
+  expected["name"] = "cpu_finetune";
+  expected["train2d"]["learning_rate"] = 2e-5;
+  expected["train2d"]["iterations"] = 4000;
+  expected["train2d"]["lr_steps"] = {3000};
+  expected["train2d"]["validate_every"] = 500;
+  EXPECT_EQ(Config::load("cpu_finetune").json(), expected);
+  expected["name"] = "cpu_input320_finetune";
+  expected["model2d"]["input_size"] = {320, 240};
+  expected["model2d"]["detection"]["anchor_sizes"] = {32, 64, 128, 256};
+  EXPECT_EQ(Config::load("cpu_input320_finetune").json(), expected);
+}
+
 TEST(Config, ErrorsNameTheFileAndKey) {
   const std::string path = temp_path("config.json");
   {

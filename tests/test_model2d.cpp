@@ -951,6 +951,52 @@ TEST_F(Model2dTest, TrainerWritesCheckpointsAndResumes) {
   fs::remove_all(dir);
 }
 
+// --init: a run starts from a model file's weights (float16 here), also at another input size and
+// anchors (no weight depends on them); a file whose weights do not fit is refused, named.
+TEST_F(Model2dTest, TrainerStartsFromAModelFile) {
+  const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
+  const std::string source = temp_dir("init_source"), tuned = temp_dir("init_tuned"), fresh = temp_dir("init_fresh"),
+                    refused = temp_dir("init_refused");
+  nlohmann::json source_config = tiny_config();
+  source_config["train2d"]["seed"] = 5;  // other initial weights than the runs below
+  train::train_2d(Config::from_json(source_config, "tiny"), root, source, false, 2);
+  Model2d trained = load_model2d(source + "/checkpoint.pt");
+  const std::string file = source + "/model.pt";
+  save_model2d(trained, tiny_config(), file, torch::kHalf);
+  Model2d stored = load_model2d(file);  // the float16 values, as float32
+  // One step at a learning rate so small that Adam's update (~lr per weight) is below float32's
+  // resolution of these weights: the run's weights are the file's.
+  nlohmann::json finetune = tiny_config();
+  finetune["model2d"]["input_size"] = {96, 72};
+  finetune["model2d"]["detection"]["anchor_sizes"] = {24, 48};
+  finetune["train2d"]["learning_rate"] = 1e-12;
+  const Config config = Config::from_json(finetune, "finetune");
+  const auto r = train::train_2d(config, root, tuned, false, 1, {}, file);
+  EXPECT_EQ(r.iterations_done, 1);
+  Model2d a = load_model2d(tuned + "/checkpoint.pt");
+  EXPECT_EQ(a->options.input_width, 96);
+  // Without --init the same run starts from its own random weights.
+  train::train_2d(config, root, fresh, false, 1);
+  Model2d b = load_model2d(fresh + "/checkpoint.pt");
+  double from_file = 0, from_scratch = 0;
+  for (const auto& p : stored->named_parameters()) {
+    from_file = std::max(from_file, (a->named_parameters()[p.key()] - p.value()).abs().max().item<double>());
+    from_scratch = std::max(from_scratch, (b->named_parameters()[p.key()] - p.value()).abs().max().item<double>());
+  }
+  EXPECT_LT(from_file, 1e-7);
+  EXPECT_GT(from_scratch, 1e-2);
+  // The run resumes as any other (its checkpoint holds the optimizer state).
+  EXPECT_EQ(train::train_2d(config, root, tuned, true, 2).iterations_done, 2);
+  // Weights of another shape: refused, naming the file.
+  nlohmann::json other = tiny_config();
+  other["model2d"]["decoder"]["refine_channels"] = 16;
+  const std::string e = test::input_error_of(
+      [&] { train::train_2d(Config::from_json(other, "other"), root, refused, false, 1, {}, file); });
+  EXPECT_NE(e.find(file), std::string::npos) << e;
+  EXPECT_NE(e.find("shape"), std::string::npos) << e;
+  for (const auto& d : {source, tuned, fresh, refused}) fs::remove_all(d);
+}
+
 // SIGTERM (as from `kill`) stops training after the current iteration with a checkpoint of that
 // iteration, exit code 143; --resume continues from it.
 TEST_F(Model2dTest, CliTrainStopsOnSignalWithACheckpoint) {

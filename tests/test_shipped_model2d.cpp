@@ -49,3 +49,23 @@ TEST(ShippedModel2d, LoadsAndReachesItsMeasuredAccuracyOnTheSample) {
   EXPECT_TRUE(torch::equal(a.depth, b.depth));
   EXPECT_TRUE(torch::equal(a.detections.scores, b.detections.scores));
 }
+
+// The fine-tuning config at the stored 320x240 input builds a network the shipped weights fit
+// (what `train --stage 2d --init models/model2d_cpu.pt` needs), and that network still gives the
+// 160x120 depth and theta the 3D stage lifts.
+TEST(ShippedModel2d, WeightsFitTheInput320FineTuneConfig) {
+  const Config config = Config::load("cpu_input320_finetune");
+  model2d::Model2d model(model2d::Model2dOptions::from_config(config));
+  torch::serialize::InputArchive archive = model2d::open_model_archive(kModel);
+  model2d::read_model_state(model, archive, kModel);
+  model2d::Model2d shipped = model2d::load_model2d(kModel);
+  for (const auto& p : shipped->named_parameters())
+    EXPECT_TRUE(torch::equal(model->named_parameters()[p.key()], p.value())) << p.key();
+  model->eval();
+  torch::NoGradGuard no_grad;
+  const auto out = model->predict(torch::rand({1, 3, 240, 320}));
+  ASSERT_EQ(out.size(), 1u);
+  EXPECT_EQ(out[0].depth.sizes(), (std::vector<int64_t>{120, 160}));
+  EXPECT_EQ(out[0].theta.sizes(), (std::vector<int64_t>{80, 120, 160}));
+  EXPECT_TRUE(torch::isfinite(out[0].depth).all().item<bool>());
+}

@@ -41,7 +41,9 @@ Command add_train(CLI::App& app) {
   cmd->add_option("--init", args->init,
                   "3d: start from a panoptic model file (both stages) and continue the schedule at the iterations "
                   "it was trained for, with a new optimizer state (e.g. the shipped model on new data); joint: the "
-                  "panoptic model fine-tuned (default: the shipped one) from iteration 0 of train_joint")
+                  "panoptic model fine-tuned (default: the shipped one) from iteration 0 of train_joint; 2d: a 2D model "
+                  "file or checkpoint fine-tuned from iteration 0 of train2d (its input size and anchors may differ "
+                  "from the config's, not its weights' shapes)")
       ->check(CLI::ExistingFile)
       ->excludes(resume)
       ->excludes(model2d);
@@ -71,7 +73,6 @@ Command add_train(CLI::App& app) {
       j["data"]["dataset"] = args->dataset;
       config = Config::from_json(std::move(j), config.source());
     }
-    P3D_CHECK_INPUT(args->init.empty() || args->stage != "2d", "train: --init is for --stage 3d and joint");
     P3D_CHECK_INPUT(args->stage != "joint" || model2d->count() == 0,
                     "train --stage joint: both stages come from the panoptic model (--init); --model2d is for --stage 3d");
     train::set_run_command(command_line());  // written to command.txt when the loop starts
@@ -99,7 +100,8 @@ Command add_train(CLI::App& app) {
       return report("joint", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds,
                     r.stopped_by_signal);
     }
-    const auto r = train::train_2d(config, args->data_root, args->out_dir, args->resume, args->iterations, dist);
+    const auto r =
+        train::train_2d(config, args->data_root, args->out_dir, args->resume, args->iterations, dist, args->init);
     return report("2d", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds, r.stopped_by_signal);
   }};
 }

@@ -159,7 +159,8 @@ void save_checkpoint(model2d::Model2d& model, torch::optim::Adam& optimizer, con
 }  // namespace
 
 Train2dResult train_2d(const Config& config, const std::string& data_root, const std::string& out_dir, bool resume,
-                       int64_t iterations, const DistributedOptions& distributed) {
+                       int64_t iterations, const DistributedOptions& distributed, const std::string& init) {
+  TORCH_CHECK(init.empty() || !resume, "train_2d: init and resume exclude each other");
   const Train2dOptions to = Train2dOptions::from_config(config);
   const int64_t total_iterations = iterations > 0 ? iterations : to.iterations;
   // Before anything of the run folder is touched.
@@ -208,8 +209,18 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     start = read_training_state(archive, optimizer, ckpt);
     if (dp.is_root()) truncate_csv(csv, start);
     log_info("resumed from " + ckpt + " at iteration " + std::to_string(start));
-  } else if (dp.is_root()) {
-    write_csv_header(csv, kLossKeys);
+  } else {
+    if (!init.empty()) {
+      torch::serialize::InputArchive archive = dp.open_archive_from_root(init);
+      const nlohmann::json stored_model = model2d::read_model_config(archive, init).value("model2d", nlohmann::json());
+      std::string keys;
+      for (const auto& [k, v] : config_json["model2d"].items())
+        if (!stored_model.contains(k) || stored_model[k] != v) keys += (keys.empty() ? "" : ", ") + k;
+      model2d::read_model_state(model, archive, init);  // names a weight that does not fit
+      log_info("initialised from " + init + " (iteration 0 of this schedule, new optimizer state" +
+               (keys.empty() ? std::string(")") : "; its model2d config differs in: " + keys + ")"));
+    }
+    if (dp.is_root()) write_csv_header(csv, kLossKeys);
   }
   dp.broadcast_module(*model);  // every rank starts from rank 0's weights
   if (dp.is_root()) write_file_atomic((fs::path(out_dir) / "config.json").string(), config_json.dump(2) + "\n");

@@ -69,7 +69,13 @@ struct Train2dResult {
 /// `distributed` with world_size > 1: one rank of a data-parallel job (train/data_parallel.h):
 /// every rank computes its items of each batch (batch_size is the global batch, the same
 /// batches as one process), rank 0 alone writes `out_dir` and the other ranks need only the data.
+/// `init` (not with `resume`): a 2D model file or checkpoint whose weights the run starts from, at
+/// iteration 0 of `config`'s schedule with a new optimizer state (fine-tuning, e.g. the shipped
+/// model at another input size or on other data). Its model2d config may differ from `config`'s
+/// where no weight's shape depends on it (input size, anchor sizes, thresholds; logged); a
+/// weight missing or of another shape is refused, named.
 Train2dResult train_2d(const Config& config, const std::string& data_root, const std::string& out_dir, bool resume,
-                       int64_t iterations = 0, const DistributedOptions& distributed = {});
+                       int64_t iterations = 0, const DistributedOptions& distributed = {},
+                       const std::string& init = {});
 
 }  // namespace p3d::train
