@@ -201,6 +201,10 @@ if(P3D_BUILD_TESTS)
   # scripts/sweep_settings.sh (inference settings scored on a list) on the shipped view.
   add_test(NAME sweep.settings
            COMMAND bash ${CMAKE_SOURCE_DIR}/tests/sweep/run.sh $<TARGET_FILE:panoptic3d> ${CMAKE_SOURCE_DIR})
+  # scripts/ablation_2d.sh as the 2D fine-tuning ablation (make finetune-2d) on the shipped views.
+  add_test(NAME finetune.ablation
+           COMMAND bash ${CMAKE_SOURCE_DIR}/tests/finetune/run.sh $<TARGET_FILE:panoptic3d> ${CMAKE_SOURCE_DIR})
+  set_tests_properties(finetune.ablation PROPERTIES TIMEOUT 300)
   # The retraining chain (make retrain) end to end on the shipped view with configs cut short.
   add_test(NAME retrain.chain
            COMMAND bash ${CMAKE_SOURCE_DIR}/tests/retrain/run.sh $<TARGET_FILE:panoptic3d> ${CMAKE_SOURCE_DIR})
