@@ -14,8 +14,8 @@ model=$src/models/model2d_cpu.pt
 # The sample's two views are its training list; the ablation scores on val_list_3d.txt.
 data=$work/data
 mkdir -p "$data"
-for f in "$sample"/*; do ln -s "$f" "$data/$(basename "$f")"; done
-cp "$sample/train_list_3d.txt" "$data/val_list_3d.txt"
+for f in "$sample"/*; do [[ $(basename "$f") == val_list_3d.txt ]] || ln -s "$f" "$data/$(basename "$f")"; done
+cp "$sample/train_list_3d.txt" "$data/val_list_3d.txt"  # a file of its own: the sample stays as shipped
 finetune() {
   ABLATION_CONFIGS="cpu_finetune cpu_input320_finetune" ABLATION_INIT=$model \
     bash "$src/scripts/ablation_2d.sh" "$bin" "$data" "$work/out" 2
