@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: MIT
 // The shipped panoptic models (models/panoptic_cpu.pt, its IC baseline) on the shipped bedroom sample, a room of
-// another seed than the training set: it loads as the `cpu_5k` config in float32 with the iterations
+// another seed than the training set: it loads as the config it was trained with in float32, with the iterations
 // it was trained for, reconstructs deterministically and reaches the PRQ / RSQ / RRQ measured when
 // it was committed (README, "The shipped 3D model"), so a change to the reader, the lifting, the
 // network or the fusion that breaks it does not pass unnoticed.
@@ -45,10 +45,11 @@ data::Dataset sample_dataset(const Config& config) {
 
 // A shipped model file as its test scores it: the config and iterations it was trained with, the
 // shipped 2D stage inside, the 3D products in float32 (the same numbers on every CPU).
-reconstruct::PanopticModel load_shipped_float32(const std::string& path, const std::string& config_name) {
+reconstruct::PanopticModel load_shipped_float32(const std::string& path, const std::string& config_name,
+                                                int64_t trained_iterations) {
   reconstruct::PanopticModel m = reconstruct::load_panoptic_model(path);
   EXPECT_EQ(m.config["name"], config_name);
-  EXPECT_EQ(m.trained_iterations, 5000);
+  EXPECT_EQ(m.trained_iterations, trained_iterations);
   m.model3d->options.bf16_inference = false;
   expect_shipped_2d_stage(m);
   return m;
@@ -65,7 +66,7 @@ nlohmann::json quality_on_sample(const reconstruct::PanopticModel& m, const std:
 }  // namespace
 
 TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
-  reconstruct::PanopticModel m = load_shipped_float32(kModel, "cpu_5k");
+  reconstruct::PanopticModel m = load_shipped_float32(kModel, "cpu", 10000);
   // The inference settings tuned on the validation list (export-3d --set) travel in the file.
   EXPECT_EQ(m.config["model3d"]["lift_score_threshold"].get<double>(), 0.3);
   for (const auto& p : m.model3d->parameters()) ASSERT_EQ(p.scalar_type(), torch::kFloat);
@@ -75,23 +76,23 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
   const nlohmann::json q = quality_on_sample(m, kModel);
   std::cout << "shipped 3D model on the bedroom sample: " << q.dump() << "\n";
   // Measured when committed, both views, float32, instances classed by their detections:
-  // PRQ 18.14, RSQ 25.42, RRQ 36.11; stuff 21.88 / 21.88 / 50.00; things 16.27 / 27.20 / 29.17.
+  // PRQ 18.38, RSQ 25.27, RRQ 36.11; stuff 24.45 / 24.45 / 50.00; things 15.34 / 25.68 / 29.17.
   // The bounds leave room for rounding on other CPUs only. An untrained 3D stage matches nothing:
   // PRQ 0.
-  EXPECT_NEAR(q["prq"].get<double>(), 18.14, 0.5) << q.dump();
+  EXPECT_NEAR(q["prq"].get<double>(), 18.38, 0.5) << q.dump();
   EXPECT_NEAR(q["rrq"].get<double>(), 36.11, 0.01) << q.dump();
-  EXPECT_NEAR(q["prq_stuff"].get<double>(), 21.88, 1.5) << q.dump();
+  EXPECT_NEAR(q["prq_stuff"].get<double>(), 24.45, 1.5) << q.dump();
   EXPECT_NEAR(q["rrq_stuff"].get<double>(), 50.0, 0.01) << q.dump();
-  EXPECT_NEAR(q["prq_things"].get<double>(), 16.27, 0.5) << q.dump();
+  EXPECT_NEAR(q["prq_things"].get<double>(), 15.34, 0.5) << q.dump();
   EXPECT_NEAR(q["rrq_things"].get<double>(), 29.17, 0.01) << q.dump();
   // The reference code's fusion on the same model: the semantic head's majority class.
   m.model3d->options.instance_class_from_detection = false;
   const nlohmann::json qm = quality_on_sample(m, kModel);
   std::cout << "with the majority class: " << qm.dump() << "\n";
-  // Measured: PRQ 10.28, things 4.48 (RRQ things 10.00): the semantic head's majority labels
+  // Measured: PRQ 11.00, things 4.28 (RRQ things 10.00): the semantic head's majority labels
   // fewer objects right than their detections do.
-  EXPECT_NEAR(qm["prq"].get<double>(), 10.28, 0.5) << qm.dump();
-  EXPECT_NEAR(qm["prq_things"].get<double>(), 4.48, 0.5) << qm.dump();
+  EXPECT_NEAR(qm["prq"].get<double>(), 11.00, 0.5) << qm.dump();
+  EXPECT_NEAR(qm["prq_things"].get<double>(), 4.28, 0.5) << qm.dump();
   EXPECT_NEAR(qm["rrq_things"].get<double>(), 10.0, 0.01) << qm.dump();
   m.model3d->options.instance_class_from_detection = true;
   // Deterministic: the same photo twice gives the same volumes.
@@ -109,12 +110,12 @@ TEST(ShippedModel3d, LoadsAndReachesItsMeasuredQualityOnTheSample) {
 // its instances from clustering, so it scores far fewer objects right on the same sample.
 TEST(ShippedModel3d, InstanceClusteringBaselineReachesItsMeasuredQualityOnTheSample) {
   const std::string path = std::string(P3D_SOURCE_DIR) + "/models/panoptic_cpu_ic.pt";
-  const reconstruct::PanopticModel m = load_shipped_float32(path, "cpu_5k_ic");
+  const reconstruct::PanopticModel m = load_shipped_float32(path, "cpu_5k_ic", 5000);
   EXPECT_FALSE(m.model3d->options.use_instances);
   const nlohmann::json q = quality_on_sample(m, path);
   std::cout << "IC baseline on the bedroom sample: " << q.dump() << "\n";
   // Measured when committed, both views, float32: PRQ 9.23, RSQ 18.24, RRQ 19.05; stuff 23.19 /
-  // 23.19 / 50.00; things 2.25 / 15.77 / 3.57 (the full model: 18.14, things 16.27).
+  // 23.19 / 50.00; things 2.25 / 15.77 / 3.57 (the full model: 18.38, things 15.34).
   EXPECT_NEAR(q["prq"].get<double>(), 9.23, 0.5) << q.dump();
   EXPECT_NEAR(q["rrq"].get<double>(), 19.05, 0.01) << q.dump();
   EXPECT_NEAR(q["prq_stuff"].get<double>(), 23.19, 1.5) << q.dump();
