@@ -146,6 +146,14 @@ namespace {
 const std::vector<std::string> kLossKeys = {"total",         "depth",   "depth_gradient", "depth_normal", "rpn_objectness",
                                             "rpn_box",       "roi_class", "roi_box",      "mask"};
 
+// The top-level keys of `config` that `stored` lacks or holds with another value, comma-separated.
+std::string differing_keys(const nlohmann::json& stored, const nlohmann::json& config) {
+  std::string keys;
+  for (const auto& [k, v] : config.items())
+    if (!stored.contains(k) || stored[k] != v) keys += (keys.empty() ? "" : ", ") + k;
+  return keys;
+}
+
 // Weights in the training dtype: a float64 run resumes exactly.
 void save_checkpoint(model2d::Model2d& model, torch::optim::Adam& optimizer, const nlohmann::json& config,
                      int64_t iteration, const std::string& path, torch::Dtype dtype) {
@@ -199,9 +207,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     // The weights only fit the architecture they were trained with.
     const nlohmann::json stored_model = model2d::read_model_config(archive, ckpt).value("model2d", nlohmann::json());
     if (stored_model != config_json["model2d"]) {
-      std::string keys;
-      for (const auto& [k, v] : config_json["model2d"].items())
-        if (!stored_model.contains(k) || stored_model[k] != v) keys += (keys.empty() ? "" : ", ") + k;
+      const std::string keys = differing_keys(stored_model, config_json["model2d"]);
       throw InputError(ckpt + ": trained with another model2d config (differs in: " + keys + "); resume with the run's " +
                        (fs::path(out_dir) / "config.json").string());
     }
@@ -213,9 +219,7 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
     if (!init.empty()) {
       torch::serialize::InputArchive archive = dp.open_archive_from_root(init);
       const nlohmann::json stored_model = model2d::read_model_config(archive, init).value("model2d", nlohmann::json());
-      std::string keys;
-      for (const auto& [k, v] : config_json["model2d"].items())
-        if (!stored_model.contains(k) || stored_model[k] != v) keys += (keys.empty() ? "" : ", ") + k;
+      const std::string keys = differing_keys(stored_model, config_json["model2d"]);
       model2d::read_model_state(model, archive, init);  // names a weight that does not fit
       log_info("initialised from " + init + " (iteration 0 of this schedule, new optimizer state" +
                (keys.empty() ? std::string(")") : "; its model2d config differs in: " + keys + ")"));
