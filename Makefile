@@ -152,14 +152,20 @@ retrain: setup configure
 # run folder's checkpoint). RANKS=N: N data-parallel processes on this machine
 # (scripts/train_ranks.sh; the config's batch_size must be at least N).
 TRAIN3D_OUT ?= runs/train3d_cpu
-# The shipped 3D model: make dataset DATASET_ROOMS=100 && make train-3d TRAIN3D_CONFIG=cpu_5k
+# The shipped 3D model: make dataset DATASET_ROOMS=300 && make train-3d (the one before it:
+# DATASET_ROOMS=100, TRAIN3D_CONFIG=cpu_5k). TRAIN3D_INIT=MODEL (optionally with
+# TRAIN3D_MODEL2D=FILE) starts a new run from a panoptic model file (`train --init`), e.g. the
+# shipped 3D stage carried over to a fine-tuned 2D stage:
+#   make train-3d TRAIN3D_CONFIG=cpu_adapt3d TRAIN3D_INIT=models/panoptic_cpu.pt TRAIN3D_MODEL2D=NEW_2D.pt
 TRAIN3D_CONFIG ?= cpu
+TRAIN3D_INIT ?=
+TRAIN3D_MODEL2D ?=
 RANKS ?= 1
 TRAIN_LAUNCH = $(if $(filter-out 1,$(RANKS)),RANKS=$(RANKS) scripts/train_ranks.sh,)
 train-3d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	OMP_WAIT_POLICY=PASSIVE $(TRAIN_LAUNCH) $(BUILD)/panoptic3d train --stage 3d --config $(TRAIN3D_CONFIG) --data-root $(DATASET_ROOT) --out $(TRAIN3D_OUT) \
-	  $$([ -f $(TRAIN3D_OUT)/checkpoint.pt ] && echo --resume)
+	  $$([ -f $(TRAIN3D_OUT)/checkpoint.pt ] && echo --resume || echo $(if $(TRAIN3D_INIT),--init $(TRAIN3D_INIT)) $(if $(TRAIN3D_MODEL2D),--model2d $(TRAIN3D_MODEL2D)))
 
 # The same for the "w/o instance propagation + IC" baseline (configs/cpu_ic.json).
 TRAIN3D_IC_OUT ?= runs/train3d_cpu_ic

@@ -85,7 +85,7 @@ TEST(Config, ExtendsMergesIntoTheBaseConfig) {
   fs::remove(b);
 }
 
-// configs/cpu_5k.json (the shipped 3D model's schedule) differs from cpu only in the 3D training
+// configs/cpu_5k.json (the previous shipped 3D model's schedule) differs from cpu only in the 3D training
 // schedule, and cpu_5k_ic from it only as cpu_ic from cpu: same network, data and inference.
 TEST(Config, TheShortScheduleChangesOnlyTheThreeDSchedule) {
   const Config cpu = Config::load("cpu"), short5k = Config::load("cpu_5k"), ic5k = Config::load("cpu_5k_ic");
@@ -98,6 +98,18 @@ TEST(Config, TheShortScheduleChangesOnlyTheThreeDSchedule) {
   expected["name"] = "cpu_5k_ic";
   expected["model3d"]["use_instances"] = false;
   EXPECT_EQ(ic5k.json(), expected);
+}
+
+// configs/cpu_adapt3d.json (the cpu 3D stage carried over to another 2D stage): cpu with 3000
+// iterations more at a tenth, then a hundredth, of the learning rate; the network is cpu's, so
+// `train --init` takes the shipped model's 3D stage into it.
+TEST(Config, TheAdaptConfigContinuesTheThreeDScheduleOnly) {
+  nlohmann::json expected = Config::load("cpu").json();
+  expected["name"] = "cpu_adapt3d";
+  expected["train3d"]["learning_rate"] = 5e-5;
+  expected["train3d"]["iterations"] = 13000;
+  expected["train3d"]["lr_steps"] = {12000};
+  EXPECT_EQ(Config::load("cpu_adapt3d").json(), expected);
 }
 
 TEST(Config, TheFineTuneConfigsChangeOnlyTheTwoDScheduleAndInput) {

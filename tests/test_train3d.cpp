@@ -9,6 +9,7 @@
 #include <fstream>
 
 #include "core/config.h"
+#include "model2d/model2d.h"
 #include "reconstruct/model_file.h"
 #include "test_util.h"
 #include "train/trainer3d.h"
@@ -114,6 +115,8 @@ TEST(Train3d, ResumedTrainingEqualsStraightTraining) {
   // The inference settings are no part of the network either (a model file older than them has none).
   reweighted["model3d"]["instance_class"] = "majority";
   reweighted["model3d"]["inference_precision"] = "float32";
+  // Nor is a lifting threshold chosen on the validation list (the shipped model's is 0.3, cpu's 0.5).
+  reweighted["model3d"]["lift_score_threshold"] = 0.3;
   const std::string init2 = temp_dir("init_reweighted");
   train::train_3d(Config::from_json(reweighted, "reweighted"), "", kRoot, init2, false, 3, init + "/mid.pt");
   std::ifstream init2_csv(init2 + "/losses.csv");
@@ -129,15 +132,76 @@ TEST(Train3d, ResumedTrainingEqualsStraightTraining) {
   const auto reweighted_model = reconstruct::load_panoptic_model(init2 + "/checkpoint.pt");
   EXPECT_FALSE(reweighted_model.model3d->options.instance_class_from_detection);
   EXPECT_FALSE(reweighted_model.model3d->options.bf16_inference);
+  EXPECT_DOUBLE_EQ(reweighted_model.model3d->options.lift_score_threshold, 0.3);
   EXPECT_NE(test::input_error_of([&] {
               train::train_3d(Config::from_json(reweighted, "reweighted"), kModel2d, kRoot, resumed, true, 5);
-            }).find("trained with another model3d config (differs in: inference_precision, instance_class, loss_weights, "
-                  "semantic_class_weights)"),
+            }).find("trained with another model3d config (differs in: inference_precision, instance_class, "
+                  "lift_score_threshold, loss_weights, semantic_class_weights)"),
             std::string::npos);
   fs::remove_all(init2);
   fs::remove_all(init);
   fs::remove_all(straight);
   fs::remove_all(resumed);
+}
+
+// --init MODEL with --model2d FILE (a 3D stage adapted to a fine-tuned 2D stage): the file's 3D
+// stage and schedule position, the other file's 2D stage and model2d config (its input size and
+// anchors may differ), and that 2D stage is what the run lifts; a 2D stage whose output the 3D
+// stage cannot take is refused naming the keys.
+TEST(Train3d, InitTakesAnotherTwoDStageWhenGiven) {
+  const Config config = Config::from_json(tiny_config(), "tiny");
+  const std::string base = temp_dir("init2d_base"), kept = temp_dir("init2d_kept"),
+                    replaced = temp_dir("init2d_replaced");
+  train::train_3d(config, kModel2d, kRoot, base, false, 2);
+  const std::string init = base + "/checkpoint.pt";
+  const auto start = reconstruct::load_panoptic_model(init);
+  // Another 2D stage: the shipped one at 320x240 with doubled anchors and perturbed weights.
+  nlohmann::json config2d;
+  model2d::Model2d other = model2d::load_model2d(kModel2d, &config2d);
+  {
+    torch::NoGradGuard no_grad;
+    torch::manual_seed(3);
+    for (auto& p : other->parameters()) p.add_(1e-2 * torch::randn_like(p));
+  }
+  config2d["model2d"]["input_size"] = {320, 240};
+  config2d["model2d"]["detection"]["anchor_sizes"] = {32, 64, 128, 256};
+  const std::string other_file = base + "/other2d.pt";
+  model2d::save_model2d(other, config2d, other_file);
+  EXPECT_EQ(train::train_3d(config, "", kRoot, kept, false, 3, init).iterations_done, 3);
+  EXPECT_EQ(train::train_3d(config, other_file, kRoot, replaced, false, 3, init).iterations_done, 3);
+  const auto k = reconstruct::load_panoptic_model(kept + "/checkpoint.pt");
+  const auto r = reconstruct::load_panoptic_model(replaced + "/checkpoint.pt");
+  EXPECT_EQ(max_difference(k.model2d, start.model2d), 0.0);
+  EXPECT_LT(max_difference(r.model2d, other), 1e-7);
+  EXPECT_GT(max_difference(r.model2d, start.model2d), 1e-3);
+  EXPECT_EQ(r.trained_iterations, 3);
+  EXPECT_EQ(r.config["model2d"]["input_size"], nlohmann::json({320, 240}));
+  EXPECT_EQ(k.config["model2d"]["input_size"], start.config["model2d"]["input_size"]);
+  // Both continue the file's 3D stage at iteration 2 on the same batch; only the lifted 2D
+  // output differs, and so does the first loss.
+  const auto first_row = [](const std::string& run) {
+    std::ifstream csv(run + "/losses.csv");
+    std::string header, row;
+    std::getline(csv, header);
+    std::getline(csv, row);
+    return row.substr(0, row.rfind(','));
+  };
+  EXPECT_EQ(first_row(kept).substr(0, 2), "3,");
+  EXPECT_EQ(first_row(replaced).substr(0, 2), "3,");
+  EXPECT_NE(first_row(kept), first_row(replaced));
+  // A 2D stage of another theta and depth size does not fit the 3D stage.
+  nlohmann::json tiny2d = test::tiny_model2d_config();
+  torch::manual_seed(0);
+  model2d::Model2d small(model2d::Model2dOptions::from_config(Config::from_json(tiny2d, "tiny2d")));
+  const std::string small_file = base + "/small2d.pt";
+  model2d::save_model2d(small, tiny2d, small_file);
+  const std::string e =
+      test::input_error_of([&] { train::train_3d(config, small_file, kRoot, temp_dir("init2d_bad"), false, 3, init); });
+  EXPECT_NE(e.find(small_file + ": its 2D stage does not fit the 3D stage of " + init +
+                   " (model2d differs in: theta_channels, depth_size)"),
+            std::string::npos)
+      << e;
+  for (const auto& d : {base, kept, replaced}) fs::remove_all(d);
 }
 
 TEST(Train3d, ModelFileRoundTripsInFloat16AndNamesWrongFiles) {

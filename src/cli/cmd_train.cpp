@@ -39,14 +39,14 @@ Command add_train(CLI::App& app) {
   auto* model2d = cmd->get_option("--model2d");
   auto* resume = cmd->add_flag("--resume", args->resume, "Continue from RUN_DIR/checkpoint.pt");
   cmd->add_option("--init", args->init,
-                  "3d: start from a panoptic model file (both stages) and continue the schedule at the iterations "
-                  "it was trained for, with a new optimizer state (e.g. the shipped model on new data); joint: the "
+                  "3d: start from a panoptic model file (both stages; with --model2d its 2D stage replaced by that "
+                  "file's) and continue the schedule at the iterations it was trained for, with a new optimizer state "
+                  "(e.g. the shipped model on new data, or on a fine-tuned 2D stage); joint: the "
                   "panoptic model fine-tuned (default: the shipped one) from iteration 0 of train_joint; 2d: a 2D model "
                   "file or checkpoint fine-tuned from iteration 0 of train2d (its input size and anchors may differ "
                   "from the config's, not its weights' shapes)")
       ->check(CLI::ExistingFile)
-      ->excludes(resume)
-      ->excludes(model2d);
+      ->excludes(resume);
   cmd->add_option("--iterations", args->iterations, "Override the config's iteration count (0: keep)");
   cmd->add_option("--world-size", args->world_size,
                   "Data-parallel processes in the job (default: $WORLD_SIZE, else 1); batch_size is the global batch")
@@ -75,6 +75,8 @@ Command add_train(CLI::App& app) {
     }
     P3D_CHECK_INPUT(args->stage != "joint" || model2d->count() == 0,
                     "train --stage joint: both stages come from the panoptic model (--init); --model2d is for --stage 3d");
+    P3D_CHECK_INPUT(args->stage != "2d" || model2d->count() == 0,
+                    "train --stage 2d: --model2d is for --stage 3d (a 2D model to fine-tune is --init)");
     train::set_run_command(command_line());  // written to command.txt when the loop starts
     // One line for the run: iterations, where the checkpoint is (rank 0) and what a rank of a
     // data-parallel job sent to the others.
@@ -89,8 +91,10 @@ Command add_train(CLI::App& app) {
       return signal ? 128 + signal : 0;  // the shell's code for a signalled run
     };
     if (args->stage == "3d") {
-      const auto r = train::train_3d(config, args->model2d, args->data_root, args->out_dir, args->resume, args->iterations,
-                                     args->init, dist);
+      // With --init the 2D stage is the file's unless --model2d names another.
+      const std::string model2d_path = args->init.empty() || model2d->count() > 0 ? args->model2d : "";
+      const auto r = train::train_3d(config, model2d_path, args->data_root, args->out_dir, args->resume,
+                                     args->iterations, args->init, dist);
       return report("3d", r.iterations_done, r.logged_totals, r.allreduce_bytes, r.allreduce_seconds, r.stopped_by_signal);
     }
     if (args->stage == "joint") {

@@ -252,13 +252,16 @@ Train3dResult train_panoptic(const Config& run_config, const std::string& model2
   int64_t start = 0;
   std::optional<torch::serialize::InputArchive> resumed;
   // The loss settings (loss_weights, semantic_class_weights, e.g. recomputed by `class-weights`
-  // for other data) and the inference settings (instance_class, inference_precision) are not
-  // part of the network: --init takes the run's; --resume replays the run exactly and needs them
-  // unchanged too.
+  // for other data) and the inference settings (reconstruct::inference_setting_keys: e.g. a
+  // shipped model's lift_score_threshold chosen on the validation list) are not part of the
+  // network: --init takes the run's; --resume replays the run exactly and needs them unchanged too.
   const auto network_keys = [](nlohmann::json m, bool losses_too) {
-    if (!losses_too)
-      for (const char* k : {"loss_weights", "semantic_class_weights", "instance_class", "inference_precision"})
-        m.erase(k);
+    if (losses_too) return m;
+    m.erase("loss_weights");
+    m.erase("semantic_class_weights");
+    const std::string prefix = "model3d.";
+    for (const std::string& k : reconstruct::inference_setting_keys())
+      if (k.rfind(prefix, 0) == 0) m.erase(k.substr(prefix.size()));
     return m;
   };
   auto check_same_model3d = [&](const std::string& path, const std::string& hint, bool losses_too) {
@@ -292,12 +295,36 @@ Train3dResult train_panoptic(const Config& run_config, const std::string& model2
     model.model3d->options.semantic_class_weights = run_options.semantic_class_weights;
     model.model3d->options.instance_class_from_detection = run_options.instance_class_from_detection;
     model.model3d->options.bf16_inference = run_options.bf16_inference;
+    model.model3d->options.prune_threshold = run_options.prune_threshold;
+    model.model3d->options.lift_score_threshold = run_options.lift_score_threshold;
+    if (!model2d_path.empty()) {
+      // Another 2D stage under the file's 3D stage (e.g. a fine-tuned one): what the 3D stage
+      // lifts must keep its form, the rest of the 2D config (input size, anchors) may differ.
+      nlohmann::json file2d;
+      torch::serialize::InputArchive archive2d = dp.open_archive_from_root(model2d_path);
+      model2d::Model2d replacement = model2d::read_model2d(archive2d, model2d_path, &file2d);
+      std::string keys;
+      for (const char* k : {"/theta_channels", "/depth_size", "/detection/num_classes"}) {
+        const nlohmann::json::json_pointer ptr(k);
+        const nlohmann::json& have = model.config["model2d"];
+        const nlohmann::json& want = file2d["model2d"];
+        if (have.contains(ptr) && want.contains(ptr) && have[ptr] == want[ptr]) continue;
+        std::string key = k + 1;  // "detection/num_classes" -> "detection.num_classes"
+        std::replace(key.begin(), key.end(), '/', '.');
+        keys += (keys.empty() ? "" : ", ") + key;
+      }
+      P3D_CHECK_INPUT(keys.empty(), model2d_path, ": its 2D stage does not fit the 3D stage of ", init_model,
+                      " (model2d differs in: ", keys, ")");
+      model.model2d = std::move(replacement);
+      model.config["model2d"] = file2d["model2d"];
+    }
+    const std::string stages = model2d_path.empty() ? "both stages" : "the 3D stage, the 2D stage from " + model2d_path;
     if (joint) {
       log_info("initialized from " + init_model + " (" + std::to_string(model.trained_iterations) +
-               " iterations): both stages, fine-tuned jointly from iteration 0 of train_joint");
+               " iterations): " + stages + ", fine-tuned jointly from iteration 0 of train_joint");
     } else {
       start = model.trained_iterations;
-      log_info("initialized from " + init_model + ": both stages, the schedule continues at iteration " +
+      log_info("initialized from " + init_model + ": " + stages + ", the schedule continues at iteration " +
                std::to_string(start) + " with a new optimizer state");
     }
   } else {

@@ -99,9 +99,11 @@ struct Train3dResult {
 /// continues from out_dir/checkpoint.pt (refused when its model3d config differs); `iterations`
 /// > 0 overrides the config's count. SIGINT/SIGTERM stop after the current iteration with a
 /// checkpoint. Every random choice derives from (seed, iteration). `init_model` (a panoptic model
-/// file or checkpoint of the same model3d config; excludes `resume`, replaces `model2d_path`)
-/// starts from its two stages at its trained_iterations with a new optimizer state: the batches
-/// are those of a straight run, the Adam moments start again from zero.
+/// file or checkpoint of the same model3d config; excludes `resume`) starts from its two stages at
+/// its trained_iterations with a new optimizer state: the batches are those of a straight run,
+/// the Adam moments start again from zero. With `init_model`, a non-empty `model2d_path` replaces
+/// the file's 2D stage (e.g. by a fine-tuned one; refused unless its theta_channels, depth_size
+/// and detection.num_classes equal the file's), an empty one keeps it.
 /// `distributed` with world_size > 1: one rank of a data-parallel job, as train_2d; rank 0 reads
 /// the model files and the checkpoint and sends them to the others.
 Train3dResult train_3d(const Config& config, const std::string& model2d_path, const std::string& data_root,
