@@ -1,5 +1,6 @@
 // SPDX-License-Identifier: MIT
 #include <chrono>
+#include <filesystem>
 #include <iostream>
 
 #include "cli/commands.h"
@@ -84,7 +85,9 @@ Command add_train(CLI::App& app) {
                       int signal) {
       std::cout << "train " << stage << ": " << done << " iterations";
       if (dist.world_size > 1) std::cout << " (rank " << dist.rank << " of " << dist.world_size << ")";
-      if (dist.rank == 0) std::cout << "; checkpoint " << args->out_dir << "/checkpoint.pt";
+      // (a run asked for no iterations beyond its start writes none)
+      const std::string ckpt = args->out_dir + "/checkpoint.pt";
+      if (dist.rank == 0 && std::filesystem::exists(ckpt)) std::cout << "; checkpoint " << ckpt;
       if (!totals.empty()) std::cout << "; last logged total loss " << totals.back();
       if (bytes > 0) std::cout << "; gradient all-reduce " << bytes << " bytes sent in " << seconds << " s";
       std::cout << "\n";
