@@ -124,6 +124,10 @@ TEST(Config, TheFineTuneConfigsChangeOnlyTheTwoDScheduleAndInput) {
   expected["model2d"]["input_size"] = {320, 240};
   expected["model2d"]["detection"]["anchor_sizes"] = {32, 64, 128, 256};
   EXPECT_EQ(Config::load("cpu_input320_finetune").json(), expected);
+  expected = Config::load("cpu_finetune").json();
+  expected["name"] = "cpu_mask28_finetune";
+  expected["model2d"]["detection"]["mask_stage_stride"] = 1;
+  EXPECT_EQ(Config::load("cpu_mask28_finetune").json(), expected);
 }
 
 TEST(Config, ErrorsNameTheFileAndKey) {
