@@ -129,14 +129,14 @@ ablation-2d: setup configure
 	scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(ABLATION_OUT) $(ABLATION_ITERATIONS)
 
 # The 2D fine-tuning ablation (scripts/ablation_2d.sh with ABLATION_CONFIGS and ABLATION_INIT;
-# resumable): the shipped 2D model fine-tuned by configs/cpu_finetune.json (160x120, the control)
-# and cpu_input320_finetune.json (320x240), FINETUNE_ITERATIONS each, scored with the shipped
-# model itself on the validation list.
+# resumable): the shipped 2D model fine-tuned by configs/cpu_finetune.json (160x120, the control),
+# cpu_input320_finetune.json (320x240 input) and cpu_mask28_finetune.json (28x28 masks),
+# FINETUNE_ITERATIONS each, scored with the shipped model itself on the validation list.
 FINETUNE_OUT ?= runs/finetune2d
 FINETUNE_ITERATIONS ?= 4000
 finetune-2d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
-	ABLATION_CONFIGS="cpu_finetune cpu_input320_finetune" ABLATION_INIT=models/model2d_cpu.pt \
+	ABLATION_CONFIGS="cpu_finetune cpu_input320_finetune cpu_mask28_finetune" ABLATION_INIT=models/model2d_cpu.pt \
 	  scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(FINETUNE_OUT) $(FINETUNE_ITERATIONS)
 
 # The whole retraining in one resumable chain (scripts/retrain_cpu.sh; rerun continues): the
