@@ -20,6 +20,13 @@ bool parse_inference_precision(const std::string& name, const std::string& sourc
   return name == "bfloat16";
 }
 
+void Model3dOptions::set_inference_settings(const Model3dOptions& o) {
+  prune_threshold = o.prune_threshold;
+  lift_score_threshold = o.lift_score_threshold;
+  instance_class_from_detection = o.instance_class_from_detection;
+  bf16_inference = o.bf16_inference;
+}
+
 Model3dOptions Model3dOptions::from_config(const Config& c) {
   Model3dOptions o;
   const std::string p = "model3d.";

@@ -100,6 +100,10 @@ struct Model3dOptions {
 
   /// Reads `model3d` (every key required), data.max_instances and model2d.theta_channels.
   static Model3dOptions from_config(const Config& config);
+  /// Takes `o`'s inference settings (prune_threshold, lift_score_threshold,
+  /// instance_class_from_detection, bf16_inference: the model3d keys of `reconstruct --set`),
+  /// none of which changes a weight.
+  void set_inference_settings(const Model3dOptions& o);
   /// Channels of the lifted input: 2 + θ (use_features) + N + 1 (use_instances).
   int64_t input_channels() const;
   int64_t instance_channels() const { return max_instances + 1; }

@@ -100,11 +100,7 @@ void apply_inference_settings(PanopticModel& model, const std::vector<std::strin
     in_unit(o2.detection.detection_nms);
     P3D_CHECK_INPUT(o2.detection.max_detections >= 1, "setting '", setting, "': at least one detection");
     model.config = std::move(changed);
-    auto& live3 = model.model3d->options;
-    live3.prune_threshold = o3.prune_threshold;
-    live3.lift_score_threshold = o3.lift_score_threshold;
-    live3.instance_class_from_detection = o3.instance_class_from_detection;
-    live3.bf16_inference = o3.bf16_inference;
+    model.model3d->options.set_inference_settings(o3);
     auto& live2 = model.model2d->detection->options;
     live2.score_threshold = o2.detection.score_threshold;
     live2.max_detections = o2.detection.max_detections;

@@ -293,10 +293,7 @@ Train3dResult train_panoptic(const Config& run_config, const std::string& model2
         model3d::Model3dOptions::from_config(Config::from_json(model.config, run_config.source()));
     model.model3d->options.weights = run_options.weights;
     model.model3d->options.semantic_class_weights = run_options.semantic_class_weights;
-    model.model3d->options.instance_class_from_detection = run_options.instance_class_from_detection;
-    model.model3d->options.bf16_inference = run_options.bf16_inference;
-    model.model3d->options.prune_threshold = run_options.prune_threshold;
-    model.model3d->options.lift_score_threshold = run_options.lift_score_threshold;
+    model.model3d->options.set_inference_settings(run_options);
     if (!model2d_path.empty()) {
       // Another 2D stage under the file's 3D stage (e.g. a fine-tuned one): what the 3D stage
       // lifts must keep its form, the rest of the 2D config (input size, anchors) may differ.
@@ -304,14 +301,12 @@ Train3dResult train_panoptic(const Config& run_config, const std::string& model2
       torch::serialize::InputArchive archive2d = dp.open_archive_from_root(model2d_path);
       model2d::Model2d replacement = model2d::read_model2d(archive2d, model2d_path, &file2d);
       std::string keys;
-      for (const char* k : {"/theta_channels", "/depth_size", "/detection/num_classes"}) {
-        const nlohmann::json::json_pointer ptr(k);
-        const nlohmann::json& have = model.config["model2d"];
-        const nlohmann::json& want = file2d["model2d"];
-        if (have.contains(ptr) && want.contains(ptr) && have[ptr] == want[ptr]) continue;
-        std::string key = k + 1;  // "detection/num_classes" -> "detection.num_classes"
-        std::replace(key.begin(), key.end(), '/', '.');
-        keys += (keys.empty() ? "" : ", ") + key;
+      const nlohmann::json &have = model.config["model2d"], &want = file2d["model2d"];
+      for (const std::string key : {"theta_channels", "depth_size", "detection.num_classes"}) {
+        std::string pointer = "/" + key;
+        std::replace(pointer.begin(), pointer.end(), '.', '/');
+        const nlohmann::json::json_pointer p(pointer);
+        if (!have.contains(p) || !want.contains(p) || have[p] != want[p]) keys += (keys.empty() ? "" : ", ") + key;
       }
       P3D_CHECK_INPUT(keys.empty(), model2d_path, ": its 2D stage does not fit the 3D stage of ", init_model,
                       " (model2d differs in: ", keys, ")");
