@@ -130,6 +130,16 @@ TEST(Config, TheFineTuneConfigsChangeOnlyTheTwoDScheduleAndInput) {
   EXPECT_EQ(Config::load("cpu_mask28_finetune").json(), expected);
 }
 
+// configs/cpu_continue2d.json (the shipped 2D model trained on at the cpu rate): cpu_weight_decay
+// with an 8000-iteration schedule, steps at 5500 and 7000; nothing else changes.
+TEST(Config, TheContinueConfigChangesOnlyTheTwoDSchedule) {
+  nlohmann::json expected = Config::load("cpu_weight_decay").json();
+  expected["name"] = "cpu_continue2d";
+  expected["train2d"]["iterations"] = 8000;
+  expected["train2d"]["lr_steps"] = {5500, 7000};
+  EXPECT_EQ(Config::load("cpu_continue2d").json(), expected);
+}
+
 TEST(Config, ErrorsNameTheFileAndKey) {
   const std::string path = temp_path("config.json");
   {
