@@ -95,7 +95,8 @@ Command add_paper_tables(CLI::App& app) {
   cmd->add_option("--threads", args->threads, "LibTorch threads (0: LibTorch's default)");
   add_inference_settings_option(cmd, args->settings, "every row's model changed for this run (e.g. tuned on the validation list)");
   cmd->add_flag("--oracle-instances", args->oracle_instances,
-                "Add a row that lifts ground-truth depth and the ground-truth 2D instance masks (an upper bound)");
+                "Add two rows that lift the ground-truth 2D instance masks in place of the detections, with the "
+                "predicted and with the ground-truth depth (upper bounds)");
   return {cmd, [args]() {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
@@ -105,9 +106,14 @@ Command add_paper_tables(CLI::App& app) {
         {"full", "full", args->model, {}, false},
         {"full_gt_depth", "full, ground-truth depth", args->model, {reconstruct::Method::kModel3d, true}, false},
     };
-    if (args->oracle_instances)
+    // The two oracle rows split what the 2D stage costs the full model: its detections (the
+    // predicted depth with the true instance masks) and its depth as well (both true).
+    if (args->oracle_instances) {
+      rows.push_back({"full_gt_instances", "full, ground-truth 2D instances", args->model,
+                      {reconstruct::Method::kModel3d, false, true}, false});
       rows.push_back({"full_gt_depth_instances", "full, ground-truth depth and 2D instances", args->model,
                       {reconstruct::Method::kModel3d, true, true}, false});
+    }
     nlohmann::json all;
     all["data_root"] = args->data_root;
     all["list"] = args->list;

@@ -77,7 +77,7 @@ grep -q '^\[cpu_ic\] .*validation @12' "$work/second.log" || { cat "$work/second
 [[ $(jq -r .model3d.use_instances "$out/train3d_ic/config.json") == false ]] || fail "train3d_ic is not the IC config"
 table=$out/paper_tables/paper_tables.md
 for method in "back-projection (w/o 3D)" "w/o instance propagation + IC" "full" "full, ground-truth depth" \
-              "full, ground-truth depth and 2D instances"; do
+              "full, ground-truth 2D instances" "full, ground-truth depth and 2D instances"; do
   grep -qF "| $method |" "$table" || fail "paper_tables.md has no row '$method'"
 done
 
