@@ -139,14 +139,14 @@ finetune-2d: setup configure
 	ABLATION_CONFIGS="cpu_finetune cpu_input320_finetune cpu_mask28_finetune" ABLATION_INIT=models/model2d_cpu.pt \
 	  scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(FINETUNE_OUT) $(FINETUNE_ITERATIONS)
 
-# The shipped 2D model trained on at the cpu learning rate (configs/cpu_continue2d.json, its
-# 8000 iterations; the same script, resumable), scored beside the shipped model on the
-# validation list.
+# The shipped 2D model trained on at the cpu learning rate (configs/cpu_continue2d.json; the
+# same script, resumable), scored beside the shipped model on the validation list.
 CONTINUE2D_OUT ?= runs/continue2d
+CONTINUE2D_ITERATIONS ?= 8000
 continue-2d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	ABLATION_CONFIGS="cpu_continue2d" ABLATION_INIT=models/model2d_cpu.pt \
-	  scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(CONTINUE2D_OUT) 8000
+	  scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(CONTINUE2D_OUT) $(CONTINUE2D_ITERATIONS)
 
 # The whole retraining in one resumable chain (scripts/retrain_cpu.sh; rerun continues): the
 # dataset, the 2D ablation, the winner's 2D model to the config's iterations and its
