@@ -1060,6 +1060,12 @@ TEST_F(Model2dTest, CliTrainExportEvaluate) {
       EXPECT_TRUE(m.contains(key)) << key;
     EXPECT_EQ(m["num_images"], 1);
     EXPECT_GT(m["depth_abs_rel"].get<double>(), 0.0);
+    EXPECT_GE(m["depth_abs_rel_median_scaled"].get<double>(), 0.0);
+    // One view: its scale ratio is every percentile.
+    const nlohmann::json& ratio = m["depth_scale_ratio"];
+    EXPECT_GT(ratio["p50"].get<double>(), 0.0);
+    EXPECT_EQ(ratio["p10"], ratio["p50"]);
+    EXPECT_EQ(ratio["p90"], ratio["p50"]);
     EXPECT_EQ(m["score_threshold"], 0.0);  // tiny_config's
     EXPECT_EQ(m["max_detections"], 7);
     // Per class: the classes with GT, named.

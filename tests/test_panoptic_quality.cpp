@@ -324,6 +324,21 @@ TEST(DepthMetrics, HandComputedValues) {
   EXPECT_EQ(m.pixels(), 6);
   EXPECT_NEAR(m.delta1(), 4.0 / 6, 1e-12);
   EXPECT_NEAR(m.abs_rel(), (0.1 + 0.25 + 0.3) / 6, 1e-6);
+  // Median scaling: s = median(2, 4, 1) / median(2.2, 3, 1.3) = 2 / 2.2 scales the first map to
+  // 2, 2.727.., 1.1818..: |.| / g = 0, 0.31818.., 0.18181.. (sum 0.5); the perfect map has s = 1.
+  ASSERT_EQ(m.scale_ratios().size(), 2u);
+  EXPECT_NEAR(m.scale_ratios()[0], 2.0 / 2.2, 1e-6);
+  EXPECT_NEAR(m.scale_ratios()[1], 1.0, 1e-12);
+  EXPECT_NEAR(m.abs_rel_median_scaled(), 0.5 / 6, 1e-6);
+  // Twice too far everywhere: abs-rel 1, nothing left once scaled.
+  DepthMetrics twice;
+  twice.add(g * 2, g);
+  EXPECT_NEAR(twice.abs_rel(), 1.0, 1e-6);
+  EXPECT_NEAR(twice.abs_rel_median_scaled(), 0.0, 1e-6);
+  EXPECT_NEAR(twice.scale_ratios().at(0), 0.5, 1e-6);
+  // An image without valid pixels adds no ratio.
+  twice.add(torch::ones({1, 2}), torch::zeros({1, 2}));
+  EXPECT_EQ(twice.scale_ratios().size(), 1u);
 }
 
 // Class-agnostic geometry on a hand-made case: a ground-truth plane z = 3 of 32 x 32 voxels, the

@@ -25,11 +25,18 @@ void DepthMetrics::add(const torch::Tensor& pred_in, const torch::Tensor& gt_in)
   sq_sum_ += (d - g).square().sum().item<double>();
   delta1_count_ += (torch::max(d / g, g / d) < 1.25).sum().item<int64_t>();
   count_ += g.numel();
+  if (g.numel() > 0) {
+    // torch::median takes the lower of the two middle values: the same rule for both sides.
+    const double s = g.median().item<double>() / d.median().item<double>();
+    scaled_abs_rel_sum_ += ((d * s - g).abs() / g).sum().item<double>();
+    scale_ratios_.push_back(s);
+  }
 }
 
 double DepthMetrics::abs_rel() const { return count_ ? abs_rel_sum_ / count_ : std::nan(""); }
 double DepthMetrics::rmse() const { return count_ ? std::sqrt(sq_sum_ / count_) : std::nan(""); }
 double DepthMetrics::delta1() const { return count_ ? static_cast<double>(delta1_count_) / count_ : std::nan(""); }
+double DepthMetrics::abs_rel_median_scaled() const { return count_ ? scaled_abs_rel_sum_ / count_ : std::nan(""); }
 
 torch::Tensor mask_iou(const torch::Tensor& a, const torch::Tensor& b) {
   if (a.size(0) == 0 || b.size(0) == 0) return torch::zeros({a.size(0), b.size(0)});
@@ -234,9 +241,19 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
                      {"mask_ap", number_or_null(ap.ap(true, range))},
                      {"mask_ap50", number_or_null(ap.ap_at(0.5, true, range))}};
   }
+  // The spread of the images' scale errors: nearest-rank percentiles (null without images).
+  std::vector<double> ratios = depth.scale_ratios();
+  std::sort(ratios.begin(), ratios.end());
+  const auto percentile = [&](double q) -> nlohmann::json {
+    if (ratios.empty()) return nullptr;
+    const auto rank = static_cast<size_t>(std::ceil(q * static_cast<double>(ratios.size())));
+    return ratios[std::clamp<size_t>(rank, 1, ratios.size()) - 1];
+  };
   return {{"depth_abs_rel", number_or_null(depth.abs_rel())},
           {"depth_rmse", number_or_null(depth.rmse())},
           {"depth_delta1", number_or_null(depth.delta1())},
+          {"depth_abs_rel_median_scaled", number_or_null(depth.abs_rel_median_scaled())},
+          {"depth_scale_ratio", {{"p10", percentile(0.1)}, {"p50", percentile(0.5)}, {"p90", percentile(0.9)}}},
           {"box_ap", number_or_null(ap.ap(false))},
           {"box_ap50", number_or_null(ap.ap_at(0.5, false))},
           {"mask_ap", number_or_null(ap.ap(true))},

@@ -28,10 +28,18 @@ class DepthMetrics {
   double abs_rel() const;  // mean |d - g| / g
   double rmse() const;     // sqrt(mean (d - g)^2)
   double delta1() const;   // fraction with max(d / g, g / d) < 1.25
+  /// Not a metric of metric depth, a diagnosis of its error: the abs-rel after each image's
+  /// prediction is scaled by s = median(g) / median(d) over its valid pixels (the scale-free
+  /// error monocular depth work reports), so abs_rel() - abs_rel_median_scaled() is what wrong
+  /// global scale costs.
+  double abs_rel_median_scaled() const;
+  /// The images' s (in the order added; images without valid pixels have none).
+  const std::vector<double>& scale_ratios() const { return scale_ratios_; }
 
  private:
-  double abs_rel_sum_ = 0, sq_sum_ = 0;
+  double abs_rel_sum_ = 0, sq_sum_ = 0, scaled_abs_rel_sum_ = 0;
   int64_t delta1_count_ = 0, count_ = 0;
+  std::vector<double> scale_ratios_;
 };
 
 /// COCO's object-size ranges, on the GT area (mask pixels when masks are given, else box area)
@@ -80,7 +88,8 @@ std::vector<size_t> evenly_spaced(size_t total, int64_t n);
 
 /// Runs the model on the samples of `dataset` (max_images of them spread evenly over the list,
 /// see evenly_spaced; <= 0: all) and returns
-/// {depth_abs_rel, depth_rmse, depth_delta1, box_ap, box_ap50, mask_ap, mask_ap50, num_images,
+/// {depth_abs_rel, depth_rmse, depth_delta1, depth_abs_rel_median_scaled, depth_scale_ratio:
+/// {p10, p50, p90} (of DepthMetrics::scale_ratios), box_ap, box_ap50, mask_ap, mask_ap50, num_images,
 /// per_class: {class id: {name, gt, box_ap50, mask_ap50}}, by_size: {small|medium|large: {gt,
 /// box_ap, box_ap50, mask_ap, mask_ap50}}}; AP values are null when the data has no GT
 /// instances (per_class lists the classes that have GT). Predicted masks binarised at 0.5.
