@@ -209,6 +209,10 @@ if(P3D_BUILD_TESTS)
   add_test(NAME retrain.chain
            COMMAND bash ${CMAKE_SOURCE_DIR}/tests/retrain/run.sh $<TARGET_FILE:panoptic3d> ${CMAKE_SOURCE_DIR})
   set_tests_properties(retrain.chain PROPERTIES TIMEOUT 600)
+  # The continuation chain (make continue) from the shipped models on the shipped view.
+  add_test(NAME continue.chain
+           COMMAND bash ${CMAKE_SOURCE_DIR}/tests/continue/run.sh $<TARGET_FILE:panoptic3d> ${CMAKE_SOURCE_DIR})
+  set_tests_properties(continue.chain PROPERTIES TIMEOUT 600)
 endif()
 
 if(P3D_BUILD_BENCH)

@@ -18,7 +18,7 @@ FUZZ_BUILD ?= build-fuzz
 FUZZ_SECONDS ?= 60
 SHELL := /bin/bash
 
-.PHONY: all setup configure build demo install test bench fuzz sample sample-furniture sample-bedroom dataset ablation-2d finetune-2d continue-2d retrain train-3d train-3d-ic paper-tables readme-picture clean
+.PHONY: all setup configure build demo install test bench fuzz sample sample-furniture sample-bedroom dataset ablation-2d finetune-2d continue-2d continue retrain train-3d train-3d-ic paper-tables readme-picture clean
 
 all: build
 
@@ -147,6 +147,17 @@ continue-2d: setup configure
 	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
 	ABLATION_CONFIGS="cpu_continue2d" ABLATION_INIT=models/model2d_cpu.pt \
 	  scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(CONTINUE2D_OUT) $(CONTINUE2D_ITERATIONS)
+
+# The shipped models trained on, as one resumable chain (scripts/continue_cpu.sh; rerun continues):
+# the dataset, the shipped 2D model continued by cpu_continue2d (CONTINUE2D_ITERATIONS), its
+# evaluate-2d JSONs beside the shipped model's, the shipped 3D stage carried over to it
+# (cpu_adapt3d), and the paper's tables of both pairs on CONTINUE_TABLE_VIEWS test views. Run
+# folders under $(CONTINUE_OUT): continue2d, adapt3d, paper_tables_new, paper_tables_start.
+CONTINUE_OUT ?= runs/continue
+CONTINUE_TABLE_VIEWS ?= 250
+continue: setup configure
+	cmake --build $(BUILD) -j$(JOBS) --target panoptic3d
+	scripts/continue_cpu.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(CONTINUE_OUT) $(CONTINUE2D_ITERATIONS) $(CONTINUE_TABLE_VIEWS)
 
 # The whole retraining in one resumable chain (scripts/retrain_cpu.sh; rerun continues): the
 # dataset, the 2D ablation, the winner's 2D model to the config's iterations and its

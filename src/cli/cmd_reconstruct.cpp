@@ -365,7 +365,9 @@ Command add_export_3d(CLI::App& app) {
     for (const auto& p : m.model2d->parameters()) n2 += p.numel();
     for (const auto& p : m.model3d->parameters()) n3 += p.numel();
     std::cout << "export-3d: " << n2 << " 2D + " << n3 << " 3D parameters (" << (args->float32 ? "float32" : "float16")
-              << ") -> " << args->out << "\n";
+              << ")";
+    for (const std::string& setting : args->settings) std::cout << (&setting == &args->settings[0] ? ", " : " ") << setting;
+    std::cout << " -> " << args->out << "\n";
     return 0;
   }};
 }
