@@ -11,24 +11,10 @@ source "$(dirname "$0")/../shell_test.sh" continue
 bin=${1:?panoptic3d binary}
 src=${2:?source dir}
 
-data=$work/data
-sample=$src/data/samples/front3d-furniture
-mkdir -p "$data"
-ln -s "$sample/synth-4-00000" "$data/synth-4-00000"
-ln -s "$sample/frustum_mask.npz" "$data/frustum_mask.npz"
-for list in train val test test_unseen_models; do echo synth-4-00000/0000 > "$data/${list}_list_3d.txt"; done
-
-# The two configs the chain trains with, cut short, beside a copy of the scripts (configs are
-# read from P3D_DATA_DIR). The 3D run starts at the shipped model's 10000 iterations.
-res=$work/resources
-mkdir -p "$res"
-cp -r "$src/configs" "$src/scripts" "$res/"
-shorten() {  # config name, sed expression, what it must change
-  local file=$res/configs/$1.json before
-  before=$(cat "$file")
-  sed -E -i "$2" "$file"
-  [[ $(cat "$file") != "$before" ]] || fail "configs/$1.json has no $3 to cut short"
-}
+one_view_dataset "$src"
+# The two configs the chain trains with, cut short; the 3D run starts at the shipped model's 10000
+# iterations.
+copy_resources "$src"
 shorten cpu_continue2d 's/"lr_steps": \[[^]]*\]/"lr_steps": [4, 5]/' "lr_steps"
 shorten cpu 's/"validate_every": [0-9]+/"validate_every": 2/g' "validate_every"
 shorten cpu 's/"validation_images": [0-9]+/"validation_images": 1/g' "validation_images"
@@ -75,12 +61,11 @@ done
 [[ $(grep '^| full |' "$out/paper_tables_new/paper_tables.md") != $(grep '^| full |' "$out/paper_tables_start/paper_tables.md") ]] ||
   fail "the two pairs' full rows are the same: is the new pair the start?"
 
-digest() { (cd "$out" && find . -type f -print0 | sort -z | xargs -0 sha256sum); }
-sums=$(digest)
+sums=$(digest "$out")
 chain "$work/second.log" || { cat "$work/second.log"; fail "the rerun failed"; }
 grep -q "done: $out/paper_tables_new/paper_tables.md" "$work/second.log" || { cat "$work/second.log"; fail "the rerun did not reach the end"; }
 # Only the chain's step lines and the tables it prints: no command trained or scored.
 ! grep -Ev '^(continue \[|\| )' "$work/second.log" > "$work/ran.log" ||
   { cat "$work/second.log"; fail "the rerun ran commands again: $(head -1 "$work/ran.log")"; }
-[[ $(digest) == "$sums" ]] || fail "the rerun changed files of the finished chain"
+[[ $(digest "$out") == "$sums" ]] || fail "the rerun changed files of the finished chain"
 echo "continue test: the chain ran from the shipped models to both pairs' tables, and a rerun repeated nothing"

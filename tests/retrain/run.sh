@@ -11,32 +11,15 @@ source "$(dirname "$0")/../shell_test.sh" retrain
 bin=${1:?panoptic3d binary}
 src=${2:?source dir}
 
-# The dataset: the one shipped view, listed as every split (the chain reads the four lists).
-data=$work/data
-sample=$src/data/samples/front3d-furniture
-mkdir -p "$data"
-ln -s "$sample/synth-4-00000" "$data/synth-4-00000"
-ln -s "$sample/frustum_mask.npz" "$data/frustum_mask.npz"
-for list in train val test test_unseen_models; do echo synth-4-00000/0000 > "$data/${list}_list_3d.txt"; done
-
-# The configs, cut short, beside a copy of the scripts (the chain reads configs/cpu.json beside
-# itself, the binary from P3D_DATA_DIR: the same file). Each edit must match.
-res=$work/resources
-mkdir -p "$res"
-cp -r "$src/configs" "$src/scripts" "$res/"
-cpu=$res/configs/cpu.json
-edit() {  # sed expression, what it must change
-  local before
-  before=$(cat "$cpu")
-  sed -E -i "$1" "$cpu"
-  [[ $(cat "$cpu") != "$before" ]] || fail "configs/cpu.json has no $2 to cut short"
-}
-edit 's/"iterations": [0-9]+/"iterations": 12/g' "iterations"
-edit 's/"lr_steps": \[[^]]*\]/"lr_steps": [8, 10]/g' "lr_steps"
-edit 's/"level_start": \[[^]]*\]/"level_start": [0, 3, 6]/' "level_start"
-edit 's/"checkpoint_every": [0-9]+/"checkpoint_every": 5/g' "checkpoint_every"
-edit 's/"validate_every": [0-9]+/"validate_every": 6/g' "validate_every"
-edit 's/"validation_images": [0-9]+/"validation_images": 1/g' "validation_images"
+one_view_dataset "$src"
+# The configs, cut short.
+copy_resources "$src"
+shorten cpu 's/"iterations": [0-9]+/"iterations": 12/g' "iterations"
+shorten cpu 's/"lr_steps": \[[^]]*\]/"lr_steps": [8, 10]/g' "lr_steps"
+shorten cpu 's/"level_start": \[[^]]*\]/"level_start": [0, 3, 6]/' "level_start"
+shorten cpu 's/"checkpoint_every": [0-9]+/"checkpoint_every": 5/g' "checkpoint_every"
+shorten cpu 's/"validate_every": [0-9]+/"validate_every": 6/g' "validate_every"
+shorten cpu 's/"validation_images": [0-9]+/"validation_images": 1/g' "validation_images"
 
 out=$work/runs
 chain() {  # log file
@@ -69,7 +52,7 @@ done
 
 # 2. The class weights into the config, as the stop asks: the 3D runs and the tables.
 weights=$(jq -c .semantic_class_weights "$out/class_weights_train.json" | sed 's/,/, /g')
-edit "s/\"semantic_class_weights\": *\[[^]]*\]/\"semantic_class_weights\": $weights/" "semantic_class_weights"
+shorten cpu "s/\"semantic_class_weights\": *\[[^]]*\]/\"semantic_class_weights\": $weights/" "semantic_class_weights"
 chain "$work/second.log" || { cat "$work/second.log"; fail "the second run failed"; }
 grep -q '^\[cpu\] .*validation @12' "$work/second.log" || { cat "$work/second.log"; fail "no validation line of the cpu 3D run"; }
 grep -q '^\[cpu_ic\] .*validation @12' "$work/second.log" || { cat "$work/second.log"; fail "no validation line of the cpu_ic 3D run"; }
@@ -82,13 +65,12 @@ for method in "back-projection (w/o 3D)" "w/o instance propagation + IC" "full" 
 done
 
 # 3. A rerun repeats nothing.
-digest() { (cd "$out" && find . -type f -print0 | sort -z | xargs -0 sha256sum); }
-sums=$(digest)
+sums=$(digest "$out")
 chain "$work/third.log" || { cat "$work/third.log"; fail "the rerun failed"; }
 grep -q "done: $table" "$work/third.log" || { cat "$work/third.log"; fail "the rerun did not reach the end"; }
 # Only the chain's step lines and the ablation table it prints: no command trained or scored.
 ! grep -Ev '^(retrain \[|\| )' "$work/third.log" > "$work/ran.log" ||
   { cat "$work/third.log"; fail "the rerun ran commands again: $(head -1 "$work/ran.log")"; }
-[[ $(digest) == "$sums" ]] ||
+[[ $(digest "$out") == "$sums" ]] ||
   { cat "$work/third.log"; fail "the rerun changed files of the finished chain"; }
 echo "retrain test: the chain ran to its tables, stopped for the class weights, and a rerun repeated nothing"
