@@ -7,8 +7,11 @@
 # interruption (the job killed, the machine gone) continues where it stopped and repeats nothing.
 #   scripts/continue_cpu.sh PANOPTIC3D DATA_ROOT OUT_ROOT [CONTINUE2D_ITERATIONS [TABLE_VIEWS]]
 # CONTINUE_MODEL2D, CONTINUE_MODEL3D, CONTINUE_MODEL_IC (defaults: the shipped models/model2d_cpu.pt,
-# panoptic_cpu.pt, panoptic_cpu_ic.pt) are the starting points and the IC row's model; SYNTH_BIN
-# (default PANOPTIC3D) generates step 1. Steps (outputs under OUT_ROOT):
+# panoptic_cpu.pt, panoptic_cpu_ic.pt) are the starting points and the IC row's model;
+# CONTINUE_EXPORT_SETTINGS (space-separated KEY=VALUE inference settings) are written into the new
+# panoptic model (default: the shipped model's, chosen on the validation list; `train --init` takes
+# the run config's instead); SYNTH_BIN (default PANOPTIC3D) generates step 1. Steps (outputs
+# under OUT_ROOT):
 #  1. the dataset: `panoptic3d synth` resumes the 1000 rooms of seed 1 into DATA_ROOT;
 #  2. the 2D continuation: scripts/ablation_2d.sh with ABLATION_CONFIGS=cpu_continue2d and
 #     ABLATION_INIT=CONTINUE_MODEL2D into continue2d (CONTINUE2D_ITERATIONS, default 8000: the
@@ -18,8 +21,8 @@
 #     continue2d/{init,cpu_continue2d}/{test,test_unseen_models}.json; continue2d/lists.md
 #     tabulates the three lists;
 #  4. the 3D stage carried over: `train --stage 3d --config cpu_adapt3d --init CONTINUE_MODEL3D
-#     --model2d continue2d/model2d_cpu.pt` into adapt3d, exported with the shipped model's
-#     inference setting model3d.lift_score_threshold=0.3 (adapt3d/panoptic_cpu.pt);
+#     --model2d continue2d/model2d_cpu.pt` into adapt3d, exported with CONTINUE_EXPORT_SETTINGS
+#     (adapt3d/panoptic_cpu.pt);
 #  5. the paper's tables (`paper-tables --oracle-instances`, IC row CONTINUE_MODEL_IC) on
 #     TABLE_VIEWS views (default 0: all) spread over the test list, for the new pair
 #     (paper_tables_new) and for CONTINUE_MODEL3D (paper_tables_start).
@@ -35,6 +38,7 @@ table_views=${5:-0}
 model2d_start=${CONTINUE_MODEL2D:-$here/models/model2d_cpu.pt}
 model3d_start=${CONTINUE_MODEL3D:-$here/models/panoptic_cpu.pt}
 model_ic=${CONTINUE_MODEL_IC:-$here/models/panoptic_cpu_ic.pt}
+read -r -a export_settings <<< "${CONTINUE_EXPORT_SETTINGS-model3d.lift_score_threshold=0.3}"
 for f in "$model2d_start" "$model3d_start" "$model_ic"; do
   [[ -f $f ]] || { echo "continue: $f: no such model file" >&2; exit 1; }
 done
@@ -90,7 +94,7 @@ if [[ ! -f $model3d ]]; then
   start=(--init "$model3d_start" --model2d "$model2d")
   [[ -f $run3d/checkpoint.pt ]] && start=(--resume)
   "$bin" train --stage 3d --config cpu_adapt3d --data-root "$data" --out "$run3d" "${start[@]}"
-  "$bin" export-3d --checkpoint "$run3d/checkpoint.pt" --out "$model3d.tmp" --set model3d.lift_score_threshold=0.3
+  "$bin" export-3d --checkpoint "$run3d/checkpoint.pt" --out "$model3d.tmp" "${export_settings[@]/#/--set=}"
   mv "$model3d.tmp" "$model3d"
 fi
 

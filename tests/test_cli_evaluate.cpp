@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <set>
 #include <nlohmann/json.hpp>
 
 #include "data/dataset.h"
@@ -244,4 +245,36 @@ TEST_F(CliEvaluate, PaperTablesReuseFinishedRowsOnlyForTheSameInputs) {
   EXPECT_EQ(r.output.find("full: reused"), std::string::npos) << r.output;
   EXPECT_NE(r.output.find("full, ground-truth depth: reused"), std::string::npos) << r.output;
   EXPECT_EQ(read_json(full)["result"]["prq"].get<double>(), read_json(dir_ + "/pt/paper_tables.json")["methods"]["full"]["prq"].get<double>());
+}
+
+// `reconstruct --pred-root` with --ground-truth-depth / --ground-truth-instances writes the
+// predictions behind paper-tables' oracle rows: `evaluate` of those files at the model grid's
+// 6 cm gives each row's PRQ / RSQ / RRQ. Without --pred-root the flags are refused.
+TEST_F(CliEvaluate, GroundTruthLiftedPredictionsScoreAsThePaperTablesOracleRows) {
+  const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-furniture";
+  RunResult r = run_cli("paper-tables --data-root " + root + " --list train_list_3d.txt --oracle-instances --out " + dir_ + "/pt");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json methods = read_json(dir_ + "/pt/paper_tables.json")["methods"];
+  const std::vector<std::pair<std::string, std::string>> rows{{"full", ""},
+                                                              {"full_gt_depth", " --ground-truth-depth"},
+                                                              {"full_gt_instances", " --ground-truth-instances"},
+                                                              {"full_gt_depth_instances", " --ground-truth-depth --ground-truth-instances"}};
+  std::set<double> distinct;
+  for (const auto& [row, flags] : rows) {
+    const std::string pred = dir_ + "/pred_" + row;
+    r = run_cli("reconstruct --pred-root " + pred + " --data-root " + root + " --list train_list_3d.txt" + flags);
+    ASSERT_EQ(r.exit_code, 0) << row << "\n" << r.output;
+    r = run_cli("evaluate --gt-root " + root + " --pred-root " + pred + " --list train_list_3d.txt --voxel-size 0.06 --json " +
+                pred + ".json");
+    ASSERT_EQ(r.exit_code, 0) << row << "\n" << r.output;
+    const nlohmann::json e = read_json(pred + ".json");
+    for (const char* k : {"prq", "rsq", "rrq", "prq_things", "prq_stuff"})
+      EXPECT_NEAR(e[k].get<double>(), methods[row][k].get<double>(), 1e-9) << row << " " << k;
+    distinct.insert(e["prq"].get<double>());
+  }
+  EXPECT_GE(distinct.size(), 3u) << "the flags changed nothing";
+  r = run_cli("reconstruct " + root + "/synth-4-00000/rgb_0000.png --out " + dir_ + "/photo --ground-truth-depth");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("--ground-truth-depth and --ground-truth-instances need --pred-root"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(dir_ + "/photo"));
 }

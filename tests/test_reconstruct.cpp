@@ -225,8 +225,11 @@ TEST(InferenceSettings, ChangeTheLiveModelAndItsConfigAndRefuseTheRest) {
   ASSERT_TRUE(m.model3d->options.instance_class_from_detection);
   reconstruct::apply_inference_settings(m, {"model3d.prune_threshold=0.7", "model3d.instance_class=majority",
                                             "model2d.detection.max_detections=3", "model3d.lift_score_threshold=0.25",
-                                            "model2d.detection.detection_nms=0.6", "model2d.detection.class_agnostic_nms=true"});
+                                            "model2d.detection.detection_nms=0.6", "model2d.detection.class_agnostic_nms=true",
+                                            "model3d.thing_label_distance=0.35"});
   EXPECT_DOUBLE_EQ(m.model3d->options.prune_threshold, 0.7);
+  EXPECT_DOUBLE_EQ(m.model3d->options.thing_label_distance, 0.35);
+  EXPECT_EQ(m.config["model3d"]["thing_label_distance"], 0.35);
   EXPECT_DOUBLE_EQ(m.model2d->detection->options.detection_nms, 0.6);
   EXPECT_TRUE(m.model2d->detection->options.class_agnostic_nms);
   EXPECT_EQ(m.config["model2d"]["detection"]["class_agnostic_nms"], true);
@@ -247,6 +250,7 @@ TEST(InferenceSettings, ChangeTheLiveModelAndItsConfigAndRefuseTheRest) {
   EXPECT_NE(error("model2d.detection.max_detections=0").find("at least one detection"), std::string::npos);
   EXPECT_NE(error("model2d.detection.detection_nms=2").find("a threshold in [0, 1]"), std::string::npos);
   EXPECT_NE(error("model2d.detection.class_agnostic_nms=maybe").find("class_agnostic_nms"), std::string::npos);
+  EXPECT_NE(error("model3d.thing_label_distance=-1").find("thing_label_distance must be >= 0"), std::string::npos);
   EXPECT_DOUBLE_EQ(m.model3d->options.prune_threshold, 0.7);  // a refused setting changes nothing
   // Through the command: the detections capped, the settings in the summary.
   const std::string dir = fresh_dir("settings");
@@ -542,4 +546,45 @@ TEST(Reconstruct, OnACoarseModelGridOnlyTheGroundTruthsLabelBandIsLabelled) {
   EXPECT_TRUE(none.instance_classes.empty());
   EXPECT_TRUE(none.instance_voxels.empty());
   EXPECT_EQ(none.volume.semantic.count_nonzero().item<int64_t>(), 0);
+}
+
+// model3d.thing_label_distance narrows the objects' label band only: an object's voxels at 0.1,
+// 0.3 and 0.45 and a wall's at 0.1 and 0.45 on the coarse grid (factor 2, band < 0.5); at 0.35 the
+// object keeps 0.1 and 0.3, the wall both; 0 leaves the grid-factor band.
+TEST(Reconstruct, ThingLabelDistanceThinsObjectsAndLeavesStuff) {
+  model3d::Model3dOptions o;
+  o.levels = 1;
+  o.max_instances = 15;
+  o.truncation = 3.0;
+  o.grid_factor = 2;
+  const torch::Tensor coords =
+      torch::tensor({0, 1, 1, 1, 0, 1, 1, 2, 0, 1, 1, 3, 0, 3, 3, 1, 0, 3, 3, 2}, torch::kInt).view({5, 4});
+  const std::vector<float> distance{0.1f, 0.3f, 0.45f, 0.1f, 0.45f};
+  const std::vector<int64_t> classes{3, 3, 3, 10, 10}, channels{1, 1, 1, 0, 0};
+  torch::Tensor semantic = torch::zeros({5, o.num_classes}), instance = torch::zeros({5, o.instance_channels()});
+  for (int64_t i = 0; i < 5; ++i) {
+    semantic[i][classes[static_cast<size_t>(i)]] = 5.0f;
+    instance[i][channels[static_cast<size_t>(i)]] = 5.0f;
+  }
+  model3d::Output3d out;
+  model3d::LevelOutput lo;
+  lo.distance = sparse::SparseTensor::from_coordinates(coords, torch::tensor(distance).view({5, 1}));
+  lo.semantic = sparse::SparseTensor::from_coordinates(coords, semantic);
+  lo.instance = sparse::SparseTensor::from_coordinates(coords, instance);
+  out.levels.push_back(lo);
+  const torch::Tensor frustum = torch::ones({4, 4, 4}, torch::kBool);
+  for (const double thing : {0.0, 0.35}) {
+    o.thing_label_distance = thing;
+    const reconstruct::PanopticPrediction p =
+        reconstruct::panoptic_from_output(out, o, frustum, {1}, torch::tensor({int64_t{3}}));
+    const bool thin = thing > 0;
+    EXPECT_EQ(p.volume.instance[1][1][1].item<int32_t>(), 1) << thing;
+    EXPECT_EQ(p.volume.instance[1][1][2].item<int32_t>(), 1) << thing;
+    EXPECT_EQ(p.volume.semantic[1][1][3].item<int32_t>(), thin ? 0 : 3) << thing;
+    EXPECT_EQ(p.volume.instance[1][1][3].item<int32_t>(), thin ? 0 : 1) << thing;
+    EXPECT_EQ(p.volume.semantic[3][3][1].item<int32_t>(), 10) << thing;
+    EXPECT_EQ(p.volume.semantic[3][3][2].item<int32_t>(), 10) << thing;
+    EXPECT_EQ(p.instance_voxels, (std::map<int32_t, int64_t>{{1, thin ? 2 : 3}})) << thing;
+    EXPECT_FLOAT_EQ(p.volume.distance[1][1][3].item<float>(), 0.45f) << thing;
+  }
 }

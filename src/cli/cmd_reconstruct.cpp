@@ -32,6 +32,7 @@
 #include "io/exr.h"
 #include "io/image.h"
 #include "io/npy.h"
+#include "reconstruct/evaluate_dataset.h"
 #include "reconstruct/model_file.h"
 #include "reconstruct/reconstruct.h"
 #include "viewer/viewer.h"
@@ -219,6 +220,7 @@ Command add_reconstruct(CLI::App& app) {
     std::string pred_root, list, data_root, precision, dataset;
     std::vector<std::string> settings;
     int threads = 0;
+    bool ground_truth_depth = false, ground_truth_instances = false;
   };
   auto args = std::make_shared<Args>();
   cmd->add_option("input", args->input, "A photo (PNG/JPEG) or a folder of photos");
@@ -234,6 +236,10 @@ Command add_reconstruct(CLI::App& app) {
   cmd->add_option("--list", args->list, "File list of --data-root (with --pred-root)");
   cmd->add_option("--data-root", args->data_root, "Dataset root (with --pred-root)");
   add_dataset_option(cmd, args->dataset, "the model config's data.dataset, else front3d; with --pred-root");
+  cmd->add_flag("--ground-truth-depth", args->ground_truth_depth,
+                "With --pred-root: lift each sample's own depth instead of the predicted one (the paper's upper bound)");
+  cmd->add_flag("--ground-truth-instances", args->ground_truth_instances,
+                "With --pred-root: lift each sample's own 2D instance masks instead of the detections (paper-tables' oracle rows)");
   return {cmd, [args]() {
     warn_if_reference_blas();
     if (args->threads > 0) at::set_num_threads(args->threads);
@@ -248,15 +254,21 @@ Command add_reconstruct(CLI::App& app) {
     reconstruct::Reconstructor& rec = engine.reconstructor();
     if (!args->pred_root.empty()) {
       P3D_CHECK_INPUT(!args->list.empty() && !args->data_root.empty(), "--pred-root needs --list and --data-root");
-      data::DatasetOptions o = dataset_options(config, args->dataset);
-      o.fields = data::kColor;
+      // The samples as paper-tables reads them (every stored instance, in stored order), with
+      // only the fields this run lifts.
+      data::DatasetOptions o = reconstruct::evaluation_dataset_options(dataset_options(config, args->dataset));
+      o.fields = data::kColor | (args->ground_truth_depth ? data::kDepth : 0u) |
+                 (args->ground_truth_instances ? data::kAll2d : 0u);
       const data::Dataset ds(args->data_root, args->list, o);
       Progress bar("reconstruct", static_cast<int64_t>(ds.size()));
       for (size_t i = 0; i < ds.size(); ++i) {
         const auto s = ds.try_load(i);
         bar.advance();
         if (!s) continue;
-        const auto r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, i);
+        const auto r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, i,
+                               args->ground_truth_depth ? s->depth : torch::Tensor(), reconstruct::Method::kModel3d,
+                               args->ground_truth_instances ? reconstruct::ground_truth_instances(*s)
+                                                            : reconstruct::GivenInstances());
         eval::write_prediction(eval::prediction_path(args->pred_root, s->name), r.panoptic.volume);
       }
       bar.finish();
@@ -264,6 +276,8 @@ Command add_reconstruct(CLI::App& app) {
       return 0;
     }
 
+    P3D_CHECK_INPUT(!args->ground_truth_depth && !args->ground_truth_instances,
+                    "--ground-truth-depth and --ground-truth-instances need --pred-root (a dataset's samples)");
     P3D_CHECK_INPUT(!args->input.empty() && !args->out.empty(), "reconstruct: give a photo or folder and --out");
     P3D_CHECK_INPUT(args->intrinsics.empty() || args->intrinsics_file.empty(), "give --intrinsics or --intrinsics-file, not both");
     std::optional<geometry::Intrinsics> given;

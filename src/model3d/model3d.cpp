@@ -24,6 +24,7 @@ void Model3dOptions::set_inference_settings(const Model3dOptions& o) {
   prune_threshold = o.prune_threshold;
   lift_score_threshold = o.lift_score_threshold;
   instance_class_from_detection = o.instance_class_from_detection;
+  thing_label_distance = o.thing_label_distance;
   bf16_inference = o.bf16_inference;
 }
 
@@ -49,6 +50,11 @@ Model3dOptions Model3dOptions::from_config(const Config& c) {
     P3D_CHECK_INPUT(v == "majority" || v == "detection", c.source(),
                     ": model3d.instance_class must be \"majority\" or \"detection\", got \"", v, "\"");
     o.instance_class_from_detection = v == "detection";
+  }
+  if (c.has(p + "thing_label_distance")) {
+    o.thing_label_distance = c.get_double(p + "thing_label_distance");
+    P3D_CHECK_INPUT(o.thing_label_distance >= 0, c.source(), ": model3d.thing_label_distance must be >= 0 (0: off), got ",
+                    o.thing_label_distance);
   }
   if (c.has(p + "inference_precision"))
     o.bf16_inference = parse_inference_precision(c.get_string(p + "inference_precision"), c.source());

@@ -78,6 +78,12 @@ struct Model3dOptions {
   /// Optional key model3d.instance_class: "detection" (default: the method as the paper states
   /// it) or "majority".
   bool instance_class_from_detection = true;
+  /// Inference: thing voxels keep their labels only where the predicted distance (model voxels)
+  /// is below this; 0 = no such rule (the grid-factor rule of reconstruct::panoptic_from_output
+  /// still applies). The distance head puts more voxels next to an object's surface below
+  /// 1 / grid_factor than the ground truth has, so its segments come out thicker than the true
+  /// ones. Optional key model3d.thing_label_distance (default 0).
+  double thing_label_distance = 0;
   /// The finest level's occupancy head: a BasicBlock + 3^3 conv (the reference), or a 1x1 conv
   /// as at the coarser levels (it runs on every generated voxel, ~6x the kept ones).
   bool finest_occupancy_block = true;
@@ -101,7 +107,8 @@ struct Model3dOptions {
   /// Reads `model3d` (every key required), data.max_instances and model2d.theta_channels.
   static Model3dOptions from_config(const Config& config);
   /// Takes `o`'s inference settings (prune_threshold, lift_score_threshold,
-  /// instance_class_from_detection, bf16_inference: the model3d keys of `reconstruct --set`),
+  /// instance_class_from_detection, thing_label_distance, bf16_inference: the model3d keys of
+  /// `reconstruct --set`),
   /// none of which changes a weight.
   void set_inference_settings(const Model3dOptions& o);
   /// Channels of the lifted input: 2 + θ (use_features) + N + 1 (use_instances).

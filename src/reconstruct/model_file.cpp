@@ -63,7 +63,8 @@ const std::vector<std::string>& inference_setting_keys() {
   static const std::vector<std::string> keys{"model3d.prune_threshold",         "model3d.lift_score_threshold",
                                              "model3d.instance_class",          "model3d.inference_precision",
                                              "model2d.detection.score_threshold", "model2d.detection.max_detections",
-                                             "model2d.detection.detection_nms",   "model2d.detection.class_agnostic_nms"};
+                                             "model2d.detection.detection_nms",   "model2d.detection.class_agnostic_nms",
+                                             "model3d.thing_label_distance"};
   return keys;
 }
 

@@ -39,8 +39,9 @@ PanopticModel load_panoptic_model(const std::string& path);
 
 /// The settings of a trained model that only inference reads, changeable without retraining
 /// (e.g. tuned on a validation list): model3d.prune_threshold, model3d.lift_score_threshold,
-/// model3d.instance_class, model3d.inference_precision, model2d.detection.score_threshold,
-/// model2d.detection.max_detections.
+/// model3d.instance_class, model3d.inference_precision, model3d.thing_label_distance,
+/// model2d.detection.score_threshold, model2d.detection.max_detections,
+/// model2d.detection.detection_nms, model2d.detection.class_agnostic_nms.
 const std::vector<std::string>& inference_setting_keys();
 
 /// Applies `KEY=VALUE` settings (keys of inference_setting_keys(); VALUE as JSON, a bare word as a

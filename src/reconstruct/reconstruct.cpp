@@ -4,6 +4,7 @@
 #include <chrono>
 
 #include "core/error.h"
+#include "core/labels.h"
 #include "data/dataset.h"
 #include "geometry/panoptic_mesh.h"
 #include "geometry/volume_blocks.h"
@@ -92,6 +93,14 @@ PanopticPrediction panoptic_from_output(const model3d::Output3d& output, const m
     // its ground truth (the shipped cpu model with ground-truth depth and 2D instances on 28 views:
     // PRQ 29.1 with them, 33.8 without).
     const torch::Tensor beyond = distance.ge(1.0 / static_cast<double>(options.grid_factor));
+    fused.semantic.masked_fill_(beyond, 0);
+    fused.instance.masked_fill_(beyond, 0);
+  }
+  if (options.thing_label_distance > 0) {
+    // Objects only: wall and floor lose more to a thinner band than they gain (on 9 test views
+    // of the shipped model: things PRQ up, wall PRQ down from 0.4 on; README "The shipped 3D model").
+    const torch::Tensor beyond = distance.ge(options.thing_label_distance) & fused.semantic.ge(kFirstThingClass) &
+                                 fused.semantic.le(kLastThingClass);
     fused.semantic.masked_fill_(beyond, 0);
     fused.instance.masked_fill_(beyond, 0);
   }
