@@ -7,6 +7,7 @@
 #include <torch/types.h>
 #include <torch/utils.h>
 
+#include <array>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -499,6 +500,33 @@ TEST(Reconstruct, BackprojectionBaselineLabelsTheHandComputedSurface) {
   EXPECT_EQ(none.volume.distance.eq(0).sum().item<int64_t>(), 16);
 }
 
+namespace {
+
+// A one-level 3D output of single voxels (batch 0, coordinates x y z per voxel) with the given
+// distance, class (semantic argmax) and instance channel (instance argmax).
+model3d::Output3d one_level_output(const std::vector<std::array<int, 3>>& voxels, const std::vector<float>& distance,
+                                   const std::vector<int64_t>& classes, const std::vector<int64_t>& channels,
+                                   const model3d::Model3dOptions& o) {
+  const auto n = static_cast<int64_t>(voxels.size());
+  torch::Tensor coords = torch::zeros({n, 4}, torch::kInt);
+  torch::Tensor semantic = torch::zeros({n, o.num_classes}), instance = torch::zeros({n, o.instance_channels()});
+  for (int64_t i = 0; i < n; ++i) {
+    const auto k = static_cast<size_t>(i);
+    for (int a = 0; a < 3; ++a) coords[i][a + 1] = voxels[k][static_cast<size_t>(a)];
+    semantic[i][classes[k]] = 5.0f;
+    instance[i][channels[k]] = 5.0f;
+  }
+  model3d::LevelOutput lo;
+  lo.distance = sparse::SparseTensor::from_coordinates(coords, torch::tensor(distance).view({n, 1}));
+  lo.semantic = sparse::SparseTensor::from_coordinates(coords, semantic);
+  lo.instance = sparse::SparseTensor::from_coordinates(coords, instance);
+  model3d::Output3d out;
+  out.levels.push_back(lo);
+  return out;
+}
+
+}  // namespace
+
 // A coarse model grid (grid_factor 2) keeps labels only where the ground truth brought to it has
 // them (distance < 1 / 2 model voxels, eval::downsample_volume); the data grid (factor 1) keeps
 // the fusion's band. Four voxels: an object's at distance 0.2 and 0.7, a wall's at 0.3 and 0.6.
@@ -507,20 +535,8 @@ TEST(Reconstruct, OnACoarseModelGridOnlyTheGroundTruthsLabelBandIsLabelled) {
   o.levels = 1;
   o.max_instances = 15;
   o.truncation = 3.0;
-  const torch::Tensor coords = torch::tensor({0, 1, 1, 1, 0, 1, 1, 2, 0, 2, 2, 2, 0, 2, 2, 3}, torch::kInt).view({4, 4});
-  const std::vector<float> distance{0.2f, 0.7f, 0.3f, 0.6f};
-  const std::vector<int64_t> classes{3, 3, 10, 10}, channels{1, 1, 0, 0};
-  torch::Tensor semantic = torch::zeros({4, o.num_classes}), instance = torch::zeros({4, o.instance_channels()});
-  for (int64_t i = 0; i < 4; ++i) {
-    semantic[i][classes[static_cast<size_t>(i)]] = 5.0f;
-    instance[i][channels[static_cast<size_t>(i)]] = 5.0f;
-  }
-  model3d::Output3d out;
-  model3d::LevelOutput lo;
-  lo.distance = sparse::SparseTensor::from_coordinates(coords, torch::tensor(distance).view({4, 1}));
-  lo.semantic = sparse::SparseTensor::from_coordinates(coords, semantic);
-  lo.instance = sparse::SparseTensor::from_coordinates(coords, instance);
-  out.levels.push_back(lo);
+  const std::vector<std::array<int, 3>> voxels{{1, 1, 1}, {1, 1, 2}, {2, 2, 2}, {2, 2, 3}};
+  const model3d::Output3d out = one_level_output(voxels, {0.2f, 0.7f, 0.3f, 0.6f}, {3, 3, 10, 10}, {1, 1, 0, 0}, o);
   const torch::Tensor frustum = torch::ones({4, 4, 4}, torch::kBool);
   for (const int64_t factor : {1, 2}) {
     o.grid_factor = factor;
@@ -539,7 +555,7 @@ TEST(Reconstruct, OnACoarseModelGridOnlyTheGroundTruthsLabelBandIsLabelled) {
   }
   // An instance whose every voxel lies beyond the band is no object of the prediction.
   model3d::Output3d far = out;
-  far.levels[0].distance = sparse::SparseTensor::from_coordinates(coords, torch::full({4, 1}, 0.8f));
+  far.levels[0].distance = one_level_output(voxels, {0.8f, 0.8f, 0.8f, 0.8f}, {3, 3, 10, 10}, {1, 1, 0, 0}, o).levels[0].distance;
   o.grid_factor = 2;
   const reconstruct::PanopticPrediction none =
       reconstruct::panoptic_from_output(far, o, frustum, {1}, torch::tensor({int64_t{3}}));
@@ -557,21 +573,8 @@ TEST(Reconstruct, ThingLabelDistanceThinsObjectsAndLeavesStuff) {
   o.max_instances = 15;
   o.truncation = 3.0;
   o.grid_factor = 2;
-  const torch::Tensor coords =
-      torch::tensor({0, 1, 1, 1, 0, 1, 1, 2, 0, 1, 1, 3, 0, 3, 3, 1, 0, 3, 3, 2}, torch::kInt).view({5, 4});
-  const std::vector<float> distance{0.1f, 0.3f, 0.45f, 0.1f, 0.45f};
-  const std::vector<int64_t> classes{3, 3, 3, 10, 10}, channels{1, 1, 1, 0, 0};
-  torch::Tensor semantic = torch::zeros({5, o.num_classes}), instance = torch::zeros({5, o.instance_channels()});
-  for (int64_t i = 0; i < 5; ++i) {
-    semantic[i][classes[static_cast<size_t>(i)]] = 5.0f;
-    instance[i][channels[static_cast<size_t>(i)]] = 5.0f;
-  }
-  model3d::Output3d out;
-  model3d::LevelOutput lo;
-  lo.distance = sparse::SparseTensor::from_coordinates(coords, torch::tensor(distance).view({5, 1}));
-  lo.semantic = sparse::SparseTensor::from_coordinates(coords, semantic);
-  lo.instance = sparse::SparseTensor::from_coordinates(coords, instance);
-  out.levels.push_back(lo);
+  const model3d::Output3d out = one_level_output({{1, 1, 1}, {1, 1, 2}, {1, 1, 3}, {3, 3, 1}, {3, 3, 2}},
+                                                 {0.1f, 0.3f, 0.45f, 0.1f, 0.45f}, {3, 3, 3, 10, 10}, {1, 1, 1, 0, 0}, o);
   const torch::Tensor frustum = torch::ones({4, 4, 4}, torch::kBool);
   for (const double thing : {0.0, 0.35}) {
     o.thing_label_distance = thing;
