@@ -53,9 +53,8 @@ Command add_evaluate_2d(CLI::App& app) {
     metrics["max_detections"] = detection.max_detections;
     write_file_atomic(args->json_path, metrics.dump(2) + "\n");
     std::cout << "evaluate-2d: " << metrics["num_images"] << " images, depth abs-rel " << metrics["depth_abs_rel"]
-              << " (median-scaled "
-              << metrics["depth_abs_rel_median_scaled"] << ")" << ", box AP50 " << metrics["box_ap50"] << ", mask AP50 " << metrics["mask_ap50"] << " -> "
-              << args->json_path << "\n";
+              << " (median-scaled " << metrics["depth_abs_rel_median_scaled"] << "), box AP50 " << metrics["box_ap50"]
+              << ", mask AP50 " << metrics["mask_ap50"] << " -> " << args->json_path << "\n";
     return 0;
   }};
 }

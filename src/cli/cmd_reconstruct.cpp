@@ -265,10 +265,8 @@ Command add_reconstruct(CLI::App& app) {
         const auto s = ds.try_load(i);
         bar.advance();
         if (!s) continue;
-        const auto r = rec.run(s->color, s->intrinsics, /*with_mesh=*/false, i,
-                               args->ground_truth_depth ? s->depth : torch::Tensor(), reconstruct::Method::kModel3d,
-                               args->ground_truth_instances ? reconstruct::ground_truth_instances(*s)
-                                                            : reconstruct::GivenInstances());
+        const auto r = reconstruct::run_on_sample(
+            rec, *s, {reconstruct::Method::kModel3d, args->ground_truth_depth, args->ground_truth_instances}, i);
         eval::write_prediction(eval::prediction_path(args->pred_root, s->name), r.panoptic.volume);
       }
       bar.finish();
@@ -380,7 +378,11 @@ Command add_export_3d(CLI::App& app) {
     for (const auto& p : m.model3d->parameters()) n3 += p.numel();
     std::cout << "export-3d: " << n2 << " 2D + " << n3 << " 3D parameters (" << (args->float32 ? "float32" : "float16")
               << ")";
-    for (const std::string& setting : args->settings) std::cout << (&setting == &args->settings[0] ? ", " : " ") << setting;
+    const char* separator = ", ";
+    for (const std::string& setting : args->settings) {
+      std::cout << separator << setting;
+      separator = " ";
+    }
     std::cout << " -> " << args->out << "\n";
     return 0;
   }};

@@ -40,6 +40,12 @@ GivenInstances ground_truth_instances(const data::Sample& s) {
   return given;
 }
 
+Reconstruction run_on_sample(Reconstructor& rec, const data::Sample& s, const EvaluationMethod& method, uint64_t seed) {
+  const torch::Tensor depth = method.ground_truth_depth ? s.depth : torch::Tensor();
+  const GivenInstances given = method.ground_truth_instances ? ground_truth_instances(s) : GivenInstances();
+  return rec.run(s.color, s.intrinsics, /*with_mesh=*/false, seed, depth, method.method, given);
+}
+
 eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Dataset& dataset,
                                               const std::vector<size_t>& picks, const EvaluationMethod& method,
                                               const std::string& progress) {
@@ -55,10 +61,7 @@ eval::PanopticAccumulator evaluate_on_dataset(Reconstructor& rec, const data::Da
     if (bar) bar->advance();
     const std::optional<data::Sample> s = dataset.try_load(i);
     if (!s) continue;
-    const torch::Tensor depth = method.ground_truth_depth ? s->depth : torch::Tensor();
-    const GivenInstances given = method.ground_truth_instances ? ground_truth_instances(*s) : GivenInstances();
-    const Reconstruction r =
-        rec.run(s->color, s->intrinsics, /*with_mesh=*/false, /*seed=*/i, depth, method.method, given);
+    const Reconstruction r = run_on_sample(rec, *s, method, /*seed=*/i);
     const eval::PanopticVolume gt = eval::downsample_volume({s->distance, s->semantic3d, s->instance3d}, factor);
     const eval::PanopticVolume pred = factor == model_factor ? r.panoptic.volume
                                                              : eval::downsample_volume(r.panoptic.volume, factor / model_factor);

@@ -5,6 +5,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -33,6 +34,11 @@ data::DatasetOptions evaluation_dataset_options(data::DatasetOptions base);
 /// The sample's 2D instances (fields kAll2d) as GivenInstances: boxes (x_min, y_min, x_max + 1,
 /// y_max + 1), classes, masks, in the sample's instance order.
 GivenInstances ground_truth_instances(const data::Sample& sample);
+
+/// Reconstructs one sample (no mesh) as `method` says: lifting its own depth and/or 2D instances
+/// in place of the predicted ones (fields kDepth / kAll2d loaded), with `seed`.
+Reconstruction run_on_sample(Reconstructor& reconstructor, const data::Sample& sample, const EvaluationMethod& method,
+                             uint64_t seed);
 
 /// Reconstructs the samples `picks` of `dataset` (loaded with evaluation_dataset_options; a
 /// sample that fails to load is skipped and named in the log) and accumulates PRQ with the rules
