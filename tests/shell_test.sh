@@ -28,8 +28,8 @@ copy_resources() {  # source dir
   cp -r "$1/configs" "$1/scripts" "$res/"
 }
 
-# A config file of $res edited in place; fails when the edit changes nothing.
-shorten() {  # config name, sed expression, what it must change
+# A config file of $res edited in place (e.g. cut short); fails when the edit changes nothing.
+edit_config() {  # config name, sed expression, what it must change
   local file=$res/configs/$1.json before
   before=$(cat "$file")
   sed -E -i "$2" "$file"

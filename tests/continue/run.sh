@@ -15,12 +15,12 @@ one_view_dataset "$src"
 # The two configs the chain trains with, cut short; the 3D run starts at the shipped model's 10000
 # iterations.
 copy_resources "$src"
-shorten cpu_continue2d 's/"lr_steps": \[[^]]*\]/"lr_steps": [4, 5]/' "lr_steps"
-shorten cpu 's/"validate_every": [0-9]+/"validate_every": 2/g' "validate_every"
-shorten cpu 's/"validation_images": [0-9]+/"validation_images": 1/g' "validation_images"
-shorten cpu 's/"checkpoint_every": [0-9]+/"checkpoint_every": 2/g' "checkpoint_every"
-shorten cpu_adapt3d 's/"iterations": [0-9]+/"iterations": 10003/' "iterations"
-shorten cpu_adapt3d 's/"lr_steps": \[[^]]*\]/"lr_steps": [10002]/' "lr_steps"
+edit_config cpu_continue2d 's/"lr_steps": \[[^]]*\]/"lr_steps": [4, 5]/' "lr_steps"
+edit_config cpu 's/"validate_every": [0-9]+/"validate_every": 2/g' "validate_every"
+edit_config cpu 's/"validation_images": [0-9]+/"validation_images": 1/g' "validation_images"
+edit_config cpu 's/"checkpoint_every": [0-9]+/"checkpoint_every": 2/g' "checkpoint_every"
+edit_config cpu_adapt3d 's/"iterations": [0-9]+/"iterations": 10003/' "iterations"
+edit_config cpu_adapt3d 's/"lr_steps": \[[^]]*\]/"lr_steps": [10002]/' "lr_steps"
 
 out=$work/runs
 chain() {  # log file

@@ -14,12 +14,12 @@ src=${2:?source dir}
 one_view_dataset "$src"
 # The configs, cut short.
 copy_resources "$src"
-shorten cpu 's/"iterations": [0-9]+/"iterations": 12/g' "iterations"
-shorten cpu 's/"lr_steps": \[[^]]*\]/"lr_steps": [8, 10]/g' "lr_steps"
-shorten cpu 's/"level_start": \[[^]]*\]/"level_start": [0, 3, 6]/' "level_start"
-shorten cpu 's/"checkpoint_every": [0-9]+/"checkpoint_every": 5/g' "checkpoint_every"
-shorten cpu 's/"validate_every": [0-9]+/"validate_every": 6/g' "validate_every"
-shorten cpu 's/"validation_images": [0-9]+/"validation_images": 1/g' "validation_images"
+edit_config cpu 's/"iterations": [0-9]+/"iterations": 12/g' "iterations"
+edit_config cpu 's/"lr_steps": \[[^]]*\]/"lr_steps": [8, 10]/g' "lr_steps"
+edit_config cpu 's/"level_start": \[[^]]*\]/"level_start": [0, 3, 6]/' "level_start"
+edit_config cpu 's/"checkpoint_every": [0-9]+/"checkpoint_every": 5/g' "checkpoint_every"
+edit_config cpu 's/"validate_every": [0-9]+/"validate_every": 6/g' "validate_every"
+edit_config cpu 's/"validation_images": [0-9]+/"validation_images": 1/g' "validation_images"
 
 out=$work/runs
 chain() {  # log file
@@ -52,7 +52,7 @@ done
 
 # 2. The class weights into the config, as the stop asks: the 3D runs and the tables.
 weights=$(jq -c .semantic_class_weights "$out/class_weights_train.json" | sed 's/,/, /g')
-shorten cpu "s/\"semantic_class_weights\": *\[[^]]*\]/\"semantic_class_weights\": $weights/" "semantic_class_weights"
+edit_config cpu "s/\"semantic_class_weights\": *\[[^]]*\]/\"semantic_class_weights\": $weights/" "semantic_class_weights"
 chain "$work/second.log" || { cat "$work/second.log"; fail "the second run failed"; }
 grep -q '^\[cpu\] .*validation @12' "$work/second.log" || { cat "$work/second.log"; fail "no validation line of the cpu 3D run"; }
 grep -q '^\[cpu_ic\] .*validation @12' "$work/second.log" || { cat "$work/second.log"; fail "no validation line of the cpu_ic 3D run"; }
