@@ -8,7 +8,8 @@
 // RPN, box head, per-class NMS, mask head, pasting). BM_Cpu<Stage>: the cpu config's stages one
 // by one on the same image (post-processing = BM_CpuDetect - RPN - box head - mask head).
 // BM_Train2dCpuIteration: one training iteration of the cpu config at its batch size (forward,
-// losses, backward, Adam step) on copies of the shipped furniture sample, without data loading.
+// losses, backward, Adam step) on copies of the shipped furniture sample, without data loading;
+// also with the mask head's fine features, for their cost against the plain iteration.
 //
 // Run it as `OMP_WAIT_POLICY=PASSIVE ./build/bench_model2d`: with OpenMP's default (spinning)
 // wait policy the threads:2 rows measure idle workers spinning against each other whenever the
@@ -158,7 +159,10 @@ void BM_Train2dCpuIteration(benchmark::State& state) {
   for (int64_t b = 0; b < to.batch_size; ++b) flip.push_back(b % 2 == 1);
   const model2d::Batch2d batch = train::make_batch(samples, flip);
   torch::manual_seed(0);
-  model2d::Model2d m(model2d::Model2dOptions::from_config(config));
+  model2d::Model2dOptions mo = model2d::Model2dOptions::from_config(config);
+  const bool fine_masks = state.range(2) != 0;
+  if (fine_masks) mo.mask_fine_layers = {1, 2};  // configs/cpu_continue2d_fine_masks.json's
+  model2d::Model2d m(mo);
   m->train();
   torch::optim::Adam optimizer(m->parameters(), torch::optim::AdamOptions(to.learning_rate));
   const bool bf16 = state.range(1) != 0;
@@ -173,7 +177,7 @@ void BM_Train2dCpuIteration(benchmark::State& state) {
   for (auto _ : state) benchmark::DoNotOptimize(iteration());
   state.counters["batch"] = static_cast<double>(to.batch_size);
   state.counters["instances"] = static_cast<double>(sample->instances2d.size());
-  state.SetLabel(bf16 ? "bfloat16 autocast" : "float32");
+  state.SetLabel(std::string(bf16 ? "bfloat16 autocast" : "float32") + (fine_masks ? ", fine mask features" : ""));
 }
 
 }  // namespace
@@ -189,10 +193,13 @@ BENCHMARK(BM_CpuBoxHead)->P3D_THREADS_ARGS;
 BENCHMARK(BM_CpuMaskHead)->P3D_THREADS_ARGS;
 BENCHMARK(BM_CpuDetect)->P3D_THREADS_ARGS;
 BENCHMARK(BM_CpuPasteMasks)->P3D_THREADS_ARGS;
-// threads x {float32, bfloat16 autocast of the encoder and depth decoder (train2d.bfloat16_autocast)}.
+// threads x {float32, bfloat16 autocast of the encoder and depth decoder (train2d.bfloat16_autocast)},
+// and float32 with the mask head's fine features (model2d.detection.mask_fine_layers [1, 2]).
 BENCHMARK(BM_Train2dCpuIteration)
-    ->ArgNames({"threads", "bf16"})
-    ->ArgsProduct({{1, 2}, {0, 1}})
+    ->ArgNames({"threads", "bf16", "fine_masks"})
+    ->ArgsProduct({{1, 2}, {0, 1}, {0}})
+    ->Args({1, 0, 1})
+    ->Args({2, 0, 1})
     ->Unit(benchmark::kMillisecond)
     ->MinTime(5.0);
 

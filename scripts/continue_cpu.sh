@@ -13,12 +13,15 @@
 # the run config's instead); SYNTH_BIN (default PANOPTIC3D) generates step 1. Steps (outputs
 # under OUT_ROOT):
 #  1. the dataset: `panoptic3d synth` resumes the 1000 rooms of seed 1 into DATA_ROOT;
-#  2. the 2D continuation: scripts/ablation_2d.sh with ABLATION_CONFIGS=cpu_continue2d and
-#     ABLATION_INIT=CONTINUE_MODEL2D into continue2d (CONTINUE2D_ITERATIONS, default 8000: the
-#     config's schedule), val.json of the starting model (init/) and of the run;
-#  3. the run exported (continue2d/model2d_cpu.pt, float16) and both 2D models scored by
-#     `evaluate-2d` on the test and test_unseen_models lists (COCO setting 0.05 / 100) into
-#     continue2d/{init,cpu_continue2d}/{test,test_unseen_models}.json; continue2d/lists.md
+#  2. the 2D continuation: scripts/ablation_2d.sh with ABLATION_CONFIGS=CONTINUE2D_CONFIGS
+#     (default "cpu_continue2d cpu_continue2d_fine_masks": the same schedule without and with the
+#     mask head's fine features; two at a time, one thread each) and ABLATION_INIT=CONTINUE_MODEL2D
+#     into continue2d (CONTINUE2D_ITERATIONS, default 8000: the configs' schedule), val.json of the
+#     starting model (init/) and of each run;
+#  3. the run with the highest val mask AP50 (the first listed on a tie; its name in
+#     continue2d/chosen.txt) exported (continue2d/model2d_cpu.pt, float16), and every 2D model
+#     scored by `evaluate-2d` on the test and test_unseen_models lists (COCO setting 0.05 / 100)
+#     into continue2d/<init|config>/{test,test_unseen_models}.json; continue2d/lists.md
 #     tabulates the three lists;
 #  4. the 3D stage carried over: `train --stage 3d --config cpu_adapt3d --init CONTINUE_MODEL3D
 #     --model2d continue2d/model2d_cpu.pt` into adapt3d, exported with CONTINUE_EXPORT_SETTINGS
@@ -52,14 +55,26 @@ say "1. dataset $data"
 "${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
 
 run2d=$out/continue2d
-say "2. the 2D model continued, $iterations iterations -> $run2d"
-ABLATION_CONFIGS=cpu_continue2d ABLATION_INIT=$model2d_start \
+read -r -a configs2d <<< "${CONTINUE2D_CONFIGS:-cpu_continue2d cpu_continue2d_fine_masks}"
+say "2. the 2D model continued (${configs2d[*]}), $iterations iterations -> $run2d"
+ABLATION_CONFIGS="${configs2d[*]}" ABLATION_INIT=$model2d_start \
   "$here/scripts/ablation_2d.sh" "$bin" "$data" "$run2d" "$iterations"
 
 model2d=$run2d/model2d_cpu.pt
-say "3. $model2d and its scores"
+if [[ ! -f $run2d/chosen.txt ]]; then
+  best=
+  for c in "${configs2d[@]}"; do
+    if [[ -z $best ]] || jq -e --slurpfile b "$run2d/$best/val.json" '.mask_ap50 > $b[0].mask_ap50' "$run2d/$c/val.json" > /dev/null; then
+      best=$c
+    fi
+  done
+  echo "$best" > "$run2d/chosen.txt.tmp"
+  mv "$run2d/chosen.txt.tmp" "$run2d/chosen.txt"
+fi
+chosen=$(< "$run2d/chosen.txt")
+say "3. $model2d ($chosen, the highest val mask AP50) and the scores"
 if [[ ! -f $model2d ]]; then
-  "$bin" export-2d --checkpoint "$run2d/cpu_continue2d/checkpoint.pt" --out "$model2d.tmp"
+  "$bin" export-2d --checkpoint "$run2d/$chosen/checkpoint.pt" --out "$model2d.tmp"
   mv "$model2d.tmp" "$model2d"
 fi
 score_2d() {  # model folder list name
@@ -71,13 +86,15 @@ score_2d() {  # model folder list name
 }
 for list in test test_unseen_models; do
   score_2d "$model2d_start" "$run2d/init" "${list}_list_3d.txt" "$list"
-  score_2d "$model2d" "$run2d/cpu_continue2d" "${list}_list_3d.txt" "$list"
+  for c in "${configs2d[@]}"; do
+    score_2d "$run2d/$c/checkpoint.pt" "$run2d/$c" "${list}_list_3d.txt" "$list"
+  done
 done
 {
   echo "| list | model | views | depth abs-rel | median-scaled | δ1 | box AP | box AP50 | mask AP | mask AP50 |"
   echo "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
   for list in val test test_unseen_models; do
-    for m in init cpu_continue2d; do
+    for m in init "${configs2d[@]}"; do
       jq -r --arg l "$list" --arg m "$m" '"| \($l) | \($m) | \(.num_images) | " + ([.depth_abs_rel,
         .depth_abs_rel_median_scaled, .depth_delta1, .box_ap, .box_ap50, .mask_ap, .mask_ap50]
         | map(if . == null then "-" else . * 1000 | round / 1000 | tostring end) | join(" | ")) + " |"' "$run2d/$m/$list.json"

@@ -131,13 +131,18 @@ TEST(Config, TheFineTuneConfigsChangeOnlyTheTwoDScheduleAndInput) {
 }
 
 // configs/cpu_continue2d.json (the shipped 2D model trained on at the cpu rate): cpu_weight_decay
-// with an 8000-iteration schedule, steps at 5500 and 7000; nothing else changes.
+// with an 8000-iteration schedule, steps at 5500 and 7000; nothing else changes (and the
+// fine-mask variant adds only mask_fine_layers).
 TEST(Config, TheContinueConfigChangesOnlyTheTwoDSchedule) {
   nlohmann::json expected = Config::load("cpu_weight_decay").json();
   expected["name"] = "cpu_continue2d";
   expected["train2d"]["iterations"] = 8000;
   expected["train2d"]["lr_steps"] = {5500, 7000};
   EXPECT_EQ(Config::load("cpu_continue2d").json(), expected);
+  // cpu_continue2d_fine_masks: the same with the mask head's fine features of layers 1 and 2.
+  expected["name"] = "cpu_continue2d_fine_masks";
+  expected["model2d"]["detection"]["mask_fine_layers"] = {1, 2};
+  EXPECT_EQ(Config::load("cpu_continue2d_fine_masks").json(), expected);
 }
 
 TEST(Config, ErrorsNameTheFileAndKey) {

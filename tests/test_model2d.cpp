@@ -592,6 +592,126 @@ TEST_F(Model2dTest, ShapesAndDeterminism) {
   }
 }
 
+// The mask head's fine features (model2d.detection.mask_fine_layers): encoder layers 1 and 2
+// come out of forward() at strides 4 and 8; their 1x1 convolutions start at zero, so the model
+// predicts exactly what the same weights predict without them (losses too); with weights the head
+// equals the dense reference (each map convolved whole, RoIAligned at its own stride, added to
+// C4's); its gradient w.r.t. a fine map matches finite differences; reading a file without them
+// is refused unless they are allowed to be absent; the config takes only increasing layers 1, 2.
+TEST_F(Model2dTest, FineMaskFeaturesStartAtZeroAndMatchTheDenseReference) {
+  namespace F = torch::nn::functional;
+  auto fine_options = tiny_options();
+  fine_options.mask_fine_layers = {1, 2};
+  torch::manual_seed(4);
+  Model2d plain(tiny_options());
+  Model2d fine(fine_options);
+  EXPECT_EQ(fine->zero_started_modules(),
+            (std::vector<std::string>{"detection.mask_lateral_layer1", "detection.mask_lateral_layer2"}));
+  EXPECT_TRUE(plain->zero_started_modules().empty());
+  auto params = fine->named_parameters();
+  EXPECT_EQ(params.size(), plain->named_parameters().size() + 2);
+  EXPECT_EQ(params["detection.mask_lateral_layer1.weight"].sizes(), (std::vector<int64_t>{32, 8, 1, 1}));
+  EXPECT_EQ(params["detection.mask_lateral_layer2.weight"].sizes(), (std::vector<int64_t>{32, 16, 1, 1}));
+  EXPECT_EQ(params["detection.mask_lateral_layer1.weight"].abs().max().item<float>(), 0.0f);
+  EXPECT_EQ(params["detection.mask_lateral_layer2.weight"].abs().max().item<float>(), 0.0f);
+  copy_module_state(*plain, *fine);  // every weight of `plain`; the fine ones stay zero
+
+  const auto images = torch::randn({2, 3, 48, 64});
+  const auto out = fine->forward(images);
+  ASSERT_EQ(out.mask_fine.size(), 2u);
+  EXPECT_EQ(out.mask_fine[0].sizes(), (std::vector<int64_t>{2, 8, 12, 16}));
+  EXPECT_EQ(out.mask_fine[1].sizes(), (std::vector<int64_t>{2, 16, 6, 8}));
+  EXPECT_TRUE(plain->forward(images).mask_fine.empty());
+  const auto pa = plain->predict(images), pb = fine->predict(images);
+  int64_t detections = 0;
+  for (size_t b = 0; b < pa.size(); ++b) {
+    EXPECT_TRUE(torch::equal(pa[b].detections.boxes, pb[b].detections.boxes));
+    EXPECT_TRUE(torch::equal(pa[b].detections.mask_probs, pb[b].detections.mask_probs));
+    EXPECT_TRUE(torch::equal(pa[b].masks, pb[b].masks));
+    detections += pa[b].detections.boxes.size(0);
+  }
+  EXPECT_GT(detections, 0);
+  torch::manual_seed(9);
+  const auto la = plain->losses(tiny_batch());
+  torch::manual_seed(9);
+  const auto lb = fine->losses(tiny_batch());
+  EXPECT_EQ(la.at("mask").item<double>(), lb.at("mask").item<double>());
+  EXPECT_EQ(la.at("total").item<double>(), lb.at("total").item<double>());
+
+  // With weights: the dense reference, at strides 4 and 8 (layer1, layer2) and 16 (C4).
+  auto& det = fine->detection;
+  {
+    torch::NoGradGuard no_grad;
+    for (auto& l : det->mask_laterals) l->weight.normal_(0, 0.2);
+  }
+  const auto rois = torch::tensor({0.0, 3.0, 5.0, 40.0, 30.0, 1.0, 10.5, 2.25, 60.0, 47.0}).view({2, 5});
+  torch::Tensor head, ref, zero_start;
+  {
+    torch::NoGradGuard no_grad;
+    head = det->mask_head(out.c4, rois, false, out.mask_fine);
+    const torch::Tensor pooled = roi_align(out.c4, rois, 8, 1.0 / 16, 2) +
+                                 roi_align(F::conv2d(out.mask_fine[0], det->mask_laterals[0]->weight), rois, 8, 1.0 / 4, 2) +
+                                 roi_align(F::conv2d(out.mask_fine[1], det->mask_laterals[1]->weight), rois, 8, 1.0 / 8, 2);
+    ref = det->mask_logits(deconv_2x2(det->mask_stage->forward(pooled), *det->mask_deconv).relu_());
+    zero_start = plain->detection->mask_head(out.c4, rois);
+  }
+  ASSERT_EQ(head.sizes(), (std::vector<int64_t>{2, 10, 8, 8}));
+  EXPECT_LT((head - ref).abs().max().item<float>(), 1e-4);
+  EXPECT_GT((head - zero_start).abs().max().item<float>(), 1e-3);  // the fine maps do count
+  EXPECT_THROW(det->mask_head(out.c4, rois, false, {out.mask_fine[0]}), c10::Error);
+
+  // d(sum(logits * probe)) / d(layer1 map) against central differences, the model in float64
+  // (the head hands its logits back as float32, so the steps are large enough for its rounding).
+  fine->to(torch::kDouble);
+  const auto c4 = out.c4.detach().to(torch::kDouble), f1 = out.mask_fine[0].detach().to(torch::kDouble).contiguous(),
+             f2 = out.mask_fine[1].detach().to(torch::kDouble), rois64 = rois.to(torch::kDouble);
+  const auto probe = torch::randn({2, 10, 8, 8}, torch::kDouble);
+  auto f = [&](const torch::Tensor& x) { return (det->mask_head(c4, rois64, false, {x, f2}) * probe).sum(); };
+  const auto grad = gradients([&](const auto& v) { return det->mask_head(c4, rois64, false, {v[0], f2}); }, {f1}, probe)[0];
+  torch::NoGradGuard no_grad;
+  auto x = f1.clone();
+  auto flat = x.view({-1});
+  int64_t nonzero = 0;
+  for (int64_t i = 0; i < flat.numel(); i += 37) {
+    const double v = flat[i].item<double>();
+    flat[i] = v + 1e-2;
+    const double up = f(x).item<double>();
+    flat[i] = v - 1e-2;
+    const double down = f(x).item<double>();
+    flat[i] = v;
+    const double g = grad.reshape({-1})[i].item<double>();
+    EXPECT_NEAR(g, (up - down) / 2e-2, 2e-3 + 2e-2 * std::abs(g)) << "element " << i;
+    nonzero += std::abs(g) > 1e-6;
+  }
+  EXPECT_GT(nonzero, 3);
+
+  // A file without the fine convolutions: refused, naming the first, unless they may be absent.
+  const std::string dir = temp_dir("fine_masks"), file = dir + "/plain.pt";
+  save_model2d(plain, tiny_config(), file);
+  Model2d other(fine_options);
+  auto archive = open_model_archive(file);
+  const std::string e = test::input_error_of([&] { read_model_state(other, archive, file); });
+  EXPECT_NE(e.find("detection.mask_lateral_layer1"), std::string::npos) << e;
+  auto again = open_model_archive(file);
+  EXPECT_EQ(read_model_state(other, again, file, other->zero_started_modules()), other->zero_started_modules());
+  EXPECT_TRUE(torch::equal(other->named_parameters()["detection.mask_logits.weight"],
+                           plain->named_parameters()["detection.mask_logits.weight"]));
+  fs::remove_all(dir);
+
+  // The config: optional (none), increasing layers among 1 and 2.
+  EXPECT_TRUE(tiny_options().mask_fine_layers.empty());
+  for (const auto& bad : {nlohmann::json::array({3}), nlohmann::json::array({0}), nlohmann::json::array({2, 1}), nlohmann::json::array({1, 1})}) {
+    nlohmann::json c = tiny_config();
+    c["model2d"]["detection"]["mask_fine_layers"] = bad;
+    const std::string m = test::input_error_of([&] { Model2dOptions::from_config(Config::from_json(c, "bad")); });
+    EXPECT_NE(m.find("mask_fine_layers"), std::string::npos) << bad.dump() << ": " << m;
+  }
+  nlohmann::json one = tiny_config();
+  one["model2d"]["detection"]["mask_fine_layers"] = nlohmann::json::array({2});
+  EXPECT_EQ(Model2d(Model2dOptions::from_config(Config::from_json(one, "one")))->zero_started_modules(),
+            (std::vector<std::string>{"detection.mask_lateral_layer2"}));
+}
+
 // Per-class NMS (Mask R-CNN's) keeps one object found as two classes twice; across classes it
 // keeps the best of them: no two kept boxes overlap above the threshold, and every detection
 // of the per-class result is kept or was suppressed by a kept detection scoring at least as high.
@@ -956,7 +1076,7 @@ TEST_F(Model2dTest, TrainerWritesCheckpointsAndResumes) {
 TEST_F(Model2dTest, TrainerStartsFromAModelFile) {
   const std::string root = std::string(P3D_SAMPLES_DIR) + "/front3d-boxroom";
   const std::string source = temp_dir("init_source"), tuned = temp_dir("init_tuned"), fresh = temp_dir("init_fresh"),
-                    refused = temp_dir("init_refused");
+                    refused = temp_dir("init_refused"), fine_dir = temp_dir("init_fine");
   nlohmann::json source_config = tiny_config();
   source_config["train2d"]["seed"] = 5;  // other initial weights than the runs below
   train::train_2d(Config::from_json(source_config, "tiny"), root, source, false, 2);
@@ -985,6 +1105,18 @@ TEST_F(Model2dTest, TrainerStartsFromAModelFile) {
   }
   EXPECT_LT(from_file, 1e-7);
   EXPECT_GT(from_scratch, 1e-2);
+  // A config that adds the mask head's fine features: those start at zero, the rest from the file.
+  nlohmann::json with_fine = finetune;
+  with_fine["model2d"]["detection"]["mask_fine_layers"] = {1, 2};
+  train::train_2d(Config::from_json(with_fine, "fine"), root, fine_dir, false, 1, {}, file);
+  Model2d f = load_model2d(fine_dir + "/checkpoint.pt");
+  auto fp = f->named_parameters();
+  EXPECT_LT(fp["detection.mask_lateral_layer1.weight"].abs().max().item<double>(), 1e-9);
+  EXPECT_LT(fp["detection.mask_lateral_layer2.weight"].abs().max().item<double>(), 1e-9);
+  double fine_from_file = 0;
+  for (const auto& p : stored->named_parameters())
+    fine_from_file = std::max(fine_from_file, (fp[p.key()] - p.value()).abs().max().item<double>());
+  EXPECT_LT(fine_from_file, 1e-7);
   // The run resumes as any other (its checkpoint holds the optimizer state).
   EXPECT_EQ(train::train_2d(config, root, tuned, true, 2).iterations_done, 2);
   // Weights of another shape: refused, naming the file.
@@ -994,7 +1126,7 @@ TEST_F(Model2dTest, TrainerStartsFromAModelFile) {
       [&] { train::train_2d(Config::from_json(other, "other"), root, refused, false, 1, {}, file); });
   EXPECT_NE(e.find(file), std::string::npos) << e;
   EXPECT_NE(e.find("shape"), std::string::npos) << e;
-  for (const auto& d : {source, tuned, fresh, refused}) fs::remove_all(d);
+  for (const auto& d : {source, tuned, fresh, refused, fine_dir}) fs::remove_all(d);
 }
 
 // SIGTERM (as from `kill`) stops training after the current iteration with a checkpoint of that

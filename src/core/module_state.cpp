@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: MIT
 #include "core/module_state.h"
 
+#include <algorithm>
 #include <filesystem>
 
 #include "core/error.h"
@@ -19,8 +20,9 @@ void write_module_state(const torch::nn::Module& module, torch::serialize::Outpu
   }
 }
 
-void read_module_state(torch::nn::Module& module, torch::serialize::InputArchive& archive, const std::string& path,
-                       const std::string& prefix) {
+std::vector<std::string> read_module_state(torch::nn::Module& module, torch::serialize::InputArchive& archive,
+                                           const std::string& path, const std::string& prefix,
+                                           const std::vector<std::string>& may_be_absent) {
   torch::NoGradGuard no_grad;
   const auto read_into = [&](const std::string& key, torch::Tensor& target, bool is_buffer) {
     torch::Tensor t;
@@ -34,12 +36,19 @@ void read_module_state(torch::nn::Module& module, torch::serialize::InputArchive
   };
   for (auto& p : module.named_parameters(/*recurse=*/false)) read_into(p.key(), p.value(), false);
   for (auto& b : module.named_buffers(/*recurse=*/false)) read_into(b.key(), b.value(), true);
+  std::vector<std::string> absent;
   for (const auto& c : module.named_children()) {
+    const std::string name = prefix + c.key();
     torch::serialize::InputArchive child;
-    P3D_CHECK_INPUT(archive.try_read(c.key(), child), path, ": no module ", prefix, c.key(),
-                    " (the file does not hold this model's weights)");
-    read_module_state(*c.value(), child, path, prefix + c.key() + ".");
+    if (!archive.try_read(c.key(), child)) {
+      P3D_CHECK_INPUT(std::find(may_be_absent.begin(), may_be_absent.end(), name) != may_be_absent.end(), path,
+                      ": no module ", name, " (the file does not hold this model's weights)");
+      absent.push_back(name);
+      continue;
+    }
+    for (auto& a : read_module_state(*c.value(), child, path, name + ".", may_be_absent)) absent.push_back(std::move(a));
   }
+  return absent;
 }
 
 torch::serialize::InputArchive open_archive(const std::string& path) {

@@ -9,6 +9,7 @@
 #include <torch/serialize/archive.h>
 
 #include <string>
+#include <vector>
 
 namespace p3d {
 
@@ -18,9 +19,11 @@ void write_module_state(const torch::nn::Module& module, torch::serialize::Outpu
                         torch::Dtype weights = torch::kFloat);
 /// Copies every stored tensor into the module's own (converting float16 to the module's dtype).
 /// Throws InputError naming `path` and the tensor (`prefix` + name) when one is missing or of
-/// another shape or kind.
-void read_module_state(torch::nn::Module& module, torch::serialize::InputArchive& archive, const std::string& path,
-                       const std::string& prefix = "");
+/// another shape or kind. Child modules named in `may_be_absent` (`prefix` + dotted name) may be
+/// missing from the archive: they keep their tensors, and the names of those missing are returned.
+std::vector<std::string> read_module_state(torch::nn::Module& module, torch::serialize::InputArchive& archive,
+                                           const std::string& path, const std::string& prefix = "",
+                                           const std::vector<std::string>& may_be_absent = {});
 
 /// While one lives (on this thread), the project's modules skip the random initialisation of their
 /// parameters (normal draws for ~18M weights cost ~0.15 s): for modules whose every tensor is then

@@ -188,8 +188,14 @@ void MaskRcnnImpl::reset() {
   mask_deconv = register_module(
       "mask_deconv", torch::nn::ConvTranspose2d(torch::nn::ConvTranspose2dOptions(o.head_channels, o.head_channels / 2, 2).stride(2)));
   mask_logits = register_module("mask_logits", make_conv(o.head_channels / 2, o.num_classes, 1, 1, true));
+  mask_laterals.clear();
+  for (const auto& f : o.mask_fine) {
+    TORCH_CHECK(f.channels > 0 && f.stride > 0, "MaskRcnn: fine mask feature ", f.name, " needs channels and a stride");
+    mask_laterals.push_back(register_module(f.name, make_conv(f.channels, o.in_channels, 1)));
+  }
   if (SkipParameterInit::active()) return;  // the weights come from a file
   torch::NoGradGuard no_grad;
+  for (auto& l : mask_laterals) torch::nn::init::zeros_(l->weight);
   for (auto* c : {rpn_conv.get(), rpn_objectness.get(), rpn_deltas.get()}) {
     torch::nn::init::normal_(c->weight, 0, 0.01);
     torch::nn::init::zeros_(c->bias);
@@ -245,14 +251,23 @@ std::pair<torch::Tensor, torch::Tensor> MaskRcnnImpl::box_head(const torch::Tens
   return {cls_score(f).to(torch::kFloat), bbox_pred(f).to(torch::kFloat)};
 }
 
-torch::Tensor MaskRcnnImpl::mask_head(const torch::Tensor& c4, const torch::Tensor& rois, bool bfloat16_autocast) {
-  const torch::Tensor pooled = roi_align(c4, rois, options.roi_size, 1.0 / options.feature_stride, options.sampling_ratio);
+torch::Tensor MaskRcnnImpl::mask_head(const torch::Tensor& c4, const torch::Tensor& rois, bool bfloat16_autocast,
+                                     const std::vector<torch::Tensor>& fine) {
+  const auto& o = options;
+  TORCH_CHECK(fine.size() == o.mask_fine.size(), "MaskRcnn::mask_head: ", fine.size(), " fine maps for ",
+              o.mask_fine.size(), " fine mask features");
+  torch::Tensor pooled = roi_align(c4, rois, o.roi_size, 1.0 / o.feature_stride, o.sampling_ratio);
   const Bfloat16Autocast autocast(bfloat16_autocast);
+  // The 1x1 convolution after the RoIAlign (both linear, so the same as before it): it then
+  // runs on the RoIs' bins, not on the whole map.
+  for (size_t i = 0; i < fine.size(); ++i)
+    pooled = pooled + mask_laterals[i](roi_align(fine[i], rois, o.roi_size, 1.0 / o.mask_fine[i].stride, o.sampling_ratio));
   return mask_logits(deconv_2x2(mask_stage->forward(pooled), *mask_deconv).relu_()).to(torch::kFloat);
 }
 
 LossTerms MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
-                                const std::vector<InstanceTargets>& targets, bool bfloat16_autocast) {
+                               const std::vector<InstanceTargets>& targets, bool bfloat16_autocast,
+                               const std::vector<torch::Tensor>& fine) {
   const auto& o = options;
   const int64_t B = c4.size(0);
   TORCH_CHECK(static_cast<int64_t>(targets.size()) == B, "MaskRcnn::losses: ", targets.size(), " targets for batch ", B);
@@ -343,7 +358,7 @@ LossTerms MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> i
           sampled_rois);
   const torch::Tensor prois = rois_of(pos_boxes);
   if (prois.size(0) > 0) {
-    const torch::Tensor mask_logits = mask_head(c4, prois, bfloat16_autocast);
+    const torch::Tensor mask_logits = mask_head(c4, prois, bfloat16_autocast, fine);
     out.add("mask", mask_loss(mask_logits, torch::cat(pos_labels), torch::cat(mask_targets)),
             static_cast<double>(prois.size(0) * mask_logits.size(2) * mask_logits.size(3)));
   } else {
@@ -352,7 +367,8 @@ LossTerms MaskRcnnImpl::losses(const torch::Tensor& c4, std::array<int64_t, 2> i
   return out;
 }
 
-std::vector<Detections> MaskRcnnImpl::detect(const torch::Tensor& c4, std::array<int64_t, 2> image_size) {
+std::vector<Detections> MaskRcnnImpl::detect(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
+                                             const std::vector<torch::Tensor>& fine) {
   const auto& o = options;
   const int64_t B = c4.size(0), K = o.num_classes;
   RpnOutput r = rpn(c4, image_size, /*training=*/false);
@@ -390,7 +406,7 @@ std::vector<Detections> MaskRcnnImpl::detect(const torch::Tensor& c4, std::array
   const torch::Tensor drois = rois_of(det_boxes);
   torch::Tensor mprobs = torch::zeros({0, o.mask_size(), o.mask_size()});
   if (drois.size(0) > 0) {
-    const torch::Tensor logits = mask_head(c4, drois);
+    const torch::Tensor logits = mask_head(c4, drois, false, fine);
     const torch::Tensor labels = torch::cat([&] {
       std::vector<torch::Tensor> l;
       for (const auto& d : out) l.push_back(d.labels);

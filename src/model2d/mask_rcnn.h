@@ -44,6 +44,18 @@ struct MaskRcnnOptions {
   /// Stride of the mask head's first bottleneck: 2 gives 14x14 masks (the reference), 1 gives
   /// 28x28 (the paper's text); the mask side is roi_size * 2 / mask_stage_stride.
   int64_t mask_stage_stride = 2;
+  /// Finer encoder maps for the mask head (config `model2d.detection.mask_fine_layers`): each
+  /// one's RoIAlign (roi_size bins, 1 / stride scale) goes through a 1x1 convolution to
+  /// in_channels and is added to the C4 RoIAlign before the mask stage. The convolutions start at
+  /// zero, so a model trained without them predicts the same when a fine-tuning starts from it.
+  /// Why: at the cpu config's 160x120 input a C4 cell is 16 model pixels wide, coarser than the
+  /// legs, frames and stands of medium objects, whose masks then score half their boxes.
+  struct FineFeature {
+    std::string name;  // the 1x1 convolution's module name
+    int64_t channels;  // of the map
+    double stride;     // input pixels per cell
+  };
+  std::vector<FineFeature> mask_fine;
   // inference
   double score_threshold = 0.3, detection_nms = 0.3;
   /// false: NMS within each class (Mask R-CNN's); true: across classes, so one object found as
@@ -132,10 +144,13 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
   /// weights 1.
   /// `bfloat16_autocast` (training): the RoI heads' convolution stages and layers under bfloat16
   /// autocast, their logits and deltas back in float32 (RPN, box coding and losses stay float32).
+  /// `fine`: the maps of options.mask_fine, in its order (none when it is empty).
   LossTerms losses(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
-                                              const std::vector<InstanceTargets>& targets, bool bfloat16_autocast = false);
+                   const std::vector<InstanceTargets>& targets, bool bfloat16_autocast = false,
+                   const std::vector<torch::Tensor>& fine = {});
   /// Inference: score >= score_threshold, per-class NMS, at most max_detections per image.
-  std::vector<Detections> detect(const torch::Tensor& c4, std::array<int64_t, 2> image_size);
+  std::vector<Detections> detect(const torch::Tensor& c4, std::array<int64_t, 2> image_size,
+                                 const std::vector<torch::Tensor>& fine = {});
 
   /// RPN proposals per image ([P, 4] float32, detached) and the raw RPN outputs.
   struct RpnOutput {
@@ -149,8 +164,9 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
   /// Both float32; `bfloat16_autocast` as in losses().
   std::pair<torch::Tensor, torch::Tensor> box_head(const torch::Tensor& c4, const torch::Tensor& rois,
                                                    bool bfloat16_autocast = false);
-  /// Mask logits [R, K, M, M] of RoIs [R, 5].
-  torch::Tensor mask_head(const torch::Tensor& c4, const torch::Tensor& rois, bool bfloat16_autocast = false);
+  /// Mask logits [R, K, M, M] of RoIs [R, 5]; `fine` as in losses().
+  torch::Tensor mask_head(const torch::Tensor& c4, const torch::Tensor& rois, bool bfloat16_autocast = false,
+                          const std::vector<torch::Tensor>& fine = {});
 
   MaskRcnnOptions options;
   ChannelsLastConv2d rpn_conv = nullptr, rpn_objectness = nullptr, rpn_deltas = nullptr;
@@ -158,6 +174,7 @@ class MaskRcnnImpl : public torch::nn::Cloneable<MaskRcnnImpl> {
   torch::nn::Linear cls_score = nullptr, bbox_pred = nullptr;
   torch::nn::ConvTranspose2d mask_deconv = nullptr;
   ChannelsLastConv2d mask_logits = nullptr;
+  std::vector<ChannelsLastConv2d> mask_laterals;  // one per options.mask_fine entry
 };
 TORCH_MODULE(MaskRcnn);
 

@@ -77,6 +77,11 @@ Model2dOptions Model2dOptions::from_config(const Config& c) {
                   "mask_stage_stride must be 1 or 2, got ", d.mask_stage_stride);
   P3D_CHECK_INPUT(d.num_classes >= 2 && !d.anchor_sizes.empty() && !d.anchor_ratios.empty(), c.source(), ": ", p,
                   "needs num_classes >= 2 and anchors");
+  if (c.has(p + "mask_fine_layers")) o.mask_fine_layers = c.get_int_list(p + "mask_fine_layers");
+  for (size_t i = 0; i < o.mask_fine_layers.size(); ++i)
+    P3D_CHECK_INPUT((o.mask_fine_layers[i] == 1 || o.mask_fine_layers[i] == 2) &&
+                        (i == 0 || o.mask_fine_layers[i] > o.mask_fine_layers[i - 1]),
+                    c.source(), ": ", p, "mask_fine_layers must be increasing encoder layers among 1 and 2");
   d.score_threshold = c.get_double(p + "score_threshold");
   d.detection_nms = c.get_double(p + "detection_nms");
   // Optional: model files written before it have per-class NMS.
@@ -158,6 +163,12 @@ void Model2dImpl::reset() {
               " != decoder output ", depth->theta_channels());
   MaskRcnnOptions m = options.detection;
   m.in_channels = encoder->channels()[2];
+  m.mask_fine.clear();
+  for (const int64_t layer : options.mask_fine_layers) {
+    // ResNet layer l's cells are 2^(3 - l) times finer than layer3's (C4).
+    const double stride = m.feature_stride / static_cast<double>(int64_t{1} << (3 - layer));
+    m.mask_fine.push_back({"mask_lateral_layer" + std::to_string(layer), encoder->channels()[layer - 1], stride});
+  }
   detection = register_module("detection", MaskRcnn(m));
 }
 
@@ -187,7 +198,9 @@ Model2dOutput Model2dImpl::forward(const torch::Tensor& images, bool bfloat16_au
   }
   // Autocast's bfloat16 outputs back to float32; without it the model's own dtype (float64 runs).
   const auto out = [&](const torch::Tensor& t) { return bfloat16_autocast ? t.to(torch::kFloat) : t; };
-  return {out(d.depth.squeeze(1)), out(d.theta), out(f.layer3)};
+  std::vector<torch::Tensor> fine;
+  for (const int64_t layer : options.mask_fine_layers) fine.push_back(out(layer == 1 ? f.layer1 : f.layer2));
+  return {out(d.depth.squeeze(1)), out(d.theta), out(f.layer3), fine};
 }
 
 LossTerms Model2dImpl::loss_terms(const Batch2d& batch, bool bfloat16_autocast) {
@@ -209,7 +222,8 @@ LossTerms Model2dImpl::loss_terms(const Batch2d& batch, bool bfloat16_autocast) 
                                                         {"roi_class", w.roi_class},           {"roi_box", w.roi_box},
                                                         {"mask", w.mask}};
   for (auto& [k, t] :
-       detection->losses(out.c4, {options.input_height, options.input_width}, targets, bfloat16_autocast).terms)
+       detection->losses(out.c4, {options.input_height, options.input_width}, targets, bfloat16_autocast, out.mask_fine)
+           .terms)
     l.add(k, t.mean, t.count, detection_weights.at(k));
   return l;
 }
@@ -254,7 +268,9 @@ std::vector<Prediction2d> Model2dImpl::predict(const torch::Tensor& images, bool
   }
   // Detections and masks are choices, never differentiated.
   const torch::NoGradGuard no_grad_detection;
-  std::vector<Detections> dets = detection->detect(out.c4.detach(), {options.input_height, options.input_width});
+  std::vector<torch::Tensor> fine;
+  for (const auto& f : out.mask_fine) fine.push_back(f.detach());
+  std::vector<Detections> dets = detection->detect(out.c4.detach(), {options.input_height, options.input_width}, fine);
   const torch::Tensor scale = torch::tensor({s, sy, s, sy}, torch::kFloat);
   for (int64_t b = 0; b < images.size(0); ++b) {
     Prediction2d& p = preds[static_cast<size_t>(b)];
@@ -269,8 +285,15 @@ void write_model_state(const Model2d& model, torch::serialize::OutputArchive& ar
   write_module_state(*model, archive, weights);
 }
 
-void read_model_state(Model2d& model, torch::serialize::InputArchive& archive, const std::string& path) {
-  read_module_state(*model, archive, path);
+std::vector<std::string> read_model_state(Model2d& model, torch::serialize::InputArchive& archive,
+                                          const std::string& path, const std::vector<std::string>& may_be_absent) {
+  return read_module_state(*model, archive, path, "", may_be_absent);
+}
+
+std::vector<std::string> Model2dImpl::zero_started_modules() const {
+  std::vector<std::string> names;
+  for (const auto& f : detection->options.mask_fine) names.push_back("detection." + f.name);
+  return names;
 }
 
 torch::serialize::InputArchive open_model_archive(const std::string& path) { return open_archive(path); }

@@ -35,6 +35,10 @@ struct Model2dOptions {
   int64_t refine_channels = 80;
   bool mff_at_block_resolution = false;
   MaskRcnnOptions detection;
+  /// Encoder layers (1: stride 4, 2: stride 8) whose features the mask head adds to C4's
+  /// (MaskRcnnOptions::mask_fine; config `model2d.detection.mask_fine_layers`, optional, none by
+  /// default and in model files written before it).
+  std::vector<int64_t> mask_fine_layers;
   Loss2dWeights weights;
 
   /// Reads the `model2d` section of a config (every key required, so a config states its model).
@@ -66,6 +70,7 @@ struct Model2dOutput {
   torch::Tensor depth;  // [B, h, w] metres
   torch::Tensor theta;  // [B, theta_channels, h, w]
   torch::Tensor c4;     // [B, C4, H/16, W/16] detector features
+  std::vector<torch::Tensor> mask_fine;  // the encoder layers of mask_fine_layers, in its order
 };
 
 /// One image's inference result.
@@ -104,6 +109,9 @@ class Model2dImpl : public torch::nn::Cloneable<Model2dImpl> {
   /// unless `keep_graph` (joint training): then depth and theta keep their autograd graph to the
   /// encoder and the depth decoder; detections and masks are computed without grad either way.
   std::vector<Prediction2d> predict(const torch::Tensor& images, bool keep_graph = false);
+  /// Names of the modules that start at zero (the mask head's fine-feature convolutions):
+  /// `train --init` from a model file without them keeps them so.
+  std::vector<std::string> zero_started_modules() const;
 
   Model2dOptions options;
   ResNet18 encoder = nullptr;
@@ -136,7 +144,10 @@ torch::serialize::InputArchive open_model_archive(const std::string& path);
 /// The config the stored weights were trained with (the `config_json` entry).
 nlohmann::json read_model_config(torch::serialize::InputArchive& archive, const std::string& path);
 /// Copies every stored tensor into the model's own (float16 converted to the model's dtype).
-void read_model_state(Model2d& model, torch::serialize::InputArchive& archive, const std::string& path);
+/// Modules named in `may_be_absent` (full dotted names) may be missing from the file: they keep
+/// their weights, and their names are returned.
+std::vector<std::string> read_model_state(Model2d& model, torch::serialize::InputArchive& archive,
+                                          const std::string& path, const std::vector<std::string>& may_be_absent = {});
 /// Writes the model's parameters and buffers with floating-point tensors stored as `weights`.
 void write_model_state(const Model2d& model, torch::serialize::OutputArchive& archive,
                        torch::Dtype weights = torch::kFloat);

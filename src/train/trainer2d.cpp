@@ -220,9 +220,13 @@ Train2dResult train_2d(const Config& config, const std::string& data_root, const
       torch::serialize::InputArchive archive = dp.open_archive_from_root(init);
       const nlohmann::json stored_model = model2d::read_model_config(archive, init).value("model2d", nlohmann::json());
       const std::string keys = differing_keys(stored_model, config_json["model2d"]);
-      model2d::read_model_state(model, archive, init);  // names a weight that does not fit
+      // Names a weight that does not fit; modules the config adds at a zero start may be absent.
+      const std::vector<std::string> absent = model2d::read_model_state(model, archive, init, model->zero_started_modules());
+      std::string kept;
+      for (const auto& a : absent) kept += (kept.empty() ? "" : ", ") + a;
       log_info("initialised from " + init + " (iteration 0 of this schedule, new optimizer state" +
-               (keys.empty() ? std::string(")") : "; its model2d config differs in: " + keys + ")"));
+               (keys.empty() ? std::string() : "; its model2d config differs in: " + keys) +
+               (kept.empty() ? std::string() : "; not in it, so started at zero: " + kept) + ")");
     }
     if (dp.is_root()) write_csv_header(csv, kLossKeys);
   }
