@@ -14,12 +14,13 @@
 # under OUT_ROOT):
 #  1. the dataset: `panoptic3d synth` resumes the 1000 rooms of seed 1 into DATA_ROOT;
 #  2. the 2D continuation: scripts/ablation_2d.sh with ABLATION_CONFIGS=CONTINUE2D_CONFIGS
-#     (default "cpu_continue2d cpu_continue2d_fine_masks": the same schedule without and with the
-#     mask head's fine features; two at a time, one thread each) and ABLATION_INIT=CONTINUE_MODEL2D
+#     (default "cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth": the same
+#     schedule as it is, with the mask head's fine features, and with the depth term on the
+#     relative error; two at a time, one thread each) and ABLATION_INIT=CONTINUE_MODEL2D
 #     into continue2d (CONTINUE2D_ITERATIONS, default 8000: the configs' schedule), val.json of the
 #     starting model (init/) and of each run;
-#  3. the run with the highest val mask AP50 (the first listed on a tie; its name in
-#     continue2d/chosen.txt) exported (continue2d/model2d_cpu.pt, float16), and every 2D model
+#  3. the winner (scripts/ablation_winner.sh: lowest sum of its ranks by val abs-rel and mask
+#     AP50; its name in continue2d/chosen.txt) exported (continue2d/model2d_cpu.pt, float16), and every 2D model
 #     scored by `evaluate-2d` on the test and test_unseen_models lists (COCO setting 0.05 / 100)
 #     into continue2d/<init|config>/{test,test_unseen_models}.json; continue2d/lists.md
 #     tabulates the three lists;
@@ -55,24 +56,18 @@ say "1. dataset $data"
 "${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
 
 run2d=$out/continue2d
-read -r -a configs2d <<< "${CONTINUE2D_CONFIGS:-cpu_continue2d cpu_continue2d_fine_masks}"
+read -r -a configs2d <<< "${CONTINUE2D_CONFIGS:-cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth}"
 say "2. the 2D model continued (${configs2d[*]}), $iterations iterations -> $run2d"
 ABLATION_CONFIGS="${configs2d[*]}" ABLATION_INIT=$model2d_start \
   "$here/scripts/ablation_2d.sh" "$bin" "$data" "$run2d" "$iterations"
 
 model2d=$run2d/model2d_cpu.pt
 if [[ ! -f $run2d/chosen.txt ]]; then
-  best=
-  for c in "${configs2d[@]}"; do
-    if [[ -z $best ]] || jq -e --slurpfile b "$run2d/$best/val.json" '.mask_ap50 > $b[0].mask_ap50' "$run2d/$c/val.json" > /dev/null; then
-      best=$c
-    fi
-  done
-  echo "$best" > "$run2d/chosen.txt.tmp"
+  "$here/scripts/ablation_winner.sh" "$run2d" "${configs2d[@]}" > "$run2d/chosen.txt.tmp"
   mv "$run2d/chosen.txt.tmp" "$run2d/chosen.txt"
 fi
 chosen=$(< "$run2d/chosen.txt")
-say "3. $model2d ($chosen, the highest val mask AP50) and the scores"
+say "3. $model2d ($chosen, the winner by val abs-rel and mask AP50) and the scores"
 if [[ ! -f $model2d ]]; then
   "$bin" export-2d --checkpoint "$run2d/$chosen/checkpoint.pt" --out "$model2d.tmp"
   mv "$model2d.tmp" "$model2d"

@@ -55,14 +55,15 @@ say "2. 2D ablation, $ablation_iterations iterations per variant"
 
 say "3. the winner"
 if [[ ! -f $out/ablation2d/winner.txt ]]; then
-  # Every variant the ablation scored (scripts/ablation_2d.sh's list; it finished all of them).
+  # Every variant the ablation scored (scripts/ablation_2d.sh's list; it finished all of them),
+  # cpu first: a tie goes to it.
+  variants=()
+  if [[ -f $out/ablation2d/cpu/val.json ]]; then variants+=(cpu); fi
   for val in "$out"/ablation2d/*/val.json; do
-    jq -c --arg c "$(basename "$(dirname "$val")")" '{config: $c, abs_rel: .depth_abs_rel, mask_ap50: .mask_ap50}' "$val"
-  done | jq -rs '
-    (sort_by(.abs_rel) | to_entries | map({key: .value.config, value: .key}) | from_entries) as $rank_depth
-    | (sort_by(-.mask_ap50) | to_entries | map({key: .value.config, value: .key}) | from_entries) as $rank_mask
-    | map(. + {rank: ($rank_depth[.config] + $rank_mask[.config])})
-    | sort_by(.rank, -.mask_ap50, (if .config == "cpu" then 0 else 1 end)) | .[0].config' > "$out/ablation2d/winner.txt.tmp"
+    c=$(basename "$(dirname "$val")")
+    if [[ $c != cpu ]]; then variants+=("$c"); fi
+  done
+  "$here/scripts/ablation_winner.sh" "$out/ablation2d" "${variants[@]}" > "$out/ablation2d/winner.txt.tmp"
   mv "$out/ablation2d/winner.txt.tmp" "$out/ablation2d/winner.txt"
 fi
 winner=$(cat "$out/ablation2d/winner.txt")

@@ -132,7 +132,7 @@ TEST(Config, TheFineTuneConfigsChangeOnlyTheTwoDScheduleAndInput) {
 
 // configs/cpu_continue2d.json (the shipped 2D model trained on at the cpu rate): cpu_weight_decay
 // with an 8000-iteration schedule, steps at 5500 and 7000; nothing else changes (and the
-// fine-mask variant adds only mask_fine_layers).
+// fine-mask and relative-depth variants add only mask_fine_layers / depth_relative_error).
 TEST(Config, TheContinueConfigChangesOnlyTheTwoDSchedule) {
   nlohmann::json expected = Config::load("cpu_weight_decay").json();
   expected["name"] = "cpu_continue2d";
@@ -143,6 +143,11 @@ TEST(Config, TheContinueConfigChangesOnlyTheTwoDSchedule) {
   expected["name"] = "cpu_continue2d_fine_masks";
   expected["model2d"]["detection"]["mask_fine_layers"] = {1, 2};
   EXPECT_EQ(Config::load("cpu_continue2d_fine_masks").json(), expected);
+  // cpu_continue2d_rel_depth: the same schedule with the depth term on the relative error.
+  expected = Config::load("cpu_continue2d").json();
+  expected["name"] = "cpu_continue2d_rel_depth";
+  expected["model2d"]["depth_relative_error"] = true;
+  EXPECT_EQ(Config::load("cpu_continue2d_rel_depth").json(), expected);
 }
 
 TEST(Config, ErrorsNameTheFileAndKey) {

@@ -477,6 +477,27 @@ TEST_F(Model2dTest, DepthLogL1HandValues) {
   auto pred = gt2 + 0.3;
   pred.slice(2, 0, 4).fill_(100);
   EXPECT_NEAR(depth_log_l1_loss(pred, gt2, 0.5).item<float>(), std::log(0.8 / 0.5), 1e-5);
+  // The relative form: a 10 % error everywhere is ln((0.1 + α) / α) whatever the depth; invalid
+  // pixels still do not count.
+  EXPECT_NEAR(depth_log_l1_relative_loss(gt * 1.1, gt, 0.5).item<float>(), std::log(0.6 / 0.5), 1e-5);
+  auto rel = gt2 * 0.9;
+  rel.slice(2, 0, 4).fill_(100);
+  EXPECT_NEAR(depth_log_l1_relative_loss(rel, gt2, 0.5).item<float>(), std::log(0.6 / 0.5), 1e-5);
+  // Hand values: errors 0.5 m at 1 m and at 4 m: ln(1.0 / 0.5) and ln(0.625 / 0.5), mean.
+  const auto g = torch::tensor({1.f, 4.f}).view({1, 1, 2}), d = torch::tensor({1.5f, 4.5f}).view({1, 1, 2});
+  EXPECT_NEAR(depth_log_l1_relative_loss(d, g, 0.5).item<float>(), 0.5 * (std::log(2.0) + std::log(1.25)), 1e-6);
+  EXPECT_NEAR(depth_log_l1_loss(d, g, 0.5).item<float>(), std::log(2.0), 1e-6);
+  // The option picks it for the depth term.
+  auto relative = tiny_options();
+  EXPECT_FALSE(relative.depth_relative_error);
+  nlohmann::json c = tiny_config();
+  c["model2d"]["depth_relative_error"] = true;
+  relative = Model2dOptions::from_config(Config::from_json(c, "relative"));
+  ASSERT_TRUE(relative.depth_relative_error);
+  const Model2d m(relative);
+  const auto depth = 1.0 + torch::rand({2, 24, 32}), target = 1.0 + torch::rand({2, 24, 32});
+  EXPECT_NEAR(m->depth_loss_terms(depth, target).means().at("depth").item<float>(),
+              depth_log_l1_relative_loss(depth, target, 0.5).item<float>(), 1e-6);
 }
 
 TEST_F(Model2dTest, DepthGradientAndNormalLossHandValues) {
@@ -843,6 +864,10 @@ TEST_F(Model2dTest, DepthMetricsHandValues) {
   EXPECT_NEAR(m.abs_rel(), 0.5 / 3, 1e-9);
   EXPECT_NEAR(m.rmse(), std::sqrt(1.0 / 3), 1e-9);
   EXPECT_NEAR(m.delta1(), 2.0 / 3, 1e-9);  // 3 / 2 = 1.5 >= 1.25
+  EXPECT_NEAR(m.signed_rel(), 0.5 / 3, 1e-9);
+  m.add(torch::tensor({1.f}).view({1, 1}), torch::tensor({2.f}).view({1, 1}));  // half as far: -0.5
+  EXPECT_NEAR(m.signed_rel(), 0.0, 1e-9);
+  EXPECT_NEAR(m.abs_rel(), 1.0 / 4, 1e-9);
 }
 
 TEST_F(Model2dTest, DetectionApHandValues) {
@@ -1198,6 +1223,26 @@ TEST_F(Model2dTest, CliTrainExportEvaluate) {
     EXPECT_GT(ratio["p50"].get<double>(), 0.0);
     EXPECT_EQ(ratio["p10"], ratio["p50"]);
     EXPECT_EQ(ratio["p90"], ratio["p50"]);
+    // By GT depth and by kind of surface: the bins hold every valid pixel once, so their
+    // pixel-weighted abs-rel is the whole image's; the kinds hold the labelled pixels.
+    const nlohmann::json& bins = m["depth_by_distance"]["bins"];
+    ASSERT_EQ(bins.size(), 7u);
+    EXPECT_EQ(m["depth_by_distance"]["bin_edges_m"], nlohmann::json({0, 1, 2, 3, 4, 5, 6, 7}));
+    int64_t binned = 0;
+    double weighted = 0;
+    for (const auto& b : bins) {
+      binned += b["pixels"].get<int64_t>();
+      if (b["pixels"].get<int64_t>() > 0) weighted += b["pixels"].get<int64_t>() * b["abs_rel"].get<double>();
+    }
+    EXPECT_GT(binned, 0);
+    EXPECT_NEAR(weighted / static_cast<double>(binned), m["depth_abs_rel"].get<double>(), 1e-9);
+    int64_t labelled = 0;
+    for (const char* kind : {"things", "wall", "floor", "ceiling"}) {
+      ASSERT_TRUE(m["depth_by_surface"].contains(kind)) << kind;
+      labelled += m["depth_by_surface"][kind]["pixels"].get<int64_t>();
+    }
+    EXPECT_GT(m["depth_by_surface"]["wall"]["pixels"].get<int64_t>(), 0);
+    EXPECT_LE(labelled, binned);
     EXPECT_EQ(m["score_threshold"], 0.0);  // tiny_config's
     EXPECT_EQ(m["max_detections"], 7);
     // Per class: the classes with GT, named.

@@ -341,6 +341,71 @@ TEST(DepthMetrics, HandComputedValues) {
   EXPECT_EQ(twice.scale_ratios().size(), 1u);
 }
 
+// The visible surface by camera depth on a hand-made case, z slice k at depth 0.3 k m: a wall
+// plane at z = 3 (0.9 m, bin 0), of which x in [12, 16) lies outside the observed region; a floor
+// patch at z = 12 (3.6 m, bin 3); an object at z = 20 (6.0 m, bin 6); a ceiling patch at z = 28
+// (8.4 m: the last bin, 7, takes all beyond); an unlabelled surface patch (no group). The
+// prediction has the wall and two of the object's four columns, whose one-voxel dilation covers
+// three. Counts and recall per bin, the sum of two images, JSON and text.
+TEST_F(PanopticQuality, VisibleSurfaceRecallByCameraDepth) {
+  Vol gt, pred;
+  gt.box(0, 0, 3, 16, D, 1, kWall, 0);
+  gt.box(0, 0, 12, 8, 8, 1, kFloor, 0);
+  gt.box(20, 20, 20, 4, 4, 1, 3, 1);
+  gt.box(0, 0, 28, 4, 4, 1, kCeiling, 0);
+  gt.box(28, 28, 8, 2, 2, 1, 0, 0);  // unlabelled surface
+  pred.box(0, 0, 3, 16, D, 1, kWall, 0);
+  pred.box(20, 20, 20, 2, 4, 1, 3, 1);
+  torch::Tensor observed = torch::ones({D, D, D}, torch::kBool);
+  observed.narrow(0, 12, 4).fill_(false);
+  std::vector<double> slice_depth;
+  for (int64_t k = 0; k < D; ++k) slice_depth.push_back(0.3 * static_cast<double>(k));
+  const PanopticVolume pv = pred.view();
+  PanopticQualityOptions o;
+  o.ignored_classes({kFreeSpace});  // the ceiling counts (ignored by default, as 3D-Front's)
+  const ImageResult r = evaluate_image(gt.view(), &pv, full_mask(), o, "depth", observed, slice_depth);
+  ASSERT_TRUE(r.geometry.by_depth);
+  const VisibleByDepth& v = r.geometry.visible;
+  VisibleByDepth expected;
+  expected.gt[1][0] = 12 * D;  // wall, observed part
+  expected.covered[1][0] = 12 * D;
+  expected.gt[2][3] = 64;  // floor
+  expected.gt[0][6] = 16;  // the object
+  expected.covered[0][6] = 12;
+  expected.gt[3][7] = 16;  // ceiling
+  EXPECT_EQ(v.gt, expected.gt);
+  EXPECT_EQ(v.covered, expected.covered);
+  // Without slice depths or without the observed region: no bins.
+  EXPECT_FALSE(evaluate_image(gt.view(), &pv, full_mask(), o, "plain", observed).geometry.by_depth);
+  EXPECT_FALSE(evaluate_image(gt.view(), &pv, full_mask(), o, "plain", {}, slice_depth).geometry.by_depth);
+  // An empty prediction covers nothing; sums add per bin; one image without bins ends them.
+  const ImageResult none = evaluate_image(gt.view(), nullptr, full_mask(), o, "none", observed, slice_depth);
+  ASSERT_TRUE(none.geometry.by_depth);
+  EXPECT_EQ(none.geometry.visible.gt, expected.gt);
+  EXPECT_EQ(none.geometry.visible.covered[1][0], 0);
+  PanopticAccumulator acc(o);
+  acc.add(r);
+  acc.add(none);
+  const GeometryCounts total = acc.geometry_totals();
+  ASSERT_TRUE(total.by_depth);
+  EXPECT_EQ(total.visible.gt[1][0], 2 * 12 * D);
+  EXPECT_EQ(total.visible.covered[1][0], 12 * D);
+  const nlohmann::json j = results_json(acc)["geometry"]["visible_by_depth"];
+  EXPECT_EQ(j["bin_edges_m"], nlohmann::json({0, 1, 2, 3, 4, 5, 6, 7, 8}));
+  EXPECT_DOUBLE_EQ(j["wall"]["recall"][0].get<double>(), 50.0);
+  EXPECT_TRUE(j["wall"]["recall"][1].is_null());
+  EXPECT_DOUBLE_EQ(j["things"]["recall"][6].get<double>(), 37.5);
+  EXPECT_DOUBLE_EQ(j["floor"]["recall"][3].get<double>(), 0.0);
+  EXPECT_EQ(j["ceiling"]["gt_voxels"][7], 32);
+  const std::string text = results_text(acc);
+  EXPECT_NE(text.find("Visible surface recall by camera depth"), std::string::npos) << text;
+  EXPECT_NE(text.find("wall        50.0 (   768)"), std::string::npos) << text;
+  acc.add(run(gt, pred, o));
+  EXPECT_FALSE(acc.geometry_totals().by_depth);
+  EXPECT_FALSE(results_json(acc)["geometry"].contains("visible_by_depth"));
+  EXPECT_EQ(visible_by_depth_text(acc.geometry_totals()), "");
+}
+
 // Class-agnostic geometry on a hand-made case: a ground-truth plane z = 3 of 32 x 32 voxels, the
 // prediction the same plane one voxel off (z = 4, within the one-voxel box) plus a 2 x 2 patch far
 // from any ground truth (z = 10). Precision 1024 / 1028, recall 1. Ground-truth ceiling voxels

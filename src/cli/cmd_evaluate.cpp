@@ -93,17 +93,22 @@ Command add_evaluate(CLI::App& app) {
       geometry::FrustumGridOptions go = options.grid;
       go.intrinsics = s.depth_intrinsics;
       const geometry::FrustumGrid grid(go);
-      const torch::Tensor observed = with_depth ? eval::observed_region(grid.downsampled(factor), s.depth) : torch::Tensor();
+      const geometry::FrustumGrid eval_grid = grid.downsampled(factor);
+      const torch::Tensor observed = with_depth ? eval::observed_region(eval_grid, s.depth) : torch::Tensor();
+      std::vector<double> slice_depth;  // camera depth of each z slice's voxel centres
+      if (with_depth)
+        for (int64_t k = 0; k < eval_grid.grid_dims()[2]; ++k)
+          slice_depth.push_back(eval_grid.grid_to_camera({0.0, 0.0, static_cast<double>(k)})[2]);
       if (args->oracle) {
-        acc.add(eval::evaluate_image(gt, &gt, mask, quality, s.name, observed));
+        acc.add(eval::evaluate_image(gt, &gt, mask, quality, s.name, observed, slice_depth));
       } else {
         const std::string path = eval::prediction_path(args->pred_root, s.name, format);
         if (std::filesystem::exists(path)) {
           const eval::PanopticVolume pred = eval::read_prediction_for_evaluation(path, format, grid, factor);
-          acc.add(eval::evaluate_image(gt, &pred, mask, quality, s.name, observed));
+          acc.add(eval::evaluate_image(gt, &pred, mask, quality, s.name, observed, slice_depth));
         } else {
           log_warning(str_cat(s.name, ": no prediction at ", path, ": evaluated as an empty prediction"));
-          acc.add(eval::evaluate_image(gt, nullptr, mask, quality, s.name, observed));
+          acc.add(eval::evaluate_image(gt, nullptr, mask, quality, s.name, observed, slice_depth));
         }
       }
       progress.advance();

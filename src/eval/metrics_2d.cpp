@@ -2,6 +2,7 @@
 #include "eval/metrics_2d.h"
 
 #include <algorithm>
+#include <array>
 #include <cmath>
 #include <limits>
 #include <map>
@@ -22,6 +23,7 @@ void DepthMetrics::add(const torch::Tensor& pred_in, const torch::Tensor& gt_in)
   const torch::Tensor g = gt_in.index({valid}).to(torch::kDouble);
   const torch::Tensor d = pred_in.detach().index({valid}).to(torch::kDouble).clamp_min(1e-3);
   abs_rel_sum_ += ((d - g).abs() / g).sum().item<double>();
+  signed_rel_sum_ += ((d - g) / g).sum().item<double>();
   sq_sum_ += (d - g).square().sum().item<double>();
   delta1_count_ += (torch::max(d / g, g / d) < 1.25).sum().item<int64_t>();
   count_ += g.numel();
@@ -35,6 +37,7 @@ void DepthMetrics::add(const torch::Tensor& pred_in, const torch::Tensor& gt_in)
 
 double DepthMetrics::abs_rel() const { return count_ ? abs_rel_sum_ / count_ : std::nan(""); }
 double DepthMetrics::rmse() const { return count_ ? std::sqrt(sq_sum_ / count_) : std::nan(""); }
+double DepthMetrics::signed_rel() const { return count_ ? signed_rel_sum_ / count_ : std::nan(""); }
 double DepthMetrics::delta1() const { return count_ ? static_cast<double>(delta1_count_) / count_ : std::nan(""); }
 double DepthMetrics::abs_rel_median_scaled() const { return count_ ? scaled_abs_rel_sum_ / count_ : std::nan(""); }
 
@@ -196,6 +199,12 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
   model.eval();
   const std::vector<size_t> indices = evenly_spaced(dataset.size(), max_images);
   DepthMetrics depth;
+  // The same depth errors on the GT pixels of each kind of surface and of each 1 m of GT depth:
+  // where the depth map goes wrong (walls, far away) is what the 3D stage lifts from.
+  constexpr int kSurfaces = 4, kDistanceBins = 7;
+  const char* const surface_names[kSurfaces] = {"things", "wall", "floor", "ceiling"};
+  std::array<DepthMetrics, kSurfaces> by_surface;
+  std::array<DepthMetrics, kDistanceBins> by_distance;
   DetectionAp ap;
   Progress bar("evaluate-2d", static_cast<int64_t>(indices.size()));
   int64_t evaluated = 0;
@@ -208,6 +217,23 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
     if (d.sizes() != sample->depth.sizes())  // a model whose depth size differs from the data's
       d = torch::upsample_bilinear2d(d.unsqueeze(0).unsqueeze(0), sample->depth.sizes(), false).squeeze(0).squeeze(0);
     depth.add(d, sample->depth);
+    const torch::Tensor& gt_depth = sample->depth;
+    for (int b = 0; b < kDistanceBins; ++b) {
+      torch::Tensor in_bin = gt_depth >= b;
+      if (b + 1 < kDistanceBins) in_bin = in_bin & (gt_depth < b + 1);
+      by_distance[static_cast<size_t>(b)].add(d, gt_depth * in_bin);
+    }
+    if (sample->semantic2d.defined()) {
+      const auto H = static_cast<int>(sample->semantic2d.size(0)), W = static_cast<int>(sample->semantic2d.size(1));
+      const auto h = static_cast<int>(gt_depth.size(0)), w = static_cast<int>(gt_depth.size(1));
+      const torch::Tensor sem = sample->semantic2d.contiguous();
+      std::vector<int64_t> small = data::resize_nearest(sem.data_ptr<int64_t>(), W, H, w, h);
+      const torch::Tensor label = torch::from_blob(small.data(), {h, w}, torch::kInt64).clone();
+      for (int k = 0; k < kSurfaces; ++k) {
+        const torch::Tensor kind = k == 0 ? (label >= kFirstThingClass) & (label <= kLastThingClass) : label == kWall + (k - 1);
+        by_surface[static_cast<size_t>(k)].add(d, gt_depth * kind);
+      }
+    }
     const auto K = static_cast<int64_t>(sample->instances2d.size());
     torch::Tensor gt_boxes = torch::zeros({K, 4}), gt_labels = torch::zeros({K}, torch::kLong);
     for (int64_t k = 0; k < K; ++k) {
@@ -249,6 +275,20 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
     const auto rank = static_cast<size_t>(std::ceil(q * static_cast<double>(ratios.size())));
     return ratios[std::clamp<size_t>(rank, 1, ratios.size()) - 1];
   };
+  const auto depth_json = [](const DepthMetrics& m) -> nlohmann::json {
+    return {{"pixels", m.pixels()},
+            {"abs_rel", number_or_null(m.abs_rel())},
+            {"signed_rel", number_or_null(m.signed_rel())},
+            {"delta1", number_or_null(m.delta1())}};
+  };
+  nlohmann::json by_surface_json = nlohmann::json::object(), bins = nlohmann::json::array();
+  for (int k = 0; k < kSurfaces; ++k) by_surface_json[surface_names[k]] = depth_json(by_surface[static_cast<size_t>(k)]);
+  std::vector<int> edges;
+  for (int b = 0; b < kDistanceBins; ++b) {
+    bins.push_back(depth_json(by_distance[static_cast<size_t>(b)]));
+    edges.push_back(b);
+  }
+  edges.push_back(kDistanceBins);
   return {{"depth_abs_rel", number_or_null(depth.abs_rel())},
           {"depth_rmse", number_or_null(depth.rmse())},
           {"depth_delta1", number_or_null(depth.delta1())},
@@ -260,7 +300,9 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
           {"mask_ap50", number_or_null(ap.ap_at(0.5, true))},
           {"num_images", evaluated},
           {"per_class", per_class},
-          {"by_size", by_size}};
+          {"by_size", by_size},
+          {"depth_by_surface", by_surface_json},
+          {"depth_by_distance", {{"bin_edges_m", edges}, {"bins", bins}}}};
 }
 
 }  // namespace p3d::eval

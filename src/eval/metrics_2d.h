@@ -28,6 +28,8 @@ class DepthMetrics {
   double abs_rel() const;  // mean |d - g| / g
   double rmse() const;     // sqrt(mean (d - g)^2)
   double delta1() const;   // fraction with max(d / g, g / d) < 1.25
+  /// mean (d - g) / g: negative when the prediction is nearer than the truth on average.
+  double signed_rel() const;
   /// Not a metric of metric depth, a diagnosis of its error: the abs-rel after each image's
   /// prediction is scaled by s = median(g) / median(d) over its valid pixels (the scale-free
   /// error monocular depth work reports), so abs_rel() - abs_rel_median_scaled() is what wrong
@@ -37,7 +39,7 @@ class DepthMetrics {
   const std::vector<double>& scale_ratios() const { return scale_ratios_; }
 
  private:
-  double abs_rel_sum_ = 0, sq_sum_ = 0, scaled_abs_rel_sum_ = 0;
+  double abs_rel_sum_ = 0, signed_rel_sum_ = 0, sq_sum_ = 0, scaled_abs_rel_sum_ = 0;
   int64_t delta1_count_ = 0, count_ = 0;
   std::vector<double> scale_ratios_;
 };
@@ -91,8 +93,12 @@ std::vector<size_t> evenly_spaced(size_t total, int64_t n);
 /// {depth_abs_rel, depth_rmse, depth_delta1, depth_abs_rel_median_scaled, depth_scale_ratio:
 /// {p10, p50, p90} (of DepthMetrics::scale_ratios), box_ap, box_ap50, mask_ap, mask_ap50, num_images,
 /// per_class: {class id: {name, gt, box_ap50, mask_ap50}}, by_size: {small|medium|large: {gt,
-/// box_ap, box_ap50, mask_ap, mask_ap50}}}; AP values are null when the data has no GT
-/// instances (per_class lists the classes that have GT). Predicted masks binarised at 0.5.
+/// box_ap, box_ap50, mask_ap, mask_ap50}}, depth_by_surface: {things|wall|floor|ceiling: {pixels,
+/// abs_rel, signed_rel, delta1}} (the GT pixels of each kind, by the GT semantic map resampled to
+/// the depth map as the depth is), depth_by_distance: {bin_edges_m: [0, 1, .., 7], bins: [{pixels,
+/// abs_rel, signed_rel, delta1}] by GT depth, the last bin taking all beyond 6 m}}; AP values are
+/// null when the data has no GT instances (per_class lists the classes that have GT), depth
+/// values when no pixel counts. Predicted masks binarised at 0.5.
 nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Dataset& dataset, int64_t max_images = 0,
                                  bool progress = true);
 

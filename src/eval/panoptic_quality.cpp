@@ -477,9 +477,19 @@ SurfaceCounts& SurfaceCounts::operator+=(const SurfaceCounts& o) {
 SurfaceCounts SurfaceCounts::operator-(const SurfaceCounts& o) const {
   return {gt - o.gt, pred - o.pred, gt_covered - o.gt_covered, pred_correct - o.pred_correct};
 }
+VisibleByDepth& VisibleByDepth::operator+=(const VisibleByDepth& o) {
+  for (int g = 0; g < kGroups; ++g)
+    for (int b = 0; b < kBins; ++b) {
+      gt[g][b] += o.gt[g][b];
+      covered[g][b] += o.covered[g][b];
+    }
+  return *this;
+}
 GeometryCounts& GeometryCounts::operator+=(const GeometryCounts& o) {
   SurfaceCounts::operator+=(o);
   observed += o.observed;
+  visible += o.visible;
+  by_depth = images == 0 ? o.by_depth : by_depth && o.by_depth;
   split = images == 0 ? o.split : split && o.split;  // a sum is split when every image is
   images += o.images;
   return *this;
@@ -540,10 +550,36 @@ int64_t count_both(const std::vector<uint8_t>& a, const std::vector<uint8_t>& b,
   return n;
 }
 
+// VisibleByDepth of one image: every ground-truth surface voxel (gs) in the observed region,
+// by its group and the depth bin of its z slice; covered when near_pred has it.
+void add_visible_by_depth(const PanopticVolume& gt, const std::vector<uint8_t>& gs, const std::vector<uint8_t>& near_pred,
+                          const std::vector<uint8_t>& region, const std::vector<double>& slice_depth, GeometryCounts& g) {
+  const int64_t D2 = gt.distance.size(2);
+  P3D_CHECK_INPUT(static_cast<int64_t>(slice_depth.size()) == D2, "geometry: ", slice_depth.size(),
+                  " slice depths for a volume of ", D2, " z slices");
+  const torch::Tensor sem = gt.semantic.to(torch::kInt).contiguous();
+  const int32_t* label = sem.data_ptr<int32_t>();
+  std::vector<int> bin(static_cast<size_t>(D2));
+  for (int64_t k = 0; k < D2; ++k)
+    bin[static_cast<size_t>(k)] = std::clamp(static_cast<int>(std::floor(slice_depth[static_cast<size_t>(k)])), 0,
+                                             VisibleByDepth::kBins - 1);
+  for (size_t i = 0; i < gs.size(); ++i) {
+    if (!(gs[i] & region[i])) continue;
+    const int32_t c = label[i];
+    const int group = is_thing_class(c) ? 0 : is_stuff_class(c) ? 1 + (c - kWall) : -1;
+    if (group < 0) continue;
+    const int b = bin[i % static_cast<size_t>(D2)];
+    ++g.visible.gt[group][b];
+    g.visible.covered[group][b] += near_pred[i];
+  }
+  g.by_depth = true;
+}
+
 }  // namespace
 
 GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
-                               const PanopticQualityOptions& options, const torch::Tensor& observed) {
+                               const PanopticQualityOptions& options, const torch::Tensor& observed,
+                               const std::vector<double>& slice_depth) {
   GeometryCounts g;
   g.images = 1;
   const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
@@ -559,7 +595,10 @@ GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* p
   const std::vector<uint8_t> gs = geometry_surface(gt, frustum_mask, options);
   g.gt = std::count(gs.begin(), gs.end(), uint8_t{1});
   if (in_region) g.observed.gt = count_both(gs, gs, in_region);
-  if (!pred) return g;
+  if (!pred) {
+    if (in_region && !slice_depth.empty()) add_visible_by_depth(gt, gs, std::vector<uint8_t>(gs.size(), 0), region, slice_depth, g);
+    return g;
+  }
   std::vector<uint8_t> ps = geometry_surface(*pred, frustum_mask, options);
   g.pred = std::count(ps.begin(), ps.end(), uint8_t{1});
   std::vector<uint8_t> near_gt = gs;
@@ -573,12 +612,13 @@ GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* p
   dilate_box(near_pred, dims, options.dilation());
   g.gt_covered = count_both(gs, near_pred);
   if (in_region) g.observed.gt_covered = count_both(gs, near_pred, in_region);
+  if (in_region && !slice_depth.empty()) add_visible_by_depth(gt, gs, near_pred, region, slice_depth, g);
   return g;
 }
 
 ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
                            const PanopticQualityOptions& options, const std::string& name,
-                           const torch::Tensor& observed) {
+                           const torch::Tensor& observed, const std::vector<double>& slice_depth) {
   ImageResult r;
   r.name = name;
   const std::vector<Segment> gt_segments =
@@ -596,7 +636,7 @@ ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred,
   r.num_pred_segments = static_cast<int64_t>(pred_segments.size());
   const std::array<int64_t, 3> dims{gt.distance.size(0), gt.distance.size(1), gt.distance.size(2)};
   r.matches = match_segments(gt_segments, pred_segments, dims, options, r.stats);
-  r.geometry = geometry_counts(gt, pred, frustum_mask, options, observed);
+  r.geometry = geometry_counts(gt, pred, frustum_mask, options, observed, slice_depth);
   return r;
 }
 

@@ -138,18 +138,34 @@ struct SurfaceCounts {
   SurfaceCounts& operator+=(const SurfaceCounts& o);
   SurfaceCounts operator-(const SurfaceCounts& o) const;
 };
+/// The visible ground-truth surface by camera depth: its surface voxels inside the observed
+/// region, per group (things = classes 1-9, then wall, floor, ceiling) in 1 m bins of the depth
+/// of their centre (bin b: [b, b + 1) m; the last bin also takes all beyond), and how many of
+/// them lie within the dilation of a predicted surface voxel: how completeness falls off with
+/// distance, per kind of surface.
+struct VisibleByDepth {
+  static constexpr int kGroups = 4, kBins = 8;
+  static constexpr const char* kGroupNames[kGroups] = {"things", "wall", "floor", "ceiling"};
+  std::array<std::array<int64_t, kBins>, kGroups> gt{}, covered{};
+  VisibleByDepth& operator+=(const VisibleByDepth& o);
+};
 struct GeometryCounts : SurfaceCounts {
   int64_t images = 0;      ///< images summed
   bool split = false;      ///< observed is filled (every image of a sum had its depth)
   SurfaceCounts observed;  ///< the part in the observed region; the occluded part is occluded()
   SurfaceCounts occluded() const { return *this - observed; }
+  bool by_depth = false;   ///< visible is filled (every image of a sum had its depth and slice depths)
+  VisibleByDepth visible;
   GeometryCounts& operator+=(const GeometryCounts& o);
 };
 
 /// The geometry counts of one image (`pred` null: an empty prediction; `observed`: the observed
-/// region, [D0, D1, D2] bool, or undefined: no split).
+/// region, [D0, D1, D2] bool, or undefined: no split; `slice_depth`: the camera depth in metres
+/// of the voxel centres of each z slice (grid axis 2, the camera's depth axis), or empty: no
+/// VisibleByDepth, which also needs `observed`).
 GeometryCounts geometry_counts(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
-                               const PanopticQualityOptions& options, const torch::Tensor& observed = {});
+                               const PanopticQualityOptions& options, const torch::Tensor& observed = {},
+                               const std::vector<double>& slice_depth = {});
 
 /// Everything for one image: segments of both sides, matches and statistics.
 struct ImageResult {
@@ -163,9 +179,10 @@ struct ImageResult {
 
 /// Evaluates one image. `pred` may be null: an empty prediction (every GT segment is a FN).
 /// `observed` (optional): the region the camera observed, for the geometry's split.
+/// `slice_depth` (optional): as in geometry_counts.
 ImageResult evaluate_image(const PanopticVolume& gt, const PanopticVolume* pred, const torch::Tensor& frustum_mask,
                            const PanopticQualityOptions& options, const std::string& name = "",
-                           const torch::Tensor& observed = {});
+                           const torch::Tensor& observed = {}, const std::vector<double>& slice_depth = {});
 
 /// Statistics summed per class over a whole dataset (as the paper), with the per-image results.
 class PanopticAccumulator {

@@ -75,6 +75,20 @@ nlohmann::json geometry_json(const GeometryCounts& g) {
     j["observed"] = surface_json(g.observed);
     j["occluded"] = surface_json(g.occluded());
   }
+  if (g.by_depth) {
+    nlohmann::json v;
+    std::vector<int> edges;
+    for (int b = 0; b <= VisibleByDepth::kBins; ++b) edges.push_back(b);
+    v["bin_edges_m"] = edges;  // the last bin also takes everything beyond its lower edge
+    for (int k = 0; k < VisibleByDepth::kGroups; ++k) {
+      nlohmann::json recall = nlohmann::json::array();
+      for (int b = 0; b < VisibleByDepth::kBins; ++b)
+        recall.push_back(g.visible.gt[k][b] > 0 ? nlohmann::json(100.0 * g.visible.covered[k][b] / g.visible.gt[k][b])
+                                                : nlohmann::json());
+      v[VisibleByDepth::kGroupNames[k]] = {{"gt_voxels", g.visible.gt[k]}, {"covered", g.visible.covered[k]}, {"recall", recall}};
+    }
+    j["visible_by_depth"] = v;
+  }
   return j;
 }
 
@@ -84,6 +98,34 @@ std::string geometry_text(const GeometryCounts& g, int64_t dilation) {
                   " predicted, " + std::to_string(g.gt) + " ground-truth voxels)";
   if (g.split)
     t += "; observed region: " + surface_text(g.observed) + "; occluded: " + surface_text(g.occluded());
+  return t;
+}
+
+std::string visible_by_depth_text(const GeometryCounts& g) {
+  std::string t;
+  if (g.by_depth) {
+    // Recall of the visible ground-truth surface by camera depth, one row per group.
+    t += "Visible surface recall by camera depth (% of the ground-truth voxels; voxels in parentheses):\n";
+    char buf[64];
+    t += "depth (m)";
+    for (int b = 0; b < VisibleByDepth::kBins; ++b) {
+      std::snprintf(buf, sizeof(buf), b + 1 < VisibleByDepth::kBins ? " %13d-%d" : " %14d+", b, b + 1);
+      t += buf;
+    }
+    for (int k = 0; k < VisibleByDepth::kGroups; ++k) {
+      std::snprintf(buf, sizeof(buf), "\n%-9s", VisibleByDepth::kGroupNames[k]);
+      t += buf;
+      for (int b = 0; b < VisibleByDepth::kBins; ++b) {
+        const int64_t n = g.visible.gt[k][b];
+        if (n == 0)
+          std::snprintf(buf, sizeof(buf), " %15s", "-");
+        else
+          std::snprintf(buf, sizeof(buf), " %6.1f (%6lld)", 100.0 * g.visible.covered[k][b] / n, static_cast<long long>(n));
+        t += buf;
+      }
+    }
+    t += "\n";
+  }
   return t;
 }
 
@@ -161,7 +203,8 @@ std::string results_text(const PanopticAccumulator& acc) {
     }
     os << "\n";
   }
-  os << "\n" << geometry_text(acc.geometry_totals(), acc.options().dilation()) << "\n";
+  os << "\n" << geometry_text(acc.geometry_totals(), acc.options().dilation()) << "\n"
+     << visible_by_depth_text(acc.geometry_totals());
   int missing = 0;
   for (const ImageResult& r : acc.images()) missing += r.missing_prediction;
   if (missing > 0) os << missing << " image(s) had no prediction file and were evaluated as empty predictions\n";

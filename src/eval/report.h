@@ -13,10 +13,14 @@ namespace p3d::eval {
 nlohmann::json summary_json(const PanopticSummary& summary);
 
 /// {precision, recall, f1 (percent), gt_voxels, pred_voxels} of geometry counts, with
-/// `observed` and `occluded` objects of the same keys when they are split.
+/// `observed` and `occluded` objects of the same keys when they are split, and when the counts
+/// are by depth `visible_by_depth`: {bin_edges_m: [0..8], things|wall|floor|ceiling: {gt_voxels,
+/// covered, recall (percent, null for an empty bin)}} (VisibleByDepth).
 nlohmann::json geometry_json(const GeometryCounts& counts);
-/// The same as one line of text.
+/// The same as one line of text (without the depth bins).
 std::string geometry_text(const GeometryCounts& counts, int64_t dilation);
+/// The depth bins as a small table (one row per group), or "" when the counts are not by depth.
+std::string visible_by_depth_text(const GeometryCounts& counts);
 
 /// The results of a dataset as JSON (all quality values in percent):
 ///   prq, rsq, rrq, prq_things, rsq_things, rrq_things, prq_stuff, rsq_stuff, rrq_stuff,

@@ -28,6 +28,7 @@ Model2dOptions Model2dOptions::from_config(const Config& c) {
   o.depth_height = ds[1];
   o.theta_channels = c.get_int("model2d.theta_channels");
   o.depth_alpha = c.get_double("model2d.depth_alpha");
+  o.depth_relative_error = c.has("model2d.depth_relative_error") && c.get_bool("model2d.depth_relative_error");
   o.resnet.base_width(c.get_int("model2d.resnet_base_width"));
   o.decoder_bottleneck = c.get_int("model2d.decoder.bottleneck");
   o.decoder_up_channels = c.get_int_list("model2d.decoder.up_channels", 4);
@@ -121,6 +122,13 @@ torch::Tensor gradient_valid(const torch::Tensor& gt) {
 
 torch::Tensor depth_log_l1_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha) {
   return masked_mean(torch::log((pred - gt).abs() + alpha) - std::log(alpha), gt > 0);
+}
+
+torch::Tensor depth_log_l1_relative_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha) {
+  const torch::Tensor valid = gt > 0;
+  // Invalid pixels divide by 1 instead of 0; masked_mean leaves them out.
+  const torch::Tensor g = torch::where(valid, gt, torch::ones_like(gt));
+  return masked_mean(torch::log((pred - gt).abs() / g + alpha) - std::log(alpha), valid);
 }
 
 std::pair<torch::Tensor, torch::Tensor> sobel(const torch::Tensor& depth) {
@@ -245,7 +253,8 @@ LossTerms Model2dImpl::depth_loss_terms(const torch::Tensor& depth, const torch:
   LossTerms l;
   const auto depth_pixels = static_cast<double>((gt > 0).sum().item<int64_t>());
   const auto gradient_pixels = static_cast<double>(gradient_valid(gt).sum().item<int64_t>());
-  l.add("depth", depth_log_l1_loss(depth, gt, alpha), depth_pixels, w.depth);
+  l.add("depth", options.depth_relative_error ? depth_log_l1_relative_loss(depth, gt, alpha) : depth_log_l1_loss(depth, gt, alpha),
+        depth_pixels, w.depth);
   l.add("depth_gradient", depth_gradient_loss(depth, gt, alpha), gradient_pixels, w.depth_gradient);
   l.add("depth_normal", depth_normal_loss(depth, gt), gradient_pixels, w.depth_normal);
   return l;

@@ -26,6 +26,11 @@ struct Model2dOptions {
   int64_t depth_width = 160, depth_height = 120;  // depth and θ resolution
   int64_t theta_channels = 80;                    // must equal the decoder's concat(D, MFF) width
   double depth_alpha = 0.5;                       // α of ln(|d - g| + α)
+  /// The depth term on the relative error |d - g| / g instead of |d - g| (config
+  /// `model2d.depth_relative_error`, optional, default false): the absolute form weighs a 0.5 m
+  /// error at 0.8 m like one at 5 m, and the shipped model predicts near pixels (< 1 m) ~57 % too
+  /// far (evaluate-2d's depth_by_distance).
+  bool depth_relative_error = false;
   ResNet18Options resnet;
   int64_t decoder_bottleneck = 256;
   std::vector<int64_t> decoder_up_channels{128, 64, 32, 16};
@@ -49,6 +54,8 @@ struct Model2dOptions {
 /// shifted by -ln α so that it is 0 at the perfect prediction (same gradient as the paper's).
 /// log-ℓ1: mean ln(|d - g| + α) - ln α.
 torch::Tensor depth_log_l1_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha);
+/// The same on the relative error: mean ln(|d - g| / g + α) - ln α.
+torch::Tensor depth_log_l1_relative_loss(const torch::Tensor& pred, const torch::Tensor& gt, double alpha);
 /// Sobel gradients of [B, h, w] maps (unnormalised 3x3 kernels, replicate padding): (∂x, ∂y).
 std::pair<torch::Tensor, torch::Tensor> sobel(const torch::Tensor& depth);
 /// The log-ℓ1 of the Sobel x and y gradients (summed), on pixels whose 3x3 neighbourhood is valid.

@@ -1,9 +1,10 @@
 #!/bin/bash
 # SPDX-License-Identifier: MIT
 # The continuation chain (scripts/continue_cpu.sh, `make continue`) end to end on the shipped
-# furniture view from the shipped models, with its configs cut to a few iterations: the two 2D runs
-# from the shipped 2D model (the second with the mask head's fine features, started at zero), the
-# choice between them by val mask AP50, their scores beside the starting model's on every list, the 3D stage
+# furniture view from the shipped models, with its configs cut to a few iterations: the three 2D
+# runs from the shipped 2D model (as it is, with the mask head's fine features started at zero,
+# with the relative depth error), the winner among them, their scores beside the starting model's
+# on every list, the 3D stage
 # carried over to the new 2D model (its iterations counted on from the shipped model's 10000,
 # exported with the lift threshold), the two pairs' paper tables, and a rerun that repeats nothing.
 # Step 1's generator is left out (SYNTH_BIN=true): `synth` has tests of its own.
@@ -32,22 +33,32 @@ chain() {  # log file
 chain "$work/first.log" || { cat "$work/first.log"; fail "the chain failed"; }
 
 run2d=$out/continue2d
-for c in cpu_continue2d cpu_continue2d_fine_masks; do
+runs2d=(cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth)
+for c in "${runs2d[@]}"; do
   [[ $(tail -1 "$run2d/$c/losses.csv" | cut -d, -f1) == 6 ]] || fail "the 2D run $c did not stop at its 6 iterations"
 done
 grep -q "not in it, so started at zero: detection.mask_lateral_layer1, detection.mask_lateral_layer2" "$work/first.log" ||
   { cat "$work/first.log"; fail "the fine-mask run did not start its fine convolutions at zero"; }
 [[ -s $run2d/model2d_cpu.pt ]] || fail "no continue2d/model2d_cpu.pt"
-# The exported model is the run with the higher val mask AP50 (the first on a tie).
+# The exported model is the winner: no run has a lower sum of ranks (abs-rel ascending, mask AP50
+# descending), and none with the same sum a higher mask AP50 or, equal there too, an earlier place.
 chosen=$(< "$run2d/chosen.txt")
-other=cpu_continue2d_fine_masks
-[[ $chosen == cpu_continue2d_fine_masks ]] && other=cpu_continue2d
-jq -e --slurpfile o "$run2d/$other/val.json" --arg c "$chosen" '.mask_ap50 > $o[0].mask_ap50 or
-  (.mask_ap50 == $o[0].mask_ap50 and $c == "cpu_continue2d")' "$run2d/$chosen/val.json" > /dev/null ||
-  fail "chosen.txt names $chosen, which is not the run of the higher val mask AP50"
-grep -qF "3. $run2d/model2d_cpu.pt ($chosen, the highest val mask AP50)" "$work/first.log" ||
+rank_sum() {  # config
+  local a m ra=1 rm=1 o
+  a=$(jq .depth_abs_rel "$run2d/$1/val.json")
+  m=$(jq .mask_ap50 "$run2d/$1/val.json")
+  for o in "${runs2d[@]}"; do
+    [[ $o == "$1" ]] && continue
+    jq -e --argjson a "$a" '.depth_abs_rel < $a' "$run2d/$o/val.json" > /dev/null && ra=$((ra + 1))
+    jq -e --argjson m "$m" '.mask_ap50 > $m' "$run2d/$o/val.json" > /dev/null && rm=$((rm + 1))
+  done
+  echo $((ra + rm))
+}
+best=$(for c in "${runs2d[@]}"; do echo "$(rank_sum "$c") $c"; done | sort -n -k1,1 -s | head -1)
+[[ $(rank_sum "$chosen") == "${best%% *}" ]] || fail "chosen.txt names $chosen, whose rank sum is not the lowest ($best)"
+grep -qF "3. $run2d/model2d_cpu.pt ($chosen, the winner by val abs-rel and mask AP50)" "$work/first.log" ||
   { cat "$work/first.log"; fail "the log does not say which run was exported"; }
-for m in init cpu_continue2d cpu_continue2d_fine_masks; do
+for m in init "${runs2d[@]}"; do
   for list in val test test_unseen_models; do
     [[ $(jq .num_images "$run2d/$m/$list.json") == 1 ]] || fail "$m/$list.json does not score the one view"
     grep -q "^| $list | $m | 1 | " "$run2d/lists.md" || fail "lists.md has no row for $m on $list"
@@ -56,7 +67,7 @@ done
 # The starting model scored is the shipped one: its val and test views are the same view.
 [[ $(jq .depth_abs_rel "$run2d/init/val.json") == $(jq .depth_abs_rel "$run2d/init/test.json") ]] ||
   fail "the starting model scores the same view differently"
-for c in cpu_continue2d cpu_continue2d_fine_masks; do
+for c in "${runs2d[@]}"; do
   [[ $(jq .depth_abs_rel "$run2d/init/test.json") != $(jq .depth_abs_rel "$run2d/$c/test.json") ]] ||
     fail "the continued 2D model $c scores as the starting one: did it train?"
 done
