@@ -96,6 +96,20 @@ std::vector<torch::Tensor> gradients(const std::function<torch::Tensor(const std
   return g;
 }
 
+/// Central difference (f(x + h e_i) - f(x - h e_i)) / 2h of a scalar f in element i of x (x is
+/// changed in place and restored).
+double central_difference(const std::function<torch::Tensor(const torch::Tensor&)>& f, const torch::Tensor& x, int64_t i,
+                          double h) {
+  auto flat = x.view({-1});
+  const double v = flat[i].item<double>();
+  flat[i] = v + h;
+  const double up = f(x).item<double>();
+  flat[i] = v - h;
+  const double down = f(x).item<double>();
+  flat[i] = v;
+  return (up - down) / (2 * h);
+}
+
 std::string temp_dir(const std::string& name) {
   const fs::path p = fs::temp_directory_path() / ("p3d_model2d_" + name + "_" + std::to_string(::getpid()));
   fs::remove_all(p);
@@ -184,16 +198,8 @@ TEST_F(Model2dTest, RoiAlignBackwardMatchesFiniteDifferences) {
   // roi_align is linear in its input: central differences are exact up to rounding.
   torch::NoGradGuard no_grad;
   const auto x = input.detach().clone();
-  auto flat = x.view({-1});
-  for (int64_t i = 0; i < flat.numel(); i += 5) {
-    const double v = flat[i].item<double>();
-    flat[i] = v + 1e-3;
-    const double up = f(x).item<double>();
-    flat[i] = v - 1e-3;
-    const double down = f(x).item<double>();
-    flat[i] = v;
-    EXPECT_NEAR(analytic.view({-1})[i].item<double>(), (up - down) / 2e-3, 1e-8) << "element " << i;
-  }
+  for (int64_t i = 0; i < x.numel(); i += 5)
+    EXPECT_NEAR(analytic.view({-1})[i].item<double>(), central_difference(f, x, i, 1e-3), 1e-8) << "element " << i;
 }
 
 TEST_F(Model2dTest, BoxCoderHandValuesAndRoundTrip) {
@@ -690,18 +696,11 @@ TEST_F(Model2dTest, FineMaskFeaturesStartAtZeroAndMatchTheDenseReference) {
   auto f = [&](const torch::Tensor& x) { return (det->mask_head(c4, rois64, false, {x, f2}) * probe).sum(); };
   const auto grad = gradients([&](const auto& v) { return det->mask_head(c4, rois64, false, {v[0], f2}); }, {f1}, probe)[0];
   torch::NoGradGuard no_grad;
-  auto x = f1.clone();
-  auto flat = x.view({-1});
+  const auto x = f1.clone();
   int64_t nonzero = 0;
-  for (int64_t i = 0; i < flat.numel(); i += 37) {
-    const double v = flat[i].item<double>();
-    flat[i] = v + 1e-2;
-    const double up = f(x).item<double>();
-    flat[i] = v - 1e-2;
-    const double down = f(x).item<double>();
-    flat[i] = v;
+  for (int64_t i = 0; i < x.numel(); i += 37) {
     const double g = grad.reshape({-1})[i].item<double>();
-    EXPECT_NEAR(g, (up - down) / 2e-2, 2e-3 + 2e-2 * std::abs(g)) << "element " << i;
+    EXPECT_NEAR(g, central_difference(f, x, i, 1e-2), 2e-3 + 2e-2 * std::abs(g)) << "element " << i;
     nonzero += std::abs(g) > 1e-6;
   }
   EXPECT_GT(nonzero, 3);

@@ -65,10 +65,10 @@ for m in init "${runs2d[@]}"; do
   done
 done
 # The starting model scored is the shipped one: its val and test views are the same view.
-[[ $(jq .depth_abs_rel "$run2d/init/val.json") == $(jq .depth_abs_rel "$run2d/init/test.json") ]] ||
+[[ $(jq .depth_abs_rel "$run2d/init/val.json") == "$(jq .depth_abs_rel "$run2d/init/test.json")" ]] ||
   fail "the starting model scores the same view differently"
 for c in "${runs2d[@]}"; do
-  [[ $(jq .depth_abs_rel "$run2d/init/test.json") != $(jq .depth_abs_rel "$run2d/$c/test.json") ]] ||
+  [[ $(jq .depth_abs_rel "$run2d/init/test.json") != "$(jq .depth_abs_rel "$run2d/$c/test.json")" ]] ||
     fail "the continued 2D model $c scores as the starting one: did it train?"
 done
 
@@ -85,7 +85,7 @@ for pair in new start; do
     grep -qF "| $method |" "$table" || fail "paper_tables_$pair has no row '$method'"
   done
 done
-[[ $(grep '^| full |' "$out/paper_tables_new/paper_tables.md") != $(grep '^| full |' "$out/paper_tables_start/paper_tables.md") ]] ||
+[[ $(grep '^| full |' "$out/paper_tables_new/paper_tables.md") != "$(grep '^| full |' "$out/paper_tables_start/paper_tables.md")" ]] ||
   fail "the two pairs' full rows are the same: is the new pair the start?"
 
 sums=$(digest "$out")

@@ -32,7 +32,7 @@ rows=$(grep '^| ' "$work/out/table.md" | tail -n +3 | cut -d'|' -f2 | tr -d ' ' 
 [[ $rows == "init cpu_finetune cpu_input320_finetune " ]] || { cat "$work/out/table.md"; fail "table rows: $rows"; }
 "$bin" evaluate-2d --model "$model" --data-root "$data" --list val_list_3d.txt --score-threshold 0.05 \
   --max-detections 100 --json "$work/own.json" > /dev/null 2>&1
-[[ $(jq -S . "$work/out/init/val.json") == $(jq -S . "$work/own.json") ]] ||
+[[ $(jq -S . "$work/out/init/val.json") == "$(jq -S . "$work/own.json")" ]] ||
   fail "the init row is not evaluate-2d of the model file"
 before=$(stat -c %Y "$work/out/cpu_input320_finetune/val.json")
 sleep 1

@@ -35,7 +35,7 @@ cmake --build "$work/embed" -j2 > "$work/build.log" 2>&1 || { cat "$work/build.l
 summary=$work/cli/rgb_0000/summary.json
 want="$(jq '.objects | length' "$summary") objects, $(jq .triangles "$summary") triangles"
 [[ $(head -1 "$work/objects.txt") == "$want" ]] || fail "reconstruct_photo printed '$(head -1 "$work/objects.txt")', the command's summary says '$want'"
-[[ $(($(wc -l < "$work/objects.txt") - 1)) == $(jq '.objects | length' "$summary") ]] || fail "object lines"
+[[ $(($(wc -l < "$work/objects.txt") - 1)) == "$(jq '.objects | length' "$summary")" ]] || fail "object lines"
 for m in panoptic semantic instance; do
   cmp -s "$work/mesh_$m.ply" "$work/cli/rgb_0000/mesh_$m.ply" || fail "mesh_$m.ply differs from the command's"
 done

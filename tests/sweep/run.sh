@@ -19,10 +19,10 @@ grep -q '^| model3d.prune_threshold=0.9 | 2 | ' "$work/out/sweep.md" || fail "no
 # The model's own row is what reconstruct --pred-root and evaluate give by hand.
 "$bin" reconstruct --model "$model" --pred-root "$work/pred" --data-root "$sample" --list train_list_3d.txt > /dev/null 2>&1
 "$bin" evaluate --gt-root "$sample" --pred-root "$work/pred" --list train_list_3d.txt --voxel-size 0.06 --json "$work/own.json" > /dev/null 2>&1
-[[ $(jq .prq "$work/out/model.json") == $(jq .prq "$work/own.json") ]] ||
+[[ $(jq .prq "$work/out/model.json") == "$(jq .prq "$work/own.json")" ]] ||
   fail "the model's own PRQ $(jq .prq "$work/out/model.json") is not evaluate's $(jq .prq "$work/own.json")"
 # prune 0.9 keeps fewer voxels of each level than the model's 0.5: another score.
-[[ $(jq .prq "$work/out/model3d.prune_threshold_0.9.json") != $(jq .prq "$work/own.json") ]] ||
+[[ $(jq .prq "$work/out/model3d.prune_threshold_0.9.json") != "$(jq .prq "$work/own.json")" ]] ||
   fail "prune_threshold 0.9 scored as the model's own setting: the setting was not applied"
 [[ ! -e $work/out/pred_model ]] || fail "the predictions were not removed"
 # A rerun computes nothing (no log rewritten) and prints the same rows.
