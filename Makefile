@@ -149,9 +149,9 @@ continue-2d: setup configure
 	  scripts/ablation_2d.sh $(BUILD)/panoptic3d $(DATASET_ROOT) $(CONTINUE2D_OUT) $(CONTINUE2D_ITERATIONS)
 
 # The shipped models trained on, as one resumable chain (scripts/continue_cpu.sh; rerun continues):
-# the dataset, the shipped 2D model continued by cpu_continue2d, cpu_continue2d_fine_masks and
-# cpu_continue2d_rel_depth (CONTINUE2D_ITERATIONS; the winner by val abs-rel and mask AP50 ranks
-# goes on), their evaluate-2d JSONs beside the shipped model's, the shipped 3D stage carried over
+# the dataset, the shipped 2D model continued by cpu_continue2d, cpu_continue2d_fine_masks,
+# cpu_continue2d_rel_depth and cpu_continue2d_fine_masks_rel_depth (CONTINUE2D_ITERATIONS; the
+# winner by val abs-rel and mask AP50 ranks goes on), their evaluate-2d JSONs beside the shipped model's, the shipped 3D stage carried over
 # to the winner
 # (cpu_adapt3d), and the paper's tables of both pairs on CONTINUE_TABLE_VIEWS test views. Run
 # folders under $(CONTINUE_OUT): continue2d, adapt3d, paper_tables_new, paper_tables_start.

@@ -14,9 +14,10 @@
 # under OUT_ROOT):
 #  1. the dataset: `panoptic3d synth` resumes the 1000 rooms of seed 1 into DATA_ROOT;
 #  2. the 2D continuation: scripts/ablation_2d.sh with ABLATION_CONFIGS=CONTINUE2D_CONFIGS
-#     (default "cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth": the same
-#     schedule as it is, with the mask head's fine features, and with the depth term on the
-#     relative error; two at a time, one thread each) and ABLATION_INIT=CONTINUE_MODEL2D
+#     (default "cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth
+#     cpu_continue2d_fine_masks_rel_depth": the same schedule as it is, with the mask head's fine
+#     features, with the depth term on the relative error, and with both; two at a time, one
+#     thread each) and ABLATION_INIT=CONTINUE_MODEL2D
 #     into continue2d (CONTINUE2D_ITERATIONS, default 8000: the configs' schedule), val.json of the
 #     starting model (init/) and of each run;
 #  3. the winner (scripts/ablation_winner.sh: lowest sum of its ranks by val abs-rel and mask
@@ -56,7 +57,7 @@ say "1. dataset $data"
 "${SYNTH_BIN:-$bin}" synth --out "$data" --rooms 1000 --seed 1 --threads 2
 
 run2d=$out/continue2d
-read -r -a configs2d <<< "${CONTINUE2D_CONFIGS:-cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth}"
+read -r -a configs2d <<< "${CONTINUE2D_CONFIGS:-cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth cpu_continue2d_fine_masks_rel_depth}"
 say "2. the 2D model continued (${configs2d[*]}), $iterations iterations -> $run2d"
 ABLATION_CONFIGS="${configs2d[*]}" ABLATION_INIT=$model2d_start \
   "$here/scripts/ablation_2d.sh" "$bin" "$data" "$run2d" "$iterations"

@@ -132,7 +132,8 @@ TEST(Config, TheFineTuneConfigsChangeOnlyTheTwoDScheduleAndInput) {
 
 // configs/cpu_continue2d.json (the shipped 2D model trained on at the cpu rate): cpu_weight_decay
 // with an 8000-iteration schedule, steps at 5500 and 7000; nothing else changes (and the
-// fine-mask and relative-depth variants add only mask_fine_layers / depth_relative_error).
+// fine-mask and relative-depth variants add only mask_fine_layers / depth_relative_error, their
+// sum both).
 TEST(Config, TheContinueConfigChangesOnlyTheTwoDSchedule) {
   nlohmann::json expected = Config::load("cpu_weight_decay").json();
   expected["name"] = "cpu_continue2d";
@@ -148,6 +149,10 @@ TEST(Config, TheContinueConfigChangesOnlyTheTwoDSchedule) {
   expected["name"] = "cpu_continue2d_rel_depth";
   expected["model2d"]["depth_relative_error"] = true;
   EXPECT_EQ(Config::load("cpu_continue2d_rel_depth").json(), expected);
+  // cpu_continue2d_fine_masks_rel_depth: both changes together.
+  expected["name"] = "cpu_continue2d_fine_masks_rel_depth";
+  expected["model2d"]["detection"]["mask_fine_layers"] = {1, 2};
+  EXPECT_EQ(Config::load("cpu_continue2d_fine_masks_rel_depth").json(), expected);
 }
 
 TEST(Config, ErrorsNameTheFileAndKey) {

@@ -1,9 +1,9 @@
 #!/bin/bash
 # SPDX-License-Identifier: MIT
 # The continuation chain (scripts/continue_cpu.sh, `make continue`) end to end on the shipped
-# furniture view from the shipped models, with its configs cut to a few iterations: the three 2D
+# furniture view from the shipped models, with its configs cut to a few iterations: the four 2D
 # runs from the shipped 2D model (as it is, with the mask head's fine features started at zero,
-# with the relative depth error), the winner among them, their scores beside the starting model's
+# with the relative depth error, with both), the winner among them, their scores beside the starting model's
 # on every list, the 3D stage
 # carried over to the new 2D model (its iterations counted on from the shipped model's 10000,
 # exported with the lift threshold), the two pairs' paper tables, and a rerun that repeats nothing.
@@ -33,7 +33,7 @@ chain() {  # log file
 chain "$work/first.log" || { cat "$work/first.log"; fail "the chain failed"; }
 
 run2d=$out/continue2d
-runs2d=(cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth)
+runs2d=(cpu_continue2d cpu_continue2d_fine_masks cpu_continue2d_rel_depth cpu_continue2d_fine_masks_rel_depth)
 for c in "${runs2d[@]}"; do
   [[ $(tail -1 "$run2d/$c/losses.csv" | cut -d, -f1) == 6 ]] || fail "the 2D run $c did not stop at its 6 iterations"
 done
