@@ -10,6 +10,7 @@
 #include <utility>
 
 #include "core/labels.h"
+#include "core/surface_kinds.h"
 #include "core/log.h"
 #include "data/dataset.h"
 #include "model2d/detection_ops.h"
@@ -201,9 +202,8 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
   DepthMetrics depth;
   // The same depth errors on the GT pixels of each kind of surface and of each 1 m of GT depth:
   // where the depth map goes wrong (walls, far away) is what the 3D stage lifts from.
-  constexpr int kSurfaces = 4, kDistanceBins = 7;
-  const char* const surface_names[kSurfaces] = {"things", "wall", "floor", "ceiling"};
-  std::array<DepthMetrics, kSurfaces> by_surface;
+  constexpr int kDistanceBins = 7;
+  std::array<DepthMetrics, kSurfaceKinds> by_surface;
   std::array<DepthMetrics, kDistanceBins> by_distance;
   DetectionAp ap;
   Progress bar("evaluate-2d", static_cast<int64_t>(indices.size()));
@@ -228,11 +228,9 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
       const auto h = static_cast<int>(gt_depth.size(0)), w = static_cast<int>(gt_depth.size(1));
       const torch::Tensor sem = sample->semantic2d.contiguous();
       std::vector<int64_t> small = data::resize_nearest(sem.data_ptr<int64_t>(), W, H, w, h);
-      const torch::Tensor label = torch::from_blob(small.data(), {h, w}, torch::kInt64).clone();
-      for (int k = 0; k < kSurfaces; ++k) {
-        const torch::Tensor kind = k == 0 ? (label >= kFirstThingClass) & (label <= kLastThingClass) : label == kWall + (k - 1);
-        by_surface[static_cast<size_t>(k)].add(d, gt_depth * kind);
-      }
+      for (int64_t& c : small) c = surface_kind(static_cast<int32_t>(c));
+      const torch::Tensor kind = torch::from_blob(small.data(), {h, w}, torch::kInt64);
+      for (int k = 0; k < kSurfaceKinds; ++k) by_surface[static_cast<size_t>(k)].add(d, gt_depth * (kind == k));
     }
     const auto K = static_cast<int64_t>(sample->instances2d.size());
     torch::Tensor gt_boxes = torch::zeros({K, 4}), gt_labels = torch::zeros({K}, torch::kLong);
@@ -282,7 +280,7 @@ nlohmann::json evaluate_model_2d(model2d::Model2dImpl& model, const data::Datase
             {"delta1", number_or_null(m.delta1())}};
   };
   nlohmann::json by_surface_json = nlohmann::json::object(), bins = nlohmann::json::array();
-  for (int k = 0; k < kSurfaces; ++k) by_surface_json[surface_names[k]] = depth_json(by_surface[static_cast<size_t>(k)]);
+  for (int k = 0; k < kSurfaceKinds; ++k) by_surface_json[kSurfaceKindNames[k]] = depth_json(by_surface[static_cast<size_t>(k)]);
   std::vector<int> edges;
   for (int b = 0; b < kDistanceBins; ++b) {
     bins.push_back(depth_json(by_distance[static_cast<size_t>(b)]));

@@ -566,7 +566,7 @@ void add_visible_by_depth(const PanopticVolume& gt, const std::vector<uint8_t>& 
   for (size_t i = 0; i < gs.size(); ++i) {
     if (!(gs[i] & region[i])) continue;
     const int32_t c = label[i];
-    const int group = is_thing_class(c) ? 0 : is_stuff_class(c) ? 1 + (c - kWall) : -1;
+    const int group = surface_kind(c);
     if (group < 0) continue;
     const int b = bin[i % static_cast<size_t>(D2)];
     ++g.visible.gt[group][b];

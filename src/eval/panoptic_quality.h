@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "core/labels.h"
+#include "core/surface_kinds.h"
 
 namespace p3d::eval {
 
@@ -144,8 +145,7 @@ struct SurfaceCounts {
 /// them lie within the dilation of a predicted surface voxel: how completeness falls off with
 /// distance, per kind of surface.
 struct VisibleByDepth {
-  static constexpr int kGroups = 4, kBins = 8;
-  static constexpr const char* kGroupNames[kGroups] = {"things", "wall", "floor", "ceiling"};
+  static constexpr int kGroups = kSurfaceKinds, kBins = 8;  // groups: kSurfaceKindNames
   std::array<std::array<int64_t, kBins>, kGroups> gt{}, covered{};
   VisibleByDepth& operator+=(const VisibleByDepth& o);
 };

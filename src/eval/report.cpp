@@ -85,7 +85,7 @@ nlohmann::json geometry_json(const GeometryCounts& g) {
       for (int b = 0; b < VisibleByDepth::kBins; ++b)
         recall.push_back(g.visible.gt[k][b] > 0 ? nlohmann::json(100.0 * g.visible.covered[k][b] / g.visible.gt[k][b])
                                                 : nlohmann::json());
-      v[VisibleByDepth::kGroupNames[k]] = {{"gt_voxels", g.visible.gt[k]}, {"covered", g.visible.covered[k]}, {"recall", recall}};
+      v[kSurfaceKindNames[k]] = {{"gt_voxels", g.visible.gt[k]}, {"covered", g.visible.covered[k]}, {"recall", recall}};
     }
     j["visible_by_depth"] = v;
   }
@@ -113,7 +113,7 @@ std::string visible_by_depth_text(const GeometryCounts& g) {
       t += buf;
     }
     for (int k = 0; k < VisibleByDepth::kGroups; ++k) {
-      std::snprintf(buf, sizeof(buf), "\n%-9s", VisibleByDepth::kGroupNames[k]);
+      std::snprintf(buf, sizeof(buf), "\n%-9s", kSurfaceKindNames[k]);
       t += buf;
       for (int b = 0; b < VisibleByDepth::kBins; ++b) {
         const int64_t n = g.visible.gt[k][b];
