@@ -10,6 +10,9 @@
 // BM_Train2dCpuIteration: one training iteration of the cpu config at its batch size (forward,
 // losses, backward, Adam step) on copies of the shipped furniture sample, without data loading;
 // also with the mask head's fine features, for their cost against the plain iteration.
+// BM_RoiAlign: RoIAlign forward + backward at a cpu training iteration's size (4 images' C4 maps
+// of 256 channels, 256 RoIs, 14x14 bins) on each SIMD target (sparse::simd_targets(), forced in
+// turn with set_simd_target; the last, scalar, is the baseline of the same run).
 //
 // Run it as `OMP_WAIT_POLICY=PASSIVE ./build/bench_model2d`: with OpenMP's default (spinning)
 // wait policy the threads:2 rows measure idle workers spinning against each other whenever the
@@ -24,6 +27,7 @@
 #include "data/dataset.h"
 #include "model2d/detection_ops.h"
 #include "model2d/model2d.h"
+#include "sparse/ops.h"
 #include "train/trainer2d.h"
 
 using namespace p3d;
@@ -180,6 +184,31 @@ void BM_Train2dCpuIteration(benchmark::State& state) {
   state.SetLabel(std::string(bf16 ? "bfloat16 autocast" : "float32") + (fine_masks ? ", fine mask features" : ""));
 }
 
+void BM_RoiAlign(benchmark::State& state) {
+  at::set_num_threads(1);
+  const std::vector<std::string> targets = sparse::simd_targets();
+  const auto t = static_cast<size_t>(state.range(0));
+  if (t >= targets.size()) return state.SkipWithError("this CPU runs fewer SIMD targets");
+  sparse::set_simd_target(targets[t]);
+  torch::manual_seed(0);
+  const auto input = torch::randn({4, 256, 8, 10}).contiguous(torch::MemoryFormat::ChannelsLast).requires_grad_(true);
+  // 64 RoIs per image inside its 160x120 model input (C4 stride 16).
+  const auto xy = torch::rand({256, 2}) * torch::tensor({120.f, 80.f});
+  const auto wh = 8 + torch::rand({256, 2}) * torch::tensor({40.f, 40.f});
+  const auto batch = torch::arange(256, torch::kLong).div(64, "floor").to(torch::kFloat).unsqueeze(1);
+  const auto rois = torch::cat({batch, xy, xy + wh}, 1);
+  const auto grad = torch::randn({256, 256, 14, 14});
+  auto pass = [&] {
+    const auto out = model2d::roi_align(input, rois, 14, 1.0 / 16, 2);
+    out.backward(grad.contiguous(torch::MemoryFormat::ChannelsLast));
+    input.mutable_grad().reset();
+  };
+  pass();  // warm-up
+  for (auto _ : state) pass();
+  sparse::set_simd_target("");
+  state.SetLabel(targets[t]);
+}
+
 }  // namespace
 
 #define P3D_THREADS_ARGS ArgName("threads")->Arg(1)->Arg(2)->Unit(benchmark::kMillisecond)
@@ -202,6 +231,9 @@ BENCHMARK(BM_Train2dCpuIteration)
     ->Args({2, 0, 1})
     ->Unit(benchmark::kMillisecond)
     ->MinTime(5.0);
+// Target index into sparse::simd_targets() (best first; indices past this CPU's last skip with a
+// message): avx512_dl / avx512 / avx2 / sse4 / scalar on an AVX-512 x86-64 CPU.
+BENCHMARK(BM_RoiAlign)->ArgName("target")->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 
 int main(int argc, char** argv) {
   configure_tensor_runtime();

@@ -27,6 +27,7 @@
 #include "model2d/detection_ops.h"
 #include "model2d/group_norm.h"
 #include "model2d/model2d.h"
+#include "sparse/ops.h"
 #include "test_models.h"
 #include "test_util.h"
 #include "train/trainer2d.h"
@@ -288,6 +289,35 @@ TEST_F(Model2dTest, RoiAlignIsTheSameForAnyInputLayout) {
   // Each RoI reads its own image: RoI 0 of image 1 equals the same RoI on image 1 alone.
   const auto single = roi_align(input.slice(0, 1, 2), torch::tensor({0.f, 0.5f, 1.f, 8.f, 7.f}).view({1, 5}), 3, 0.75, 2);
   EXPECT_TRUE(torch::equal(a.slice(0, 0, 1), single));
+}
+
+// RoIAlign's float channel loop runs on the sparse kernels' SIMD target: every target this CPU
+// has (AVX-512 and AVX2 on this machine, the scalar fallback everywhere) is forced in turn and
+// must give the float64 result, forward and backward, for channel counts with and without a
+// partial last vector. None is skipped: simd_targets() lists all the CPU runs.
+TEST_F(Model2dTest, RoiAlignGivesTheFloat64ResultOnEverySimdTarget) {
+  struct ResetTarget {
+    ~ResetTarget() { sparse::set_simd_target(""); }
+  } reset;
+  const std::vector<std::string> targets = sparse::simd_targets();
+  ASSERT_GE(targets.size(), 2u) << "a vector target and the scalar fallback";
+  const auto rois = torch::tensor({1.f, 0.5f, 1.f, 8.f, 7.f, 0.f, -2.f, 3.f, 12.f, 9.5f, 0.f, 3.3f, 2.1f, 5.9f, 8.7f}).view({3, 5});
+  for (const int64_t C : {37, 256}) {
+    const auto input = torch::randn({2, C, 9, 11});
+    const auto weights = torch::randn({3, C, 4, 4});
+    const auto x64 = input.to(torch::kDouble).requires_grad_(true);
+    const auto ref = roi_align(x64, rois, 4, 0.75, 2);
+    (ref * weights.to(torch::kDouble)).sum().backward();
+    for (const std::string& t : targets) {
+      sparse::set_simd_target(t);
+      ASSERT_EQ(sparse::simd_target(), t);
+      const auto x = input.clone().requires_grad_(true);
+      const auto out = roi_align(x, rois, 4, 0.75, 2);
+      (out * weights).sum().backward();
+      EXPECT_LT((out.to(torch::kDouble) - ref).abs().max().item<double>(), 1e-5) << t << ", C " << C;
+      EXPECT_LT((x.grad().to(torch::kDouble) - x64.grad()).abs().max().item<double>(), 1e-5) << t << ", C " << C;
+    }
+  }
 }
 
 TEST_F(Model2dTest, GroupNormMatchesTorchGroupNorm) {

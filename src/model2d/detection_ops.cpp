@@ -8,6 +8,8 @@
 #include <cmath>
 #include <numeric>
 
+#include "sparse/ops.h"
+
 namespace p3d::model2d {
 
 torch::Tensor box_area(const torch::Tensor& b) {
@@ -159,20 +161,24 @@ SampleTable make_table(const torch::Tensor& rois, int64_t H, int64_t W, int64_t 
 // C contiguous channels of a pixel, and the RoI features come out in the layout the heads'
 // convolutions run fastest in. Taps are accumulated in the input's precision, in a fixed order.
 
-// y += a * x over n elements. The float version is compiled for AVX-512 and AVX2 next to the
-// baseline ISA (picked when the program loads): it carries RoIAlign, ~5x faster than the SSE2
-// baseline on 256-channel maps.
-__attribute__((target_clones("avx512f", "avx2", "default"))) void axpy(float* y, const float* x, float a, int64_t n) {
-  for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
-}
-void axpy(double* y, const double* x, double a, int64_t n) {
-  for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
-}
+// y += a * x over n elements. Float (training and inference) runs on the SIMD target of the
+// sparse kernels (sparse::simd_axpy(): AVX-512, AVX2, ..., the one P3D_SIMD_TARGET or
+// set_simd_target() names), so tests and benchmarks reach each target's code on any CPU that has
+// it; vectors carry RoIAlign, ~5x faster than scalar code on 256-channel maps. Double (the
+// float64 gradient checks) is a plain loop.
+struct Axpy {
+  sparse::AxpyKernel f32 = sparse::simd_axpy();
+  void operator()(float* y, const float* x, float a, int64_t n) const { f32(y, x, a, n); }
+  void operator()(double* y, const double* x, double a, int64_t n) const {
+    for (int64_t i = 0; i < n; ++i) y[i] += a * x[i];
+  }
+};
 
 template <typename T>
 void roi_align_forward_kernel(const T* in, T* out, const SampleTable& t, int64_t R, int64_t C, int64_t H, int64_t W) {
   const int64_t P = t.P, bins = P * P;
   const T norm = static_cast<T>(1.0 / static_cast<double>(t.sr * t.sr));
+  const Axpy axpy;
   at::parallel_for(0, R * bins, 1, [&](int64_t begin, int64_t end) {
     for (int64_t kb = begin; kb < end; ++kb) {
       const int64_t k = kb / bins, bin = kb % bins;
@@ -191,6 +197,7 @@ void roi_align_backward_kernel(const T* grad_out, T* grad_in, const SampleTable&
                                int64_t W) {
   const int64_t P = t.P, bins = P * P;
   const T norm = static_cast<T>(1.0 / static_cast<double>(t.sr * t.sr));
+  const Axpy axpy;
   // Parallel over channel ranges: each thread owns its channels of every pixel, so the scatter
   // needs no atomics.
   at::parallel_for(0, C, 16, [&](int64_t c0, int64_t c1) {

@@ -482,6 +482,17 @@ void blocked_weight_grad_f64(const double* x, int64_t c_in, const int32_t* const
   blocked_weight_grad_impl<F64>(x, c_in, table, K, g, c_out, j0, j1, ldw, dw);
 }
 
+// y[0, n) += a * x[0, n): RoIAlign's bilinear taps over a pixel's channels (model2d). Vectors
+// while a whole one fits, then the scalar tail; multiply-add per element, in order.
+void axpy_f32(float* y, const float* x, float a, int64_t n) {
+  const F32 d;
+  const int64_t N = static_cast<int64_t>(hn::Lanes(d));
+  const auto va = hn::Set(d, a);
+  int64_t i = 0;
+  for (; i + N <= n; i += N) hn::StoreU(hn::MulAdd(va, hn::LoadU(d, x + i), hn::LoadU(d, y + i)), d, y + i);
+  for (; i < n; ++i) y[i] += a * x[i];
+}
+
 // The target this copy was compiled for: what dispatched_kernel_target() reports.
 int64_t compiled_target() { return HWY_TARGET; }
 
@@ -502,6 +513,7 @@ HWY_EXPORT(blocked_gemm_f64);
 HWY_EXPORT(blocked_weight_grad_f32);
 HWY_EXPORT(blocked_weight_grad_f64);
 HWY_EXPORT(compiled_target);
+HWY_EXPORT(axpy_f32);
 
 void rows_gemm(const float* src, int64_t c_in, const int32_t* const* table, int64_t K,
                const float* w, int64_t ldw, int64_t c_out, int64_t j0, int64_t j1, const float* zero,
@@ -581,6 +593,15 @@ void restrict_kernel_target(int64_t bit) {
   // The next dispatched call re-reads SupportedTargets(), which returns `bit` from now on
   // (0: the CPU's own set again).
   hwy::SetSupportedTargetsForTest(bit);
+}
+
+AxpyF32 axpy_f32_kernel() {
+  // The first call after start or after a restriction goes through Highway's chooser, which
+  // fixes the table entry the pointer is then read from.
+  float y = 0;
+  const float x = 0;
+  HWY_DYNAMIC_DISPATCH(axpy_f32)(&y, &x, 0.0f, 1);
+  return &HWY_DYNAMIC_DISPATCH(axpy_f32);
 }
 
 KernelTarget dispatched_kernel_target() {

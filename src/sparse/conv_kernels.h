@@ -100,4 +100,9 @@ void restrict_kernel_target(int64_t bit);
 /// The target the kernels run now, as reported by a function called through the same dispatch.
 KernelTarget dispatched_kernel_target();
 
+/// y[0, n) += a * x[0, n) in float, compiled for every target: the copy of the target the
+/// kernels run now (valid until the next restrict_kernel_target()).
+using AxpyF32 = void (*)(float* y, const float* x, float a, int64_t n);
+AxpyF32 axpy_f32_kernel();
+
 }  // namespace p3d::sparse::detail

@@ -517,6 +517,11 @@ void set_simd_target(const std::string& name) {
   apply_target(name, "set_simd_target");
 }
 
+AxpyKernel simd_axpy() {
+  apply_environment();
+  return detail::axpy_f32_kernel();
+}
+
 at::Tensor conv_features(const at::Tensor& features, const at::Tensor& weight,
                          const KernelMapPtr& map, ConvAlgorithm algorithm, ConvBackend backend) {
   TORCH_CHECK(map != nullptr, "sparse: undefined kernel map");

@@ -56,7 +56,8 @@ enum class ConvAlgorithm { kAuto, kFused, kPerOffset };
 /// tensors' device, behind the same API.)
 enum class ConvBackend { kAuto, kBlas, kSimd };
 
-/// Instruction sets ("targets") of ConvBackend::kSimd that this build and CPU run, best first,
+/// Instruction sets ("targets") of ConvBackend::kSimd (and of RoIAlign's channel loops,
+/// simd_axpy()) that this build and CPU run, best first,
 /// e.g. {"avx512", "avx2", "sse4", "scalar"} on an x86-64 CPU with AVX-512, {"neon", "scalar"}
 /// on ARM. The last one is the scalar fallback, which always runs.
 std::vector<std::string> simd_targets();
@@ -71,6 +72,13 @@ std::string simd_target();
 /// AVX2 code on an AVX-512 machine); not while convolutions run on other threads.
 ///   set_simd_target("avx2");  // ... measure ...;  set_simd_target("");
 void set_simd_target(const std::string& name);
+
+/// y[0, n) += a * x[0, n) in float on the current SIMD target (simd_target(), so
+/// P3D_SIMD_TARGET and set_simd_target() choose it too): the channel loop of the 2D stage's
+/// RoIAlign, which thus runs and is tested on every target as the convolutions are. The pointer
+/// is valid until the next set_simd_target().
+using AxpyKernel = void (*)(float* y, const float* x, float a, int64_t n);
+AxpyKernel simd_axpy();
 
 /// Reduced-precision inference: while a guard lives on a thread, the convolutions on that thread
 /// that record no gradient (no grad mode, or no input requiring one) and take the register-tiled
