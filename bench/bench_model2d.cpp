@@ -232,7 +232,8 @@ BENCHMARK(BM_Train2dCpuIteration)
     ->Unit(benchmark::kMillisecond)
     ->MinTime(5.0);
 // Target index into sparse::simd_targets() (best first; indices past this CPU's last skip with a
-// message): avx512_dl / avx512 / avx2 / sse4 / scalar on an AVX-512 x86-64 CPU.
+// message): e.g. avx512, avx2, sse4, scalar on an AVX-512 x86-64 CPU (avx512_dl first where the
+// CPU has it).
 BENCHMARK(BM_RoiAlign)->ArgName("target")->DenseRange(0, 4)->Unit(benchmark::kMillisecond);
 
 int main(int argc, char** argv) {

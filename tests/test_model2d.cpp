@@ -292,7 +292,7 @@ TEST_F(Model2dTest, RoiAlignIsTheSameForAnyInputLayout) {
 }
 
 // RoIAlign's float channel loop runs on the sparse kernels' SIMD target: every target this CPU
-// has (AVX-512 and AVX2 on this machine, the scalar fallback everywhere) is forced in turn and
+// has (e.g. avx512, avx2, sse4 on an AVX-512 x86-64 CPU; the scalar fallback everywhere) is forced in turn and
 // must give the float64 result, forward and backward, for channel counts with and without a
 // partial last vector. None is skipped: simd_targets() lists all the CPU runs.
 TEST_F(Model2dTest, RoiAlignGivesTheFloat64ResultOnEverySimdTarget) {

@@ -10,8 +10,8 @@
 #include <utility>
 
 #include "core/labels.h"
-#include "core/surface_kinds.h"
 #include "core/log.h"
+#include "core/surface_kinds.h"
 #include "data/dataset.h"
 #include "model2d/detection_ops.h"
 #include "model2d/model2d.h"
